@@ -1,0 +1,33 @@
+"""torchrl_il: imitation learning on TorchRL, TensorDict and dm-control.
+
+The building blocks, usable without Hydra::
+
+    from torchrl_il import (make_env, make_expert, collect_demonstrations, make_policy,
+                            BehaviorCloningLoss, BCTrainer, evaluate)
+"""
+
+__version__ = "0.1.0"
+
+from torchrl_il.algorithms import BCTrainer
+from torchrl_il.data import collect_demonstrations, load_demonstrations, save_demonstrations, split_by_episode
+from torchrl_il.envs import list_tasks, make_env, register_task
+from torchrl_il.evaluation import evaluate, normalized_return
+from torchrl_il.experts import make_expert
+from torchrl_il.objectives import BehaviorCloningLoss
+from torchrl_il.policies import make_policy
+
+__all__ = [
+    "BCTrainer",
+    "BehaviorCloningLoss",
+    "collect_demonstrations",
+    "evaluate",
+    "list_tasks",
+    "load_demonstrations",
+    "make_env",
+    "make_expert",
+    "make_policy",
+    "normalized_return",
+    "register_task",
+    "save_demonstrations",
+    "split_by_episode",
+]

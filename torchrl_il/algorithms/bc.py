@@ -1,0 +1,161 @@
+"""The behavioral cloning trainer: minibatch gradient steps on a fixed dataset."""
+
+from __future__ import annotations
+
+import logging
+import math
+import time
+from collections.abc import Callable
+from pathlib import Path
+
+import torch
+from tensordict import TensorDictBase
+from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
+from torchrl.objectives import LossModule
+from tqdm.auto import tqdm
+
+from torchrl_il.io import atomic_torch_save
+from torchrl_il.loggers import MetricLogger
+
+__all__ = ["BCTrainer"]
+
+log = logging.getLogger(__name__)
+
+
+class BCTrainer:
+    """Trains a policy by minimizing a BC loss over minibatches of a dataset.
+
+    The trainer owns the optimizer and the loop; the loss module owns the loss.
+    Minibatches are drawn uniformly from a TorchRL replay buffer holding the
+    training transitions.
+
+    Args:
+        loss_module: a loss whose ``"loss_*"`` outputs are summed and minimized.
+        train_data: flat TensorDict of training transitions.
+
+    Keyword Args:
+        val_data: held-out transitions (whole episodes) for the validation loss.
+        batch_size: transitions per gradient step.
+        lr: Adam learning rate.
+        val_every: validation period, in gradient steps (0: only at the end).
+        eval_every: period of ``eval_fn`` calls, in gradient steps (0: never).
+        eval_fn: returns ``eval/`` metrics for the current policy.
+        logger: where metrics go.
+        checkpoint_path: where to write the final checkpoint (a plain state dict).
+        compile: compile the loss with ``torch.compile``.
+        progress: show a tqdm progress bar.
+
+    Example:
+        >>> trainer = BCTrainer(loss, demos.data, batch_size=256)  # doctest: +SKIP
+        >>> trainer.train(1000)  # doctest: +SKIP
+    """
+
+    def __init__(
+        self,
+        loss_module: LossModule,
+        train_data: TensorDictBase,
+        *,
+        val_data: TensorDictBase | None = None,
+        batch_size: int = 256,
+        lr: float = 1e-3,
+        val_every: int = 0,
+        eval_every: int = 0,
+        eval_fn: Callable[[], dict[str, float]] | None = None,
+        logger: MetricLogger | None = None,
+        checkpoint_path: str | Path | None = None,
+        compile: bool = False,
+        progress: bool = True,
+    ) -> None:
+        if batch_size < 1:
+            raise ValueError(f"batch_size must be at least 1, got {batch_size}")
+        self.loss_module = loss_module
+        self.buffer = TensorDictReplayBuffer(
+            storage=LazyTensorStorage(train_data.shape[0]), batch_size=batch_size
+        )
+        in_keys = list(loss_module.in_keys)
+        self.buffer.extend(train_data.select(*in_keys, strict=False))
+        self.val_data = val_data.select(*in_keys, strict=False) if val_data is not None else None
+        self.optimizer = torch.optim.Adam(loss_module.parameters(), lr=lr, fused=True)
+        self.val_every = val_every
+        self.eval_every = eval_every
+        self.eval_fn = eval_fn
+        self.logger = logger
+        self.checkpoint_path = Path(checkpoint_path) if checkpoint_path is not None else None
+        self.progress = progress
+        self.step = 0
+        self._loss = torch.compile(loss_module) if compile else loss_module
+
+    def _update(self, batch: TensorDictBase) -> dict[str, torch.Tensor]:
+        out = self._loss(batch)
+        loss = sum(v for k, v in out.items() if k.startswith("loss_"))
+        self.optimizer.zero_grad(set_to_none=True)
+        loss.backward()
+        self.optimizer.step()
+        return out
+
+    @torch.no_grad()
+    def validation_loss(self, chunk: int = 8192) -> float:
+        """Mean of the summed ``loss_*`` terms over the validation transitions."""
+        if self.val_data is None or self.val_data.shape[0] == 0:
+            return math.nan
+        total, count = 0.0, 0
+        for start in range(0, self.val_data.shape[0], chunk):
+            part = self.val_data[start : start + chunk]
+            out = self.loss_module(part)
+            total += sum(v for k, v in out.items() if k.startswith("loss_")).item() * part.shape[0]
+            count += part.shape[0]
+        return total / count
+
+    def train(self, steps: int) -> dict[str, float]:
+        """Runs ``steps`` gradient steps; returns the last training and validation metrics."""
+        if steps < 0:
+            raise ValueError(f"steps must be non-negative, got {steps}")
+        metrics: dict[str, float] = {}
+        start = time.perf_counter()
+        bar = tqdm(total=steps, desc="bc", disable=not self.progress, leave=False)
+        running = None
+        for _ in range(steps):
+            out = self._update(self.buffer.sample())
+            self.step += 1
+            bar.update(1)
+            if self.step % 100 == 0 or self.step == steps:
+                loss = out["loss_bc"].item()
+                running = loss if running is None else 0.9 * running + 0.1 * loss
+                bar.set_postfix(loss=f"{running:.3f}")
+                metrics = {
+                    "train/loss_bc": loss,
+                    "train/action_error": out["action_error"].item(),
+                    "train/updates_per_s": self.step / (time.perf_counter() - start),
+                }
+                self._log(metrics)
+            if self.val_every and self.step % self.val_every == 0:
+                self._log({"train/val_loss": self.validation_loss()})
+            if self.eval_every and self.eval_fn is not None and self.step % self.eval_every == 0:
+                self._log(self.eval_fn())
+        bar.close()
+        metrics["train/val_loss"] = self.validation_loss()
+        self._log({"train/val_loss": metrics["train/val_loss"]})
+        if self.checkpoint_path is not None:
+            self.save(self.checkpoint_path)
+        return metrics
+
+    def _log(self, metrics: dict[str, float]) -> None:
+        if self.logger is not None:
+            self.logger.log(metrics, step=self.step)
+
+    def state_dict(self) -> dict:
+        """Plain tensors and numbers only, so ``torch.load(weights_only=True)`` reads it."""
+        return {
+            "policy": self.loss_module.actor_network.state_dict(),
+            "optimizer": self.optimizer.state_dict(),
+            "step": self.step,
+        }
+
+    def load_state_dict(self, state: dict) -> None:
+        self.loss_module.actor_network.load_state_dict(state["policy"])
+        self.optimizer.load_state_dict(state["optimizer"])
+        self.step = int(state["step"])
+
+    def save(self, path: str | Path) -> Path:
+        """Writes the checkpoint atomically."""
+        return atomic_torch_save(self.state_dict(), path)

@@ -1,0 +1,90 @@
+"""``algo=bc``: behavioral cloning from a fixed set of expert demonstrations."""
+
+from __future__ import annotations
+
+import time
+
+from torchrl_il import keys
+from torchrl_il.algorithms.bc import BCTrainer
+from torchrl_il.algorithms.context import RunContext
+from torchrl_il.config import instantiate
+from torchrl_il.data import collect_demonstrations, load_demonstrations, split_by_episode
+from torchrl_il.data.demonstrations import DemoDataset
+from torchrl_il.envs import make_env
+from torchrl_il.objectives import BehaviorCloningLoss
+
+__all__ = ["run_bc", "get_demonstrations"]
+
+
+def get_demonstrations(ctx: RunContext) -> DemoDataset:
+    """Loads ``data.path`` (checked against the task) or collects the demonstrations.
+
+    ``data.num_demos`` training episodes plus ``data.val_episodes`` held-out ones.
+    """
+    cfg = ctx.cfg
+    wanted = cfg.data.num_demos + cfg.data.val_episodes
+    if cfg.data.path:
+        env = make_env(cfg.env.name, seed=cfg.seed)
+        dataset = load_demonstrations(cfg.data.path, task=cfg.env.name, env=env)
+        env.close()
+        if dataset.num_episodes < wanted:
+            raise ValueError(
+                f"dataset {cfg.data.path} has {dataset.num_episodes} episodes, the run needs "
+                f"{wanted} (data.num_demos={cfg.data.num_demos} + data.val_episodes={cfg.data.val_episodes})"
+            )
+        if dataset.num_episodes > wanted:
+            data = dataset.data[dataset.data.get(keys.EPISODE) < wanted]
+            dataset = DemoDataset(data, {**dataset.metadata, "episodes": wanted})
+        return dataset
+    # Demonstration seeds are apart from the evaluation seeds and differ per run seed.
+    return collect_demonstrations(
+        cfg.env.name,
+        ctx.expert,
+        wanted,
+        seed=cfg.data.seed + 1000 * cfg.seed,
+        num_envs=cfg.env.num_envs,
+        expert_name=cfg.expert.kind,
+    )
+
+
+def run_bc(ctx: RunContext) -> dict:
+    """Collects or loads demonstrations, trains the policy by BC, and evaluates it."""
+    cfg = ctx.cfg
+    start = time.perf_counter()
+    dataset = get_demonstrations(ctx)
+    train_data, val_data = split_by_episode(dataset, cfg.data.val_episodes)
+    collect_s = time.perf_counter() - start
+    env = make_env(cfg.env.name, seed=cfg.seed)
+    policy = instantiate(cfg.policy, observation_spec=env.observation_spec[keys.OBSERVATION],
+                         action_spec=env.action_spec)
+    env.close()
+    loss = BehaviorCloningLoss(policy, label_margin=cfg.algo.label_margin)
+    trainer = BCTrainer(
+        loss,
+        train_data,
+        val_data=val_data,
+        batch_size=cfg.train.batch_size,
+        lr=cfg.train.lr,
+        val_every=cfg.train.val_every,
+        eval_every=cfg.train.eval_every,
+        eval_fn=lambda: {f"eval/{k}": v for k, v in ctx.evaluate(policy).items() if v is not None},
+        logger=ctx.logger,
+        checkpoint_path=ctx.output_dir / "checkpoint.pt",
+        compile=cfg.train.compile,
+        progress=cfg.train.progress,
+    )
+    ctx.logger.log({"data/demo_episodes": cfg.data.num_demos,
+                    "data/expert_labels": train_data.shape[0]}, step=0)
+    train_start = time.perf_counter()
+    metrics = trainer.train(cfg.train.steps)
+    train_s = time.perf_counter() - train_start
+    final = ctx.evaluate(policy)
+    final["val_loss"] = metrics["train/val_loss"]
+    return {
+        "eval": final,
+        "data": {"demo_episodes": cfg.data.num_demos, "expert_labels": int(train_data.shape[0])},
+        "train_s": train_s,
+        "collect_s": collect_s,
+        "step": trainer.step,
+        "policy": policy,
+    }

@@ -1,0 +1,34 @@
+"""What an algorithm receives from the run: config, expert, logger, evaluation."""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+
+from omegaconf import DictConfig
+
+from torchrl_il.experts import Expert
+from torchrl_il.loggers import MetricLogger
+
+__all__ = ["RunContext"]
+
+
+@dataclass
+class RunContext:
+    """The pieces every algorithm uses.
+
+    Attributes:
+        cfg: the validated config.
+        expert: the task's expert, writing ``"expert_action"``.
+        logger: the run's metric logger.
+        output_dir: the run directory (checkpoints go here).
+        evaluate: ``evaluate(policy) -> eval fields`` on the run's evaluation seeds,
+            normalized against the expert and random returns on the same seeds.
+    """
+
+    cfg: DictConfig
+    expert: Expert
+    logger: MetricLogger
+    output_dir: Path
+    evaluate: Callable[..., dict]

@@ -1,0 +1,67 @@
+"""The one place where config nodes become objects, and where configs are checked."""
+
+from __future__ import annotations
+
+from typing import Any
+
+import hydra.utils
+from omegaconf import DictConfig, OmegaConf
+
+__all__ = ["ConfigError", "instantiate", "validate"]
+
+
+class ConfigError(ValueError):
+    """A config value is out of range or names something that does not exist."""
+
+
+# (dotted key, lowest allowed value) for every count in the config.
+_MINIMA = {
+    "data.num_demos": 1,
+    "data.val_episodes": 0,
+    "train.steps": 0,
+    "train.batch_size": 1,
+    "train.val_every": 0,
+    "train.eval_every": 0,
+    "eval.episodes": 1,
+    "env.num_envs": 1,
+}
+
+
+def validate(cfg: DictConfig) -> None:
+    """Checks ranges and names before anything runs; raises :class:`ConfigError`."""
+    from torchrl_il.algorithms import ALGORITHMS
+    from torchrl_il.envs import list_tasks
+    from torchrl_il.experts import EXPERT_KINDS
+    from torchrl_il.loggers import LOGGER_KINDS
+    from torchrl_il.policies import POLICIES
+
+    for key, lowest in _MINIMA.items():
+        value = OmegaConf.select(cfg, key)
+        if value is not None and value < lowest:
+            raise ConfigError(f"{key} must be at least {lowest}, got {value}")
+    if not 0 < cfg.train.lr:
+        raise ConfigError(f"train.lr must be positive, got {cfg.train.lr}")
+    if not 0 <= cfg.eval.tolerance <= 1:
+        raise ConfigError(f"eval.tolerance must be in [0, 1], got {cfg.eval.tolerance}")
+    for key, value, valid in (
+        ("env.name", cfg.env.name, list_tasks()),
+        ("expert.kind", cfg.expert.kind, EXPERT_KINDS),
+        ("policy.name", cfg.policy.name, list(POLICIES)),
+        ("algo.name", cfg.algo.name, list(ALGORITHMS)),
+        ("logger.kind", cfg.logger.kind, LOGGER_KINDS),
+        ("logger.mode", cfg.logger.mode, ("offline", "online", "disabled")),
+    ):
+        if value not in valid:
+            raise ConfigError(f"unknown {key} {value!r}; valid choices: {', '.join(valid)}")
+
+
+def instantiate(node: DictConfig, /, **kwargs: Any) -> Any:
+    """Builds the object a node's ``_target_`` names, with ``kwargs`` added.
+
+    Fields that describe the node rather than the object (``name``) are dropped.
+    ``kwargs`` are passed as they are (specs and modules are no config values).
+    """
+    options = OmegaConf.to_container(node, resolve=True)
+    options.pop("name", None)
+    target = hydra.utils.get_method(options.pop("_target_"))
+    return target(**options, **kwargs)

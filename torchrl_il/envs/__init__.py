@@ -1,0 +1,16 @@
+"""Tasks: dm-control environments, their registry and the batched fast path."""
+
+from torchrl_il.envs.batched import BatchedDMControlEnv
+from torchrl_il.envs.make import make_env
+from torchrl_il.envs.registry import TaskSpec, get_task, list_tasks, register_task, suite_builder
+from torchrl_il.envs import tasks as _builtin_tasks  # noqa: F401  (registers the built-in tasks)
+
+__all__ = [
+    "BatchedDMControlEnv",
+    "TaskSpec",
+    "get_task",
+    "list_tasks",
+    "make_env",
+    "register_task",
+    "suite_builder",
+]

@@ -1,0 +1,68 @@
+"""Building a task's environment: one TorchRL env, or a batch of them for collection."""
+
+from __future__ import annotations
+
+from torchrl.envs import (
+    CatTensors,
+    Compose,
+    DMControlEnv,
+    DMControlWrapper,
+    DoubleToFloat,
+    EnvBase,
+    InitTracker,
+    RewardSum,
+    StepCounter,
+    TransformedEnv,
+)
+
+from torchrl_il import keys
+from torchrl_il.envs.batched import BatchedDMControlEnv
+from torchrl_il.envs.registry import get_task
+
+__all__ = ["make_env"]
+
+
+def make_env(task: str, *, seed: int = 0, num_envs: int | None = None) -> EnvBase:
+    """Builds the environment of a registered task.
+
+    Both forms expose the same entries: one float32 ``"observation"`` (the task's
+    observations concatenated in dm-control's order), a float32 ``"action"``,
+    ``"step_count"``, ``"episode_reward"`` and ``"is_init"``.
+
+    Args:
+        task: a registered task name (see :func:`torchrl_il.envs.list_tasks`).
+        seed: the task seed; with ``num_envs``, environment ``i`` gets ``seed + i``.
+        num_envs: ``None`` for one TorchRL ``DMControlEnv`` with transforms (the
+            reference path); an integer for a :class:`BatchedDMControlEnv` of that many
+            environments stepped in one process (the fast path used for collection).
+
+    Returns:
+        A TorchRL environment.
+
+    Example:
+        >>> env = make_env("cartpole_swingup", seed=0)
+        >>> env.rollout(3)["observation"].shape
+        torch.Size([3, 5])
+    """
+    spec = get_task(task)
+    if num_envs is not None:
+        if num_envs < 1:
+            raise ValueError(f"num_envs must be at least 1, got {num_envs}")
+        return BatchedDMControlEnv(spec.builder, num_envs, seed=seed)
+    if spec.domain is not None:
+        base = DMControlEnv(spec.domain, spec.task)
+    else:
+        base = DMControlWrapper(spec.builder(seed))
+    obs_keys = list(base.observation_spec.keys())
+    env = TransformedEnv(
+        base,
+        Compose(
+            CatTensors(in_keys=obs_keys, out_key=keys.OBSERVATION, del_keys=True),
+            DoubleToFloat(),
+            StepCounter(),
+            RewardSum(),
+            InitTracker(),
+        ),
+    )
+    env.set_seed(seed)
+    return env

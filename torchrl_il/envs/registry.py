@@ -1,0 +1,76 @@
+"""The task registry: one entry per task, a Hydra ``env`` choice each.
+
+A task is a dm-control environment (a suite task or a custom ``control.Environment``
+built from its own MJCF), the scripted expert that solves it, and how success is
+judged. Registering a task is one call to :func:`register_task`.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from collections.abc import Callable
+
+import torch
+
+__all__ = ["TaskSpec", "register_task", "get_task", "list_tasks", "suite_builder"]
+
+
+@dataclasses.dataclass(frozen=True)
+class TaskSpec:
+    """Everything the library needs to know about one task.
+
+    Args:
+        name: the registry key, also the Hydra ``env`` choice (``"cartpole_swingup"``).
+        builder: ``builder(seed) -> dm_control.rl.control.Environment``; the seed fixes the
+            task's random state, as ``suite.load(..., task_kwargs={"random": seed})`` does.
+        expert: a zero-argument factory for the scripted controller, a callable mapping a
+            batch of flat observations to actions.
+        success: optional ``success(rewards) -> bool tensor`` over a ``[..., T]`` batch of
+            per-step rewards; ``None`` when the task defines no success.
+        domain: the dm-control domain, ``None`` for a custom task.
+        task: the dm-control task name within the domain, ``None`` for a custom task.
+    """
+
+    name: str
+    builder: Callable[[int], object]
+    expert: Callable[[], Callable[[torch.Tensor], torch.Tensor]]
+    success: Callable[[torch.Tensor], torch.Tensor] | None = None
+    domain: str | None = None
+    task: str | None = None
+
+
+_TASKS: dict[str, TaskSpec] = {}
+
+
+def suite_builder(domain: str, task: str) -> Callable[[int], object]:
+    """Returns ``builder(seed)`` loading a dm-control suite task with that task seed."""
+
+    def build(seed: int):
+        from dm_control import suite
+
+        return suite.load(domain, task, task_kwargs={"random": seed})
+
+    return build
+
+
+def register_task(spec: TaskSpec) -> TaskSpec:
+    """Adds a task to the registry; a name can be registered once."""
+    if spec.name in _TASKS:
+        raise ValueError(f"task {spec.name!r} is already registered")
+    _TASKS[spec.name] = spec
+    return spec
+
+
+def get_task(name: str) -> TaskSpec:
+    """Looks a task up by name, with a one-line error naming the valid choices."""
+    try:
+        return _TASKS[name]
+    except KeyError:
+        raise ValueError(
+            f"unknown task {name!r}; valid tasks: {', '.join(list_tasks())}"
+        ) from None
+
+
+def list_tasks() -> list[str]:
+    """The registered task names, sorted."""
+    return sorted(_TASKS)

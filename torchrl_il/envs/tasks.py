@@ -1,0 +1,44 @@
+"""The built-in tasks: six dm-control suite tasks with their scripted experts."""
+
+from __future__ import annotations
+
+import torch
+
+from torchrl_il.envs.registry import TaskSpec, register_task, suite_builder
+from torchrl_il.experts.scripted import (
+    CartpoleBalanceController,
+    CartpoleSwingupController,
+    PendulumSwingupController,
+    PointMassController,
+    ReacherController,
+)
+
+# Success for reaching tasks: the agent is in the target (reward near its maximum)
+# on average over the last 100 steps of the episode.
+_SUCCESS_WINDOW = 100
+_SUCCESS_LEVEL = 0.8
+
+
+def settled_in_target(rewards: torch.Tensor) -> torch.Tensor:
+    """``True`` where the mean reward of the last 100 steps is at least 0.8."""
+    return rewards[..., -_SUCCESS_WINDOW:].mean(-1) >= _SUCCESS_LEVEL
+
+
+BUILTIN_TASKS = (
+    TaskSpec("cartpole_balance", suite_builder("cartpole", "balance"), CartpoleBalanceController,
+             domain="cartpole", task="balance"),
+    TaskSpec("cartpole_swingup", suite_builder("cartpole", "swingup"), CartpoleSwingupController,
+             domain="cartpole", task="swingup"),
+    TaskSpec("pendulum_swingup", suite_builder("pendulum", "swingup"), PendulumSwingupController,
+             domain="pendulum", task="swingup"),
+    TaskSpec("point_mass_easy", suite_builder("point_mass", "easy"), PointMassController,
+             success=settled_in_target, domain="point_mass", task="easy"),
+    TaskSpec("reacher_easy", suite_builder("reacher", "easy"), ReacherController,
+             success=settled_in_target, domain="reacher", task="easy"),
+    TaskSpec("reacher_hard", suite_builder("reacher", "hard"),
+             ReacherController,
+             success=settled_in_target, domain="reacher", task="hard"),
+)
+
+for _spec in BUILTIN_TASKS:
+    register_task(_spec)

@@ -1,0 +1,172 @@
+"""Evaluation: returns over fixed seeds, normalized return, success, and disagreement.
+
+The disagreement rate is the cost ``c(s, a)`` of the compounding-error analysis: the
+fraction of the learner's own visited states where its action differs from the
+expert's by more than a tolerance (max-norm, as a fraction of the action range), the
+expert being queried on exactly those states.
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass
+
+import torch
+from tensordict import TensorDictBase
+from tensordict.nn import TensorDictModuleBase, set_interaction_type, InteractionType
+from torchrl.envs import EnvBase
+
+from torchrl_il import keys
+from torchrl_il.envs import get_task, make_env
+
+__all__ = [
+    "EvalResult",
+    "disagreement",
+    "evaluate",
+    "normalized_return",
+    "rollout",
+]
+
+
+@dataclass
+class EvalResult:
+    """What an evaluation measured.
+
+    Attributes:
+        return_mean: mean episode return.
+        return_std: standard deviation of the episode return (population).
+        episodes: how many episodes.
+        returns: the episode returns, in seed order.
+        success_rate: fraction of successful episodes, ``None`` where the task defines none.
+        disagreement_rate: fraction of visited states with a disagreement, ``None``
+            without an expert.
+        cost_per_step: the disagreement indicator averaged over episodes, per step.
+    """
+
+    return_mean: float
+    return_std: float
+    episodes: int
+    returns: list[float]
+    success_rate: float | None = None
+    disagreement_rate: float | None = None
+    cost_per_step: list[float] | None = None
+
+    def summary(self) -> dict:
+        """The scalar fields, as written in ``results.json``."""
+        out = asdict(self)
+        out.pop("returns")
+        out.pop("cost_per_step")
+        return out
+
+
+def rollout(
+    env: EnvBase, policy: TensorDictModuleBase, *, max_steps: int = 1000
+) -> TensorDictBase:
+    """Runs one episode in each environment of the batch with the policy's mode."""
+    with torch.no_grad(), set_interaction_type(InteractionType.DETERMINISTIC):
+        return env.rollout(max_steps, policy, break_when_any_done=False)
+
+
+def disagreement(
+    learner_action: torch.Tensor,
+    expert_action: torch.Tensor,
+    low: torch.Tensor,
+    high: torch.Tensor,
+    tolerance: float = 0.1,
+) -> torch.Tensor:
+    """``1.0`` where ``max_i |a_i - a*_i| / (high_i - low_i)`` exceeds ``tolerance``, else 0."""
+    gap = ((learner_action - expert_action).abs() / (high - low)).amax(-1)
+    return (gap > tolerance).float()
+
+
+def normalized_return(learner: float, expert: float, random: float) -> float:
+    """``(learner - random) / (expert - random)``, the D4RL convention."""
+    return (learner - random) / (expert - random)
+
+
+def evaluate(
+    policy: TensorDictModuleBase,
+    task: str,
+    *,
+    episodes: int = 10,
+    seed: int = 0,
+    expert: TensorDictModuleBase | None = None,
+    tolerance: float = 0.1,
+    max_steps: int = 1000,
+) -> EvalResult:
+    """Evaluates a policy on fixed seeds: episode ``i`` runs on task seed ``seed + i``.
+
+    All episodes run side by side in one batched environment. With an ``expert``
+    (writing ``"expert_action"``), it is queried on every state the policy visits
+    and the disagreement rate is measured.
+
+    Args:
+        policy: writes ``"action"``; evaluated with its deterministic action (the mode).
+        task: a registered task name.
+        episodes: how many episodes (one per seed).
+        seed: the first seed.
+        expert: the expert to compare against, or ``None``.
+        tolerance: the disagreement threshold, a fraction of the action range.
+        max_steps: the episode length cap.
+
+    Example:
+        >>> from torchrl_il.envs import make_env
+        >>> from torchrl_il.experts import make_expert
+        >>> spec = make_env("cartpole_balance").action_spec
+        >>> res = evaluate(make_expert("cartpole_balance", action_spec=spec, action_key="action"),
+        ...                "cartpole_balance", episodes=2)
+        >>> res.return_mean > 900
+        True
+    """
+    if episodes < 1:
+        raise ValueError(f"episodes must be at least 1, got {episodes}")
+    env = make_env(task, seed=seed, num_envs=episodes)
+    modules = [policy]
+    if expert is not None:
+        modules.append(expert)
+    for module in modules:
+        primer = getattr(module, "make_primer", lambda: None)()
+        if primer is not None:
+            env = env.append_transform(primer)
+    data = rollout(env, _Both(policy, expert), max_steps=max_steps)
+    env.close()
+    # An episode ends at its first done; later steps (if any) belong to no episode.
+    done = data.get((keys.NEXT, keys.DONE)).squeeze(-1)
+    alive = (done.long().cumsum(-1) - done.long()) == 0
+    rewards = data.get((keys.NEXT, keys.REWARD)).squeeze(-1) * alive
+    returns = rewards.sum(-1)
+    result = EvalResult(
+        return_mean=returns.mean().item(),
+        return_std=returns.std(unbiased=False).item(),
+        episodes=episodes,
+        returns=returns.tolist(),
+    )
+    success = get_task(task).success
+    if success is not None:
+        result.success_rate = success(rewards).float().mean().item()
+    if expert is not None:
+        spec = env.action_spec
+        low = spec.space.low.reshape(-1)[-spec.shape[-1]:]
+        high = spec.space.high.reshape(-1)[-spec.shape[-1]:]
+        cost = disagreement(
+            data.get(keys.ACTION), data.get(keys.EXPERT_ACTION), low, high, tolerance
+        ) * alive
+        result.disagreement_rate = (cost.sum() / alive.sum()).item()
+        result.cost_per_step = (cost.sum(0) / alive.sum(0).clamp_min(1)).tolist()
+    return result
+
+
+class _Both(TensorDictModuleBase):
+    """Runs the policy, then the expert on the same state (the expert never acts)."""
+
+    def __init__(self, policy: TensorDictModuleBase, expert: TensorDictModuleBase | None):
+        super().__init__()
+        self.policy = policy
+        self.expert = expert
+        self.in_keys = list(policy.in_keys) + (list(expert.in_keys) if expert is not None else [])
+        self.out_keys = list(policy.out_keys) + (list(expert.out_keys) if expert is not None else [])
+
+    def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
+        tensordict = self.policy(tensordict)
+        if self.expert is not None:
+            tensordict = self.expert(tensordict)
+        return tensordict

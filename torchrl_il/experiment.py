@@ -1,0 +1,120 @@
+"""The run contract: one Hydra run from config to ``results.json``.
+
+:func:`run` validates the config, builds the task, expert and logger, hands over
+to the selected algorithm, evaluates the learner, the expert and a uniformly
+random policy on the same seeds, and writes ``results.json`` atomically, only
+once everything succeeded.
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+from pathlib import Path
+
+import torch
+from omegaconf import DictConfig, OmegaConf
+
+from torchrl_il.algorithms import ALGORITHMS, RunContext
+from torchrl_il.config import validate
+from torchrl_il.envs import make_env
+from torchrl_il.evaluation import evaluate, normalized_return
+from torchrl_il.experts import make_expert
+from torchrl_il.io import atomic_write_json
+from torchrl_il.loggers import make_logger
+from torchrl_il.policies import UniformRandomPolicy
+
+__all__ = ["RESULTS_FILE", "run"]
+
+RESULTS_FILE = "results.json"
+log = logging.getLogger(__name__)
+
+
+def _eval_fields(result, expert_mean: float, random_mean: float) -> dict:
+    fields = result.summary()
+    fields["normalized_return"] = normalized_return(result.return_mean, expert_mean, random_mean)
+    return fields
+
+
+def run(cfg: DictConfig, output_dir: str | Path, *, group: str | None = None) -> dict:
+    """Runs one experiment and writes ``output_dir/results.json``.
+
+    Args:
+        cfg: the composed config (``conf/config.yaml`` and overrides).
+        output_dir: the run directory (Hydra's).
+        group: the wandb group, shared by the runs of one multirun.
+
+    Returns:
+        The results dictionary that was written.
+    """
+    validate(cfg)
+    t0 = time.perf_counter()
+    output_dir = Path(output_dir)
+    output_dir.mkdir(parents=True, exist_ok=True)
+    torch.manual_seed(cfg.seed)
+    task = cfg.env.name
+    env = make_env(task, seed=cfg.seed)
+    expert = make_expert(task, cfg.expert.kind, action_spec=env.action_spec)
+    env.close()
+    resolved = OmegaConf.to_container(cfg, resolve=True)
+    logger = make_logger(
+        cfg.logger.kind,
+        log_dir=output_dir,
+        exp_name=f"{task}-{cfg.algo.name}-{cfg.policy.name}-s{cfg.seed}",
+        project=cfg.logger.project,
+        group=group,
+        tags=(task, cfg.algo.name, cfg.policy.name),
+        config=resolved,
+        mode=cfg.logger.mode,
+    )
+    with logger:
+        eval_kwargs = dict(
+            task=task, episodes=cfg.eval.episodes, seed=cfg.eval.seed, tolerance=cfg.eval.tolerance
+        )
+        ref_start = time.perf_counter()
+        expert_policy = make_expert(task, cfg.expert.kind, action_spec=expert.action_spec, action_key="action")
+        expert_eval = evaluate(expert_policy, **eval_kwargs)
+        random_eval = evaluate(UniformRandomPolicy(expert.action_spec, seed=cfg.seed), **eval_kwargs)
+        ref_s = time.perf_counter() - ref_start
+
+        def evaluate_learner(policy) -> dict:
+            result = evaluate(policy, expert=expert, **eval_kwargs)
+            return _eval_fields(result, expert_eval.return_mean, random_eval.return_mean)
+
+        ctx = RunContext(cfg=cfg, expert=expert, logger=logger, output_dir=output_dir,
+                         evaluate=evaluate_learner)
+        outcome = ALGORITHMS[cfg.algo.name](ctx)
+        final = outcome["eval"]
+        logger.log({f"eval/{k}": v for k, v in final.items() if isinstance(v, (int, float))},
+                   step=outcome["step"])
+        results = {
+            "task": task,
+            "algo": cfg.algo.name,
+            "policy": cfg.policy.name,
+            "seed": int(cfg.seed),
+            "expert": {
+                "return_mean": expert_eval.return_mean,
+                "return_std": expert_eval.return_std,
+                "episodes": expert_eval.episodes,
+            },
+            "random": {"return_mean": random_eval.return_mean, "return_std": random_eval.return_std},
+            "eval": final,
+            "data": outcome["data"],
+            "time": {
+                "total_s": time.perf_counter() - t0,
+                "train_s": outcome["train_s"],
+                "collect_s": outcome["collect_s"],
+                "reference_eval_s": ref_s,
+            },
+        }
+        if "rounds" in outcome:
+            results["rounds"] = outcome["rounds"]
+        atomic_write_json(results, output_dir / RESULTS_FILE)
+    log.info(
+        "%s %s/%s seed %d: return %.1f (expert %.1f, random %.1f), normalized %.3f, "
+        "disagreement %.3f, %d expert labels, %.1f s",
+        task, cfg.algo.name, cfg.policy.name, cfg.seed, final["return_mean"],
+        expert_eval.return_mean, random_eval.return_mean, final["normalized_return"],
+        final["disagreement_rate"], outcome["data"]["expert_labels"], results["time"]["total_s"],
+    )
+    return results

@@ -1,0 +1,34 @@
+"""The policy registry: one entry per Hydra ``policy`` choice."""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+
+from tensordict.nn import TensorDictModuleBase
+from torchrl.data import TensorSpec
+
+from torchrl_il.policies.deterministic import make_deterministic_policy
+from torchrl_il.policies.gaussian import make_gaussian_policy
+
+__all__ = ["POLICIES", "make_policy"]
+
+#: name -> factory(observation_spec, action_spec, **options)
+POLICIES: dict[str, Callable[..., TensorDictModuleBase]] = {
+    "gaussian": make_gaussian_policy,
+    "deterministic": make_deterministic_policy,
+}
+
+
+def make_policy(
+    name: str, observation_spec: TensorSpec, action_spec: TensorSpec, **options
+) -> TensorDictModuleBase:
+    """Builds a registered policy by name.
+
+    Example:
+        >>> from torchrl_il.envs import make_env
+        >>> env = make_env("cartpole_swingup")
+        >>> policy = make_policy("gaussian", env.observation_spec["observation"], env.action_spec)
+    """
+    if name not in POLICIES:
+        raise ValueError(f"unknown policy {name!r}; valid policies: {', '.join(POLICIES)}")
+    return POLICIES[name](observation_spec, action_spec, **options)
