@@ -98,6 +98,8 @@ def test_csv_writes_each_value_at_its_step(tmp_path):
         logger.define_step_metric("data/expert_labels")
         for step, metrics in LOGGED.items():
             logger.log(metrics, step=step)
+        with pytest.raises(ValueError, match="must come before logging train/loss"):
+            logger.define_step_metric("data/rounds", metrics="train/*")
 
     scalars = tmp_path / "bc" / "scalars"
     for name in ("train/loss", "eval/return"):
@@ -110,9 +112,9 @@ def test_csv_writes_each_value_at_its_step(tmp_path):
 
 def test_none_logs_nothing(tmp_path):
     with make_logger("none", log_dir=tmp_path, exp_name="bc", config=CONFIG) as logger:
+        logger.define_step_metric("data/expert_labels")
         logger.log({"train/loss": 0.5}, step=0)
         logger.log_config(CONFIG)
-        logger.define_step_metric("data/expert_labels")
         assert logger.torchrl_logger is None
     assert list(tmp_path.iterdir()) == []
 

@@ -50,7 +50,9 @@ def make_env(task: str, *, seed: int = 0, num_envs: int | None = None) -> EnvBas
             raise ValueError(f"num_envs must be at least 1, got {num_envs}")
         return BatchedDMControlEnv(spec.builder, num_envs, seed=seed)
     if spec.domain is not None:
-        base = DMControlEnv(spec.domain, spec.task)
+        # The task seed goes to suite.load; DMControlEnv.set_seed would reset the env
+        # and so draw from the fresh random state before the first episode.
+        base = DMControlEnv(spec.domain, spec.task, random=seed)
     else:
         base = DMControlWrapper(spec.builder(seed))
     obs_keys = list(base.observation_spec.keys())
@@ -64,5 +66,4 @@ def make_env(task: str, *, seed: int = 0, num_envs: int | None = None) -> EnvBas
             InitTracker(),
         ),
     )
-    env.set_seed(seed)
     return env

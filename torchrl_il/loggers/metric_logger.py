@@ -15,6 +15,8 @@ from typing import Any, Literal
 
 from torchrl.record.loggers import CSVLogger, Logger, WandbLogger
 
+from torchrl_il.loggers.wandb_reader import wait_for_wandb_run
+
 LOGGER_KINDS = ("wandb", "csv", "none")
 METRIC_NAMESPACES = ("train/", "eval/", "data/", "time/")
 _STEP_KEYS = frozenset(prefix + "step" for prefix in METRIC_NAMESPACES)
@@ -60,6 +62,8 @@ class MetricLogger:
         self._logger = logger
         self._closed = False
         self._step_metrics: list[tuple[str, str]] = []
+        self._logged: set[str] = set()
+        # Metrics whose wandb x-axis is already set.
         self._defined: set[str] = set()
 
     @property
@@ -86,6 +90,7 @@ class MetricLogger:
         for name in metrics:
             _check_name(name)
         self._check_open()
+        self._logged.update(metrics)
         if isinstance(self._logger, WandbLogger):
             row = dict(metrics)
             row.update({_step_key(name): step for name in metrics})
@@ -133,21 +138,39 @@ class MetricLogger:
         _check_name(name)
         already_logged = sorted(
             logged
-            for logged in self._defined - _STEP_KEYS
-            if logged != name and fnmatch.fnmatchcase(logged, metrics)
+            for logged in self._logged
+            if logged == name or fnmatch.fnmatchcase(logged, metrics)
         )
         if already_logged:
             raise ValueError(
                 f"define_step_metric({name!r}, metrics={metrics!r}) must come before "
                 f"logging {', '.join(already_logged)}"
             )
+        self._check_open()
         self._step_metrics.append((metrics, name))
+        if isinstance(self._logger, WandbLogger):
+            experiment = self._logger.experiment
+            experiment.define_metric(name)
+            # wandb fills the step metric into rows that lack it only if it
+            # knew ``name`` was a step metric when ``name`` was logged, so the
+            # glob is defined now; each metric's own definition at its first
+            # log then follows ``_step_metric_of``.
+            experiment.define_metric(metrics, step_metric=name)
+            self._defined.add(name)
 
     def close(self) -> None:
-        """Finishes the run so that its files are complete; calling it again does nothing."""
-        if not self._closed and self._logger is not None:
-            self._logger.close()
+        """Finishes the run and waits until its files are complete; calling it again does nothing."""
+        if self._closed:
+            return
         self._closed = True
+        if self._logger is None:
+            return
+        self._logger.close()
+        if isinstance(self._logger, WandbLogger):
+            settings = self._logger.experiment.settings
+            if settings.mode != "disabled":
+                # wandb's service writes the run file after ``finish`` returns.
+                wait_for_wandb_run(settings.sync_file)
 
     def __enter__(self) -> MetricLogger:
         return self
@@ -166,11 +189,8 @@ class MetricLogger:
 
     def _define_new(self, row: Mapping[str, Any]) -> None:
         experiment = self._logger.experiment
-        step_metrics = _STEP_KEYS | {step_metric for _, step_metric in self._step_metrics}
         for name in row.keys() - self._defined:
-            # wandb fills a step metric into rows that lack it only when the
-            # step metric has no step metric of its own.
-            if name in step_metrics:
+            if name in _STEP_KEYS:
                 experiment.define_metric(name)
             else:
                 experiment.define_metric(name, step_metric=self._step_metric_of(name))
@@ -178,7 +198,7 @@ class MetricLogger:
 
     def _step_metric_of(self, name: str) -> str:
         for pattern, step_metric in reversed(self._step_metrics):
-            if step_metric != name and fnmatch.fnmatchcase(name, pattern):
+            if fnmatch.fnmatchcase(name, pattern):
                 return step_metric
         return _step_key(name)
 

@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import json
 import struct
+import time
 import zlib
 from collections.abc import Iterator
 from dataclasses import dataclass, field
@@ -114,6 +115,39 @@ def read_wandb_run_info(path: str | Path) -> WandbRunInfo:
     )
 
 
+def wait_for_wandb_run(path: str | Path, *, timeout_s: float = 30.0) -> None:
+    """Waits until a finished run's file holds all of the run.
+
+    ``wandb.Run.finish`` returns before wandb's service has written the
+    run's file; the file is complete once its last record is the run's exit.
+
+    Args:
+        path: The run's ``run-*.wandb`` file.
+        timeout_s: How long to wait.
+
+    Raises:
+        TimeoutError: If the file is not complete within ``timeout_s``.
+
+    Example:
+        >>> run.finish()  # doctest: +SKIP
+        >>> wait_for_wandb_run(run.settings.sync_file)  # doctest: +SKIP
+    """
+    from wandb.proto import wandb_internal_pb2
+
+    path = Path(path)
+    deadline = time.monotonic() + timeout_s
+    while True:
+        last = None
+        if path.exists():
+            for last in _record_bytes(path):
+                pass
+        if last is not None and wandb_internal_pb2.Record.FromString(last).HasField("exit"):
+            return
+        if time.monotonic() > deadline:
+            raise TimeoutError(f"{path} was not complete {timeout_s} s after its run finished")
+        time.sleep(0.01)
+
+
 def _run_file(path: str | Path) -> Path:
     path = Path(path)
     if path.is_file():
@@ -132,7 +166,16 @@ def _records(path: Path) -> Iterator[wandb_internal_pb2.Record]:
     # Imported here so that importing the package does not import wandb.
     from wandb.proto import wandb_internal_pb2
 
+    for data in _record_bytes(path):
+        record = wandb_internal_pb2.Record()
+        record.ParseFromString(data)
+        yield record
+
+
+def _record_bytes(path: Path) -> Iterator[bytes]:
     data = path.read_bytes()
+    if len(data) < _HEADER.size:
+        return
     ident, magic, version = _HEADER.unpack_from(data)
     if (ident, magic, version) != (_HEADER_IDENT, _HEADER_MAGIC, _HEADER_VERSION):
         raise ValueError(f"{path} is not a wandb run file (header {data[:_HEADER.size]!r})")
@@ -156,9 +199,7 @@ def _records(path: Path) -> Iterator[wandb_internal_pb2.Record]:
             parts = []
         parts.append(chunk)
         if chunk_type in (_FULL, _LAST):
-            record = wandb_internal_pb2.Record()
-            record.ParseFromString(b"".join(parts))
-            yield record
+            yield b"".join(parts)
 
 
 def _item_key(item: Any) -> str:

@@ -1,0 +1,53 @@
+import pytest
+import torch
+
+from torchrl_il import keys
+from torchrl_il.envs import make_env
+from torchrl_il.evaluation import disagreement, evaluate, normalized_return
+from torchrl_il.experts import make_expert
+from torchrl_il.policies import UniformRandomPolicy
+
+
+def test_disagreement_is_max_norm_over_range():
+    low, high = torch.tensor([-1.0, 0.0]), torch.tensor([1.0, 10.0])
+    expert = torch.zeros(4, 2)
+    learner = torch.tensor([[0.19, 0.0], [0.21, 0.0], [0.0, 0.9], [0.0, 1.1]])
+    # range 2 -> 0.1 tolerance is 0.2 in dim 0; range 10 -> 1.0 in dim 1
+    assert disagreement(learner, expert, low, high, 0.1).tolist() == [0.0, 1.0, 0.0, 1.0]
+
+
+def test_normalized_return():
+    assert normalized_return(60.0, 110.0, 10.0) == pytest.approx(0.5)
+
+
+def test_expert_never_disagrees_with_itself_and_random_does():
+    task = "reacher_easy"
+    spec = make_env(task).action_spec
+    expert = make_expert(task, action_spec=spec)
+    as_policy = make_expert(task, action_spec=spec, action_key=keys.ACTION)
+    res = evaluate(as_policy, task, episodes=2, expert=expert, max_steps=200)
+    assert res.disagreement_rate == 0.0
+    assert len(res.cost_per_step) == 200
+    rnd = evaluate(UniformRandomPolicy(spec, seed=0), task, episodes=2, expert=expert, max_steps=200)
+    assert rnd.disagreement_rate > 0.5
+    assert res.success_rate is not None
+
+
+def test_evaluation_is_reproducible_and_seeded():
+    task = "pendulum_swingup"
+    spec = make_env(task).action_spec
+    expert = make_expert(task, action_spec=spec, action_key=keys.ACTION)
+    a = evaluate(expert, task, episodes=3, seed=5, max_steps=100)
+    b = evaluate(expert, task, episodes=3, seed=5, max_steps=100)
+    c = evaluate(expert, task, episodes=3, seed=6, max_steps=100)
+    assert a.returns == b.returns
+    # Episodes i of seed 5 are episodes i-1 of seed 6 (same task seeds).
+    assert a.returns[1:] == c.returns[:2]
+    assert a.success_rate is None
+    assert a.return_std == pytest.approx(torch.tensor(a.returns).std(unbiased=False).item(), rel=1e-5)
+
+
+def test_bad_episode_count():
+    spec = make_env("cartpole_balance").action_spec
+    with pytest.raises(ValueError, match="episodes must be at least 1"):
+        evaluate(UniformRandomPolicy(spec), "cartpole_balance", episodes=0)

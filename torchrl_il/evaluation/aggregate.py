@@ -1,0 +1,132 @@
+"""Turning a multirun's ``results.json`` files into a table and a plot."""
+
+from __future__ import annotations
+
+import json
+import math
+from collections import defaultdict
+from dataclasses import dataclass
+from pathlib import Path
+
+__all__ = ["Cell", "confidence_interval", "load_results", "plot_summary", "summarize", "to_markdown"]
+
+# Two-sided 95% Student-t quantiles by degrees of freedom (1..30); normal beyond.
+_T95 = [12.706, 4.303, 3.182, 2.776, 2.571, 2.447, 2.365, 2.306, 2.262, 2.228, 2.201, 2.179,
+        2.160, 2.145, 2.131, 2.120, 2.110, 2.101, 2.093, 2.086, 2.080, 2.074, 2.069, 2.064,
+        2.060, 2.056, 2.052, 2.048, 2.045, 2.042]
+
+
+def confidence_interval(values: list[float]) -> tuple[float, float]:
+    """Mean and half-width of the 95% Student-t confidence interval of the mean."""
+    n = len(values)
+    mean = sum(values) / n
+    if n < 2:
+        return mean, math.nan
+    var = sum((v - mean) ** 2 for v in values) / (n - 1)
+    t = _T95[n - 2] if n - 1 <= len(_T95) else 1.96
+    return mean, t * math.sqrt(var / n)
+
+
+def load_results(multirun_dir: str | Path) -> list[dict]:
+    """Reads every ``results.json`` below a directory (one per completed run)."""
+    root = Path(multirun_dir)
+    if not root.is_dir():
+        raise FileNotFoundError(f"{root} is not a directory")
+    files = sorted(root.rglob("results.json"))
+    if not files:
+        raise FileNotFoundError(f"no results.json below {root}: no run there completed")
+    return [json.loads(f.read_text()) for f in files]
+
+
+@dataclass
+class Cell:
+    """One group of runs that differ only in their seed."""
+
+    mean: float
+    half_width: float
+    seeds: int
+
+
+def _get(result: dict, dotted: str):
+    value = result
+    for part in dotted.split("."):
+        value = value[part]
+    return value
+
+
+def summarize(
+    results: list[dict],
+    *,
+    rows: tuple[str, ...] = ("task", "algo", "policy"),
+    column: str = "data.demo_episodes",
+    metric: str = "eval.normalized_return",
+) -> dict[tuple, dict[object, Cell]]:
+    """Groups runs by ``rows`` and ``column``; mean and 95% CI of ``metric`` over seeds."""
+    groups: dict[tuple, dict[object, list[float]]] = defaultdict(lambda: defaultdict(list))
+    for r in results:
+        groups[tuple(_get(r, k) for k in rows)][_get(r, column)].append(float(_get(r, metric)))
+    return {
+        row: {col: Cell(*confidence_interval(v), seeds=len(v)) for col, v in sorted(cols.items())}
+        for row, cols in sorted(groups.items())
+    }
+
+
+def to_markdown(
+    summary: dict[tuple, dict[object, Cell]],
+    *,
+    rows: tuple[str, ...] = ("task", "algo", "policy"),
+    column: str = "data.demo_episodes",
+) -> str:
+    """A markdown table: one row per group, ``mean ± CI`` per column value."""
+    columns = sorted({c for cols in summary.values() for c in cols})
+    header = [*rows, *[f"{column.split('.')[-1]}={c}" for c in columns]]
+    lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
+    for row, cols in summary.items():
+        cells = []
+        for c in columns:
+            cell = cols.get(c)
+            if cell is None:
+                cells.append("")
+            elif math.isnan(cell.half_width):
+                cells.append(f"{cell.mean:.3f} (n={cell.seeds})")
+            else:
+                cells.append(f"{cell.mean:.3f} ± {cell.half_width:.3f}")
+        lines.append("| " + " | ".join([*map(str, row), *cells]) + " |")
+    return "\n".join(lines) + "\n"
+
+
+def plot_summary(
+    summary: dict[tuple, dict[object, Cell]],
+    path: str | Path,
+    *,
+    xlabel: str = "expert demonstrations",
+    ylabel: str = "normalized return",
+) -> Path:
+    """One line per group with 95% CI error bars; log-scaled x when it spans a decade."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(7, 4.5))
+    xs_all = []
+    for row, cols in summary.items():
+        xs = list(cols)
+        xs_all += xs
+        ys = [cols[x].mean for x in xs]
+        err = [0.0 if math.isnan(cols[x].half_width) else cols[x].half_width for x in xs]
+        ax.errorbar(xs, ys, yerr=err, marker="o", capsize=3, label=" / ".join(map(str, row)))
+    if xs_all and min(xs_all) > 0 and max(xs_all) / min(xs_all) >= 10:
+        ax.set_xscale("log")
+        ax.set_xticks(sorted(set(xs_all)), [str(x) for x in sorted(set(xs_all))])
+    ax.axhline(1.0, color="gray", lw=0.8, ls="--")
+    ax.axhline(0.0, color="gray", lw=0.8, ls=":")
+    ax.set_xlabel(xlabel)
+    ax.set_ylabel(ylabel)
+    ax.legend(fontsize=8, loc="best")
+    ax.grid(alpha=0.3)
+    fig.tight_layout()
+    path = Path(path)
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+    return path
