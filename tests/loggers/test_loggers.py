@@ -20,9 +20,11 @@ CONFIG = {"algo": {"name": "bc", "lr": 0.0003}, "seed": 3, "policy": {"hidden": 
 
 @pytest.fixture
 def wandb_env(monkeypatch, tmp_path):
-    """Points wandb's own directory somewhere else, so a test sees whether log_dir wins."""
+    """Sets wandb's environment so that a test sees make_logger's arguments win over it."""
     monkeypatch.delenv("WANDB_MODE", raising=False)
     monkeypatch.setenv("WANDB_DIR", str(tmp_path / "elsewhere"))
+    # wandb's service keeps its own debug log in the cache directory.
+    monkeypatch.setenv("WANDB_CACHE_DIR", str(tmp_path / "cache"))
     return tmp_path / "run"
 
 
@@ -70,6 +72,21 @@ def test_wandb_records_group_tags_and_config(wandb_env):
     assert wandb_env.glob(f"wandb/offline-run-*-{info.run_id}/run-{info.run_id}.wandb")
 
 
+def test_reader_joins_records_across_file_blocks(wandb_env):
+    # The file is cut into 32 KiB blocks, and a record that crosses a block
+    # boundary is split into chunks: the long config value spans several.
+    config = {"notes": "".join(str(i % 10) for i in range(100_000))}
+    with make_logger("wandb", log_dir=wandb_env, exp_name="long", config=config) as logger:
+        for step in range(400):
+            logger.log({"train/loss": step / 400}, step=step)
+
+    (run_file,) = wandb_env.glob("wandb/offline-run-*/run-*.wandb")
+    assert run_file.stat().st_size > 2 * 32768
+    assert read_wandb_run_info(wandb_env).config == config
+    expected = [(step, step / 400) for step in range(400)]
+    assert _series(read_wandb_run(wandb_env), "train/loss") == expected
+
+
 def test_reader_picks_the_latest_of_several_runs(wandb_env):
     for name in ("first", "second"):
         with make_logger("wandb", log_dir=wandb_env, exp_name=name) as logger:
@@ -91,6 +108,14 @@ def test_define_step_metric_sets_the_x_axis(wandb_env):
     rows = read_wandb_run(wandb_env)
     # wandb fills in the step metric's last value on rows that lack it.
     assert [row.get("data/expert_labels") for row in rows] == [1000, 1000, None]
+
+
+def test_wandb_disabled_writes_nothing(wandb_env):
+    with make_logger("wandb", log_dir=wandb_env, exp_name="bc", mode="disabled") as logger:
+        logger.define_step_metric("data/expert_labels")
+        logger.log({"train/loss": 0.5}, step=0)
+        logger.log_config(CONFIG)
+    assert list(wandb_env.rglob("*.wandb")) == []
 
 
 def test_csv_writes_each_value_at_its_step(tmp_path):

@@ -14,7 +14,9 @@ from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
 from torchrl.objectives import LossModule
 from tqdm.auto import tqdm
 
+from torchrl_il import keys
 from torchrl_il.io import atomic_torch_save
+from torchrl_il.policies.networks import fit_input_normalizers
 from torchrl_il.loggers import MetricLogger
 
 __all__ = ["BCTrainer"]
@@ -74,6 +76,8 @@ class BCTrainer:
         )
         in_keys = list(loss_module.in_keys)
         self.buffer.extend(train_data.select(*in_keys, strict=False))
+        # The policy's input statistics come from the data it is trained on.
+        fit_input_normalizers(loss_module.actor_network, train_data.get(keys.OBSERVATION))
         self.val_data = val_data.select(*in_keys, strict=False) if val_data is not None else None
         self.optimizer = torch.optim.Adam(loss_module.parameters(), lr=lr, fused=True)
         self.val_every = val_every

@@ -1,7 +1,12 @@
 """Metric logging: one helper for every metric, and a reader for offline wandb runs."""
 
 from torchrl_il.loggers.metric_logger import LOGGER_KINDS, MetricLogger, make_logger
-from torchrl_il.loggers.wandb_reader import WandbRunInfo, read_wandb_run, read_wandb_run_info
+from torchrl_il.loggers.wandb_reader import (
+    WandbRunInfo,
+    read_wandb_run,
+    read_wandb_run_info,
+    wait_for_wandb_run,
+)
 
 __all__ = [
     "LOGGER_KINDS",
@@ -10,4 +15,5 @@ __all__ = [
     "make_logger",
     "read_wandb_run",
     "read_wandb_run_info",
+    "wait_for_wandb_run",
 ]

@@ -68,7 +68,7 @@ class MetricLogger:
 
     @property
     def torchrl_logger(self) -> Logger | None:
-        """The wrapped TorchRL logger, for TorchRL components that take one (e.g. ``VideoRecorder``)."""
+        """The wrapped TorchRL logger, for TorchRL components that take one (``VideoRecorder``)."""
         return self._logger
 
     def log(self, metrics: Mapping[str, Any], step: int) -> None:
@@ -151,15 +151,14 @@ class MetricLogger:
         if isinstance(self._logger, WandbLogger):
             experiment = self._logger.experiment
             experiment.define_metric(name)
-            # wandb fills the step metric into rows that lack it only if it
-            # knew ``name`` was a step metric when ``name`` was logged, so the
-            # glob is defined now; each metric's own definition at its first
-            # log then follows ``_step_metric_of``.
+            # Defined now, not at the first log of a matching metric: wandb
+            # fills ``name`` into rows that lack it only if it already knew
+            # ``name`` was a step metric when ``name`` itself was logged.
             experiment.define_metric(metrics, step_metric=name)
             self._defined.add(name)
 
     def close(self) -> None:
-        """Finishes the run and waits until its files are complete; calling it again does nothing."""
+        """Finishes the run and waits until its files are complete; a second call does nothing."""
         if self._closed:
             return
         self._closed = True
@@ -276,4 +275,4 @@ def make_logger(
                 settings=settings,
             )
         )
-    raise ValueError(f"Unknown logger kind {kind!r}; expected one of {', '.join(LOGGER_KINDS)}")
+    raise ValueError(f"Unknown logger kind {kind!r}; expected one of: {', '.join(LOGGER_KINDS)}")

@@ -1,0 +1,83 @@
+import inspect
+
+import pytest
+from hydra import compose, initialize
+from omegaconf import OmegaConf
+from hydra.errors import ConfigCompositionException
+from omegaconf.errors import ConfigKeyError, ValidationError
+
+from torchrl_il.config import (
+    ConfigError,
+    DeterministicPolicyConfig,
+    GaussianPolicyConfig,
+    instantiate,
+    register_configs,
+    validate,
+)
+from torchrl_il.envs import make_env
+
+register_configs()
+
+
+def _compose(*overrides):
+    with initialize(version_base=None, config_path="../../conf"):
+        return compose("config", overrides=list(overrides))
+
+
+@pytest.mark.parametrize("schema", [GaussianPolicyConfig, DeterministicPolicyConfig])
+def test_schema_fields_match_target_signature(schema):
+    """Every schema field but the bookkeeping ones is a keyword of its target, with the same default."""
+    import hydra.utils
+
+    node = OmegaConf.structured(schema)
+    target = hydra.utils.get_method(node._target_)
+    params = inspect.signature(target).parameters
+    fields = {k: v for k, v in OmegaConf.to_container(node).items() if k not in ("_target_", "name")}
+    for name, default in fields.items():
+        assert name in params, f"{schema.__name__}.{name} is not an argument of {node._target_}"
+        expected = params[name].default
+        assert list(default) == list(expected) if isinstance(default, list) else default == expected
+
+
+def test_default_config_composes_and_validates():
+    cfg = _compose()
+    validate(cfg)
+    assert cfg.env.name == "cartpole_swingup"
+    assert cfg.policy.name == "gaussian" and cfg.algo.name == "bc" and cfg.logger.kind == "wandb"
+    assert cfg.logger.mode == "offline"
+
+
+@pytest.mark.parametrize("group", ["env", "policy", "algo", "logger", "expert"])
+def test_unknown_choice_names_valid_ones(group):
+    with pytest.raises(ConfigCompositionException) as err:
+        _compose(f"{group}=nope")
+    assert "Available options" in str(err.value.__cause__ or err.value) or "Available options" in str(err.value)
+
+
+def test_wrong_key_and_type_refused():
+    with pytest.raises((ConfigCompositionException, ConfigKeyError)):
+        _compose("train.stepz=3")
+    with pytest.raises((ConfigCompositionException, ValidationError)):
+        _compose("train.steps=many")
+
+
+@pytest.mark.parametrize(
+    "override, message",
+    [
+        ("data.num_demos=-1", "data.num_demos must be at least 1, got -1"),
+        ("train.steps=-5", "train.steps must be at least 0, got -5"),
+        ("eval.episodes=0", "eval.episodes must be at least 1, got 0"),
+        ("logger.mode=sometimes", "unknown logger.mode 'sometimes'; valid choices: offline, online, disabled"),
+    ],
+)
+def test_validation_messages(override, message):
+    with pytest.raises(ConfigError, match=message.replace("(", r"\(")):
+        validate(_compose(override))
+
+
+@pytest.mark.parametrize("policy", ["gaussian", "deterministic"])
+def test_instantiate_policy(policy):
+    cfg = _compose(f"policy={policy}", "policy.num_cells=[32]")
+    env = make_env("cartpole_swingup")
+    actor = instantiate(cfg.policy, observation_spec=env.observation_spec["observation"], action_spec=env.action_spec)
+    assert sum(p.numel() for p in actor.parameters()) > 0
