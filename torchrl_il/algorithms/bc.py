@@ -2,14 +2,17 @@
 
 from __future__ import annotations
 
+import contextlib
 import logging
 import math
 import time
-from collections.abc import Callable
+import warnings
+from collections.abc import Callable, Iterator
 from pathlib import Path
+from typing import Literal
 
 import torch
-from tensordict import TensorDictBase
+from tensordict import TensorDict, TensorDictBase
 from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
 from torchrl.objectives import LossModule
 from tqdm.auto import tqdm
@@ -28,8 +31,14 @@ class BCTrainer:
     """Trains a policy by minimizing a BC loss over minibatches of a dataset.
 
     The trainer owns the optimizer and the loop; the loss module owns the loss.
-    Minibatches are drawn uniformly from a TorchRL replay buffer holding the
-    training transitions.
+    Minibatches are drawn uniformly, with replacement, from a TorchRL replay buffer
+    holding the training transitions. A step costs well under a millisecond for the
+    usual MLP policies, so the loop keeps per-step overhead low: indices are drawn
+    with ``torch.randint`` and gathered straight from the buffer's preallocated
+    storage (the buffer's own ``sample`` costs about as much as a forward pass), and
+    ``compile=True`` compiles the gathering and the loss as one graph over plain
+    tensors, so that the compiled code guards on a few tensors rather than on a
+    TensorDict.
 
     Args:
         loss_module: a loss whose ``"loss_*"`` outputs are summed and minimized.
@@ -44,7 +53,16 @@ class BCTrainer:
         eval_fn: returns ``eval/`` metrics for the current policy.
         logger: where metrics go.
         checkpoint_path: where to write the final checkpoint (a plain state dict).
-        compile: compile the loss with ``torch.compile``.
+        compile: compile the minibatch gathering and the loss with ``torch.compile``
+            (compilation takes a few seconds to a minute, on the first step). If
+            compilation fails the trainer warns and trains eagerly.
+        matmul_precision: ``"bfloat16"`` lets oneDNN compute float32 matrix
+            products in bfloat16 on CPUs that support it (AMX / AVX-512-BF16), as
+            TF32 does on GPUs: parameters, activations and the loss stay float32,
+            products lose precision to about 3 significant digits. Faster on such
+            CPUs; ``"float32"`` keeps full precision.
+        generator: random number generator for the minibatch indices (default: the
+            global one).
         progress: show a tqdm progress bar.
 
     Example:
@@ -66,10 +84,16 @@ class BCTrainer:
         logger: MetricLogger | None = None,
         checkpoint_path: str | Path | None = None,
         compile: bool = False,
+        matmul_precision: Literal["float32", "bfloat16"] = "float32",
+        generator: torch.Generator | None = None,
         progress: bool = True,
     ) -> None:
         if batch_size < 1:
             raise ValueError(f"batch_size must be at least 1, got {batch_size}")
+        if matmul_precision not in ("float32", "bfloat16"):
+            raise ValueError(
+                f"matmul_precision must be 'float32' or 'bfloat16', got {matmul_precision!r}"
+            )
         self.loss_module = loss_module
         self.buffer = TensorDictReplayBuffer(
             storage=LazyTensorStorage(train_data.shape[0]), batch_size=batch_size
@@ -87,13 +111,68 @@ class BCTrainer:
         self.checkpoint_path = Path(checkpoint_path) if checkpoint_path is not None else None
         self.progress = progress
         self.step = 0
-        self._loss = torch.compile(loss_module) if compile else loss_module
+        self.batch_size = batch_size
+        self.matmul_precision = matmul_precision
+        self.generator = generator
+        # Views of the preallocated storage: they stay valid when the buffer is
+        # extended later, since a full LazyTensorStorage is overwritten in place.
+        stored = self.buffer.storage[:]
+        self._batch_keys = [key for key in in_keys if key in stored.keys(True)]
+        self._columns = [stored.get(key) for key in self._batch_keys]
+        self._compiled = torch.compile(self._loss_terms, dynamic=False) if compile else None
+        self._compiled_once = False
 
-    def _update(self, batch: TensorDictBase) -> dict[str, torch.Tensor]:
-        out = self._loss(batch)
+    def _loss_terms(
+        self, index: torch.Tensor, *columns: torch.Tensor
+    ) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
+        """Gathers the minibatch ``index`` and returns the summed loss and all outputs."""
+        batch = TensorDict(batch_size=index.shape)
+        for key, column in zip(self._batch_keys, columns):
+            batch.set(key, column[index])
+        out = self.loss_module(batch)
         loss = sum(v for k, v in out.items() if k.startswith("loss_"))
-        self.optimizer.zero_grad(set_to_none=True)
-        loss.backward()
+        return loss, dict(out.items())
+
+    def _compute_loss(self, index: torch.Tensor) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
+        if self._compiled is not None:
+            try:
+                result = self._compiled(index, *self._columns)
+            except Exception as err:  # noqa: BLE001 - any compiler failure falls back
+                if self._compiled_once:
+                    raise
+                warnings.warn(
+                    f"torch.compile failed ({type(err).__name__}: {err}); training eagerly",
+                    stacklevel=3,
+                )
+                self._compiled = None
+            else:
+                self._compiled_once = True
+                return result
+        return self._loss_terms(index, *self._columns)
+
+    @contextlib.contextmanager
+    def _precision(self) -> Iterator[None]:
+        if self.matmul_precision == "float32":
+            yield
+            return
+        matmul = torch.backends.mkldnn.matmul
+        previous = matmul.fp32_precision
+        matmul.fp32_precision = "bf16"
+        try:
+            yield
+        finally:
+            matmul.fp32_precision = previous
+
+    def _update(self) -> dict[str, torch.Tensor]:
+        index = torch.randint(len(self.buffer), (self.batch_size,), generator=self.generator)
+        with self._precision():
+            loss, out = self._compute_loss(index)
+            # What zero_grad(set_to_none=True) does, without its profiling wrapper,
+            # which costs more than the rest of it at this step size.
+            for group in self.optimizer.param_groups:
+                for param in group["params"]:
+                    param.grad = None
+            loss.backward()
         self.optimizer.step()
         return out
 
@@ -119,7 +198,7 @@ class BCTrainer:
         bar = tqdm(total=steps, desc="bc", disable=not self.progress, leave=False)
         running = None
         for _ in range(steps):
-            out = self._update(self.buffer.sample())
+            out = self._update()
             self.step += 1
             bar.update(1)
             if self.step % 100 == 0 or self.step == steps:

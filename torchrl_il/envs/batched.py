@@ -6,8 +6,8 @@ TorchRL's stock path for N dm-control environments in one process is
 ``TimeStep``, its own TensorDict and a chain of transforms. Here the N
 environments share preallocated numpy buffers, the per-environment work is
 only what ``control.Environment.step`` does (task hooks and physics), and the
-bookkeeping those transforms would add is kept as numpy counters, so that one
-batched step builds one TensorDict of a few tensors.
+bookkeeping of those transforms is kept as numpy counters, so that one batched
+step builds one TensorDict of a few tensors.
 """
 
 from collections.abc import Callable
@@ -17,14 +17,15 @@ import torch
 from dm_control.rl import control
 from dm_env import specs as dm_specs
 from tensordict import TensorDict, TensorDictBase
-from torchrl.envs import EnvBase
 from torchrl.data import Bounded, Categorical, Composite, Unbounded
+from torchrl.envs import EnvBase
 
 from torchrl_il.keys import (
     ACTION,
     DONE,
     EPISODE_REWARD,
     IS_INIT,
+    NEXT,
     OBSERVATION,
     REWARD,
     STEP_COUNT,
@@ -32,6 +33,7 @@ from torchrl_il.keys import (
     TRUNCATED,
 )
 
+# TorchRL's own control entries: a partial reset mask and a partial step mask.
 _RESET = "_reset"
 _STEP = "_step"
 
@@ -39,14 +41,15 @@ _STEP = "_step"
 class BatchedDMControlEnv(EnvBase):
     """``num_envs`` dm-control environments stepped together in one process.
 
-    Each step of environment ``i`` does exactly what
+    Each step of environment ``i`` does what
     ``dm_control.rl.control.Environment.step`` does (``task.before_step``,
     ``physics.step``, ``task.after_step``, ``task.get_reward``,
-    ``task.get_observation``, then the step-limit and ``task.get_termination``
-    logic), so observations and rewards are bit-for-bit those of stepping
-    ``env_fn(seed + i)`` by hand, cast from float64 to float32. What is skipped
-    is the wrapping around it: ``TimeStep`` tuples, per-environment tensors and
-    per-step transforms.
+    ``task.get_observation``, then the step limit or
+    ``task.get_termination``), and each reset what
+    ``control.Environment.reset`` does, so observations and rewards are
+    bit-for-bit those of stepping ``env_fn(seed + i)`` by hand, cast from
+    float64 to float32. What is skipped is the wrapping around them:
+    ``TimeStep`` tuples, per-environment tensors and per-step transforms.
 
     Entries, all with batch size ``[num_envs]``:
 
@@ -55,12 +58,15 @@ class BatchedDMControlEnv(EnvBase):
       concatenated.
     * ``"action"``: float32, bounded by the dm-control action spec.
     * ``("next", "reward")``: float32 ``[num_envs, 1]``.
-    * ``"done"``, ``"terminated"``, ``"truncated"``: bool ``[num_envs, 1]``.
+    * ``"done"``, ``"terminated"``, ``"truncated"``: bool ``[num_envs, 1]``,
+      set as TorchRL's ``DMControlEnv`` sets them.
     * ``"is_init"``, ``"step_count"``, ``"episode_reward"``: what TorchRL's
       ``InitTracker``, ``StepCounter`` and ``RewardSum`` would write.
 
     Only the generic ``control.Environment`` API is used, so any task built
-    as a ``control.Environment`` works, not only the suite's.
+    as a ``control.Environment`` works, not only the suite's. As with any
+    TorchRL env, an environment that is done must be reset (``"_reset"``)
+    before it steps again; ``Collector`` and ``rollout`` do this.
 
     Args:
         env_fn: Builds one dm-control environment from an integer task seed.
@@ -90,34 +96,40 @@ class BatchedDMControlEnv(EnvBase):
         super().__init__(device=device, batch_size=torch.Size([num_envs]))
         self.env_fn = env_fn
         self.num_envs = num_envs
-        self._build_envs(seed)
-        self._obs_slices = self._observation_layout(self._envs[0])
-        obs_dim = self._obs_slices[-1][1].stop if self._obs_slices else 0
+        self._envs = [env_fn(seed + i) for i in range(num_envs)]
+        self._obs_layout = self._observation_layout(self._envs[0])
+        obs_dim = self._obs_layout[-1][1].stop if self._obs_layout else 0
         self._obs = np.zeros((num_envs, obs_dim), dtype=np.float64)
         self._reward = np.zeros(num_envs, dtype=np.float64)
         self._terminated = np.zeros(num_envs, dtype=bool)
         self._truncated = np.zeros(num_envs, dtype=bool)
         self._step_count = np.zeros(num_envs, dtype=np.int64)
-        # float32, summed in float32 as RewardSum sums the float32 rewards.
+        # float32 and summed in float32, as RewardSum sums the float32 rewards.
         self._episode_reward = np.zeros(num_envs, dtype=np.float32)
+        self._bind_envs()
         self._make_specs(obs_dim)
         # Tensors move only when a non-CPU device was asked for.
         self._to_device = self.device is not None and self.device.type != "cpu"
 
-    def _build_envs(self, seed: int) -> None:
-        self._envs = [self.env_fn(seed + i) for i in range(self.num_envs)]
-        self._tasks = [env.task for env in self._envs]
-        self._physics = [env.physics for env in self._envs]
-        self._n_sub_steps = [env._n_sub_steps for env in self._envs]
-        self._step_limits = [env._step_limit for env in self._envs]
+    def _bind_envs(self) -> None:
+        # What the step loop touches, unpacked once rather than looked up per
+        # environment per step.
+        self._step_limits = np.array([env._step_limit for env in self._envs])
+        self._per_env = [
+            (env.task, env.physics, env._n_sub_steps, self._obs[i])
+            for i, env in enumerate(self._envs)
+        ]
 
     @staticmethod
-    def _observation_layout(env: control.Environment) -> list[tuple[str, slice]]:
+    def _observation_layout(
+        env: control.Environment,
+    ) -> list[tuple[str, slice, bool]]:
+        # (key, columns, whether the entry has more than one axis to ravel).
         layout = []
         start = 0
         for key, spec in env.observation_spec().items():
             size = int(np.prod(spec.shape, dtype=np.int64))
-            layout.append((key, slice(start, start + size)))
+            layout.append((key, slice(start, start + size), len(spec.shape) > 1))
             start += size
         return layout
 
@@ -129,17 +141,14 @@ class BatchedDMControlEnv(EnvBase):
                 f"Only a single bounded action array is supported, got {action_spec!r}."
             )
         action_shape = (n, *action_spec.shape)
+
+        def bound(value) -> torch.Tensor:
+            value = np.broadcast_to(value, action_spec.shape).astype(np.float32)
+            return torch.from_numpy(value).expand(action_shape)
+
         self.action_spec = Bounded(
-            low=torch.from_numpy(
-                np.broadcast_to(action_spec.minimum, action_spec.shape).astype(
-                    np.float32
-                )
-            ).expand(action_shape),
-            high=torch.from_numpy(
-                np.broadcast_to(action_spec.maximum, action_spec.shape).astype(
-                    np.float32
-                )
-            ).expand(action_shape),
+            low=bound(action_spec.minimum),
+            high=bound(action_spec.maximum),
             shape=action_shape,
             dtype=torch.float32,
             device=self.device,
@@ -152,6 +161,7 @@ class BatchedDMControlEnv(EnvBase):
                 IS_INIT: Categorical(
                     2, shape=(n, 1), dtype=torch.bool, device=self.device
                 ),
+                # As StepCounter declares it.
                 STEP_COUNT: Bounded(
                     low=0,
                     high=torch.iinfo(torch.int64).max,
@@ -176,22 +186,6 @@ class BatchedDMControlEnv(EnvBase):
             device=self.device,
         )
 
-    def _write_observation(self, i: int, observation) -> None:
-        row = self._obs[i]
-        for key, where in self._obs_slices:
-            row[where] = np.ravel(observation[key])
-
-    def _reset_env(self, i: int) -> None:
-        # What control.Environment.reset does, minus the TimeStep.
-        task, physics = self._tasks[i], self._physics[i]
-        with physics.reset_context():
-            task.initialize_episode(physics)
-        self._write_observation(i, task.get_observation(physics))
-        self._step_count[i] = 0
-        self._episode_reward[i] = 0.0
-        self._terminated[i] = False
-        self._truncated[i] = False
-
     def _reset(self, tensordict: TensorDictBase | None, **kwargs) -> TensorDictBase:
         reset = None if tensordict is None else tensordict.get(_RESET, None)
         if reset is None:
@@ -201,8 +195,19 @@ class BatchedDMControlEnv(EnvBase):
             reset = reset.reshape(self.num_envs).cpu()
             indices = np.flatnonzero(reset.numpy())
             is_init = reset.unsqueeze(-1).clone()
+        obs_layout = self._obs_layout
         for i in indices:
-            self._reset_env(i)
+            task, physics, _, obs_row = self._per_env[i]
+            # The body of control.Environment.reset.
+            with physics.reset_context():
+                task.initialize_episode(physics)
+            observation = task.get_observation(physics)
+            for key, columns, ravel in obs_layout:
+                value = observation[key]
+                obs_row[columns] = value.ravel() if ravel else value
+            self._step_count[i] = 0
+            self._episode_reward[i] = 0.0
+            self._terminated[i] = self._truncated[i] = False
         not_done = torch.zeros(self.num_envs, 1, dtype=torch.bool)
         return self._tensordict(
             {
@@ -211,88 +216,109 @@ class BatchedDMControlEnv(EnvBase):
                 TERMINATED: not_done.clone(),
                 TRUNCATED: not_done.clone(),
                 IS_INIT: is_init,
-                STEP_COUNT: torch.from_numpy(self._step_count.copy()).unsqueeze(-1),
-                EPISODE_REWARD: torch.from_numpy(
-                    self._episode_reward.copy()
-                ).unsqueeze(-1),
+                STEP_COUNT: torch.from_numpy(self._step_count[:, None].copy()),
+                EPISODE_REWARD: torch.from_numpy(self._episode_reward[:, None].copy()),
             }
         )
 
     def _step(self, tensordict: TensorDictBase) -> TensorDictBase:
-        if tensordict.get(_STEP, None) is not None:
+        partial_steps = tensordict.get(_STEP, None)
+        if partial_steps is not None and not partial_steps.all():
             raise NotImplementedError(
                 "Partial steps ('_step') are not supported: all environments step."
             )
         # One cast for the batch; set_control would cast each row to float64
-        # anyway, so this changes no value.
+        # anyway, so no value changes.
         actions = tensordict.get(ACTION).detach().cpu().numpy().astype(np.float64)
-        obs, obs_slices = self._obs, self._obs_slices
-        reward, terminated, truncated = (
-            self._reward,
-            self._terminated,
-            self._truncated,
-        )
-        step_count = self._step_count
-        for i, (task, physics, n_sub_steps, step_limit) in enumerate(
-            zip(self._tasks, self._physics, self._n_sub_steps, self._step_limits)
-        ):
-            # The body of control.Environment.step, in its order; physics.step
+        reward, terminated, truncated = self._reward, self._terminated, self._truncated
+        terminated.fill(False)
+        truncated.fill(False)
+        # control.Environment counts the step, then ends the episode by
+        # discount 1.0 once the count reaches the step limit and asks
+        # get_termination only otherwise; the counts are advanced for the
+        # whole batch here, which is the same since the task never sees them.
+        self._step_count += 1
+        at_limit = (self._step_count >= self._step_limits).tolist()
+        obs_layout = self._obs_layout
+        for i, (task, physics, n_sub_steps, obs_row) in enumerate(self._per_env):
+            # The body of control.Environment.step, in its order. physics.step
             # keeps its check_invalid_state, so a diverging simulation raises
-            # PhysicsError as it would there.
+            # PhysicsError as it does there.
             task.before_step(actions[i], physics)
             physics.step(n_sub_steps)
             task.after_step(physics)
             reward[i] = task.get_reward(physics)
             observation = task.get_observation(physics)
-            row = obs[i]
-            for key, where in obs_slices:
-                row[where] = np.ravel(observation[key])
-            count = step_count[i] + 1
-            step_count[i] = count
-            if count >= step_limit:
-                discount = 1.0
+            for key, columns, ravel in obs_layout:
+                value = observation[key]
+                obs_row[columns] = value.ravel() if ravel else value
+            # As TorchRL's DMControlEnv reads the last TimeStep: a discount
+            # close to 1 (the time limit, by default) is a truncation, any
+            # other discount a termination.
+            if at_limit[i]:
+                truncated[i] = True
             else:
                 discount = task.get_termination(physics)
-            # As TorchRL's DMControlEnv: a last step whose discount is close
-            # to 1 (the time limit, by default) is a truncation, any other
-            # last step a termination.
-            if discount is None:
-                terminated[i] = truncated[i] = False
-            elif np.isclose(discount, 1):
-                terminated[i], truncated[i] = False, True
-            else:
-                terminated[i], truncated[i] = True, False
+                if discount is not None:
+                    if np.isclose(discount, 1):
+                        truncated[i] = True
+                    else:
+                        terminated[i] = True
         reward32 = reward.astype(np.float32)
         self._episode_reward += reward32
-        terminated_t = torch.from_numpy(terminated.copy()).unsqueeze(-1)
-        truncated_t = torch.from_numpy(truncated.copy()).unsqueeze(-1)
         return self._tensordict(
             {
                 OBSERVATION: self._observation_tensor(),
-                REWARD: torch.from_numpy(reward32).unsqueeze(-1),
-                DONE: terminated_t | truncated_t,
-                TERMINATED: terminated_t,
-                TRUNCATED: truncated_t,
+                REWARD: torch.from_numpy(reward32[:, None]),
+                DONE: torch.from_numpy((terminated | truncated)[:, None]),
+                TERMINATED: torch.from_numpy(terminated[:, None].copy()),
+                TRUNCATED: torch.from_numpy(truncated[:, None].copy()),
                 IS_INIT: torch.zeros(self.num_envs, 1, dtype=torch.bool),
-                STEP_COUNT: torch.from_numpy(step_count.copy()).unsqueeze(-1),
-                EPISODE_REWARD: torch.from_numpy(
-                    self._episode_reward.copy()
-                ).unsqueeze(-1),
+                STEP_COUNT: torch.from_numpy(self._step_count[:, None].copy()),
+                EPISODE_REWARD: torch.from_numpy(self._episode_reward[:, None].copy()),
             }
         )
 
+    def _step_and_maybe_reset(
+        self, tensordict: TensorDictBase
+    ) -> tuple[TensorDictBase, TensorDictBase]:
+        # EnvBase.step wraps _step in checks and completions that this env's
+        # _step output never needs (its done entries are complete, its reward
+        # has its shape), and maybe_reset looks for done entries in tensors.
+        # Both cost more per step than a cheap environment does, so the
+        # Collector's loop goes straight to _step, keeps TorchRL's step_mdp,
+        # and resets through the generic path only when an episode ended. An
+        # input that carries "next" entries or asks for type checks takes the
+        # generic path.
+        if self.run_type_checks or NEXT in tensordict.keys():
+            return super()._step_and_maybe_reset(tensordict)
+        if tensordict.device != self.device:
+            tensordict = tensordict.to(self.device)
+        tensordict.set(NEXT, self._step(tensordict))
+        tensordict_ = self._step_mdp(tensordict)
+        if self._terminated.any() or self._truncated.any():
+            tensordict_ = self.maybe_reset(tensordict_)
+        return tensordict, tensordict_
+
     def _observation_tensor(self) -> torch.Tensor:
-        # A fresh tensor each step: the buffer is overwritten by the next one.
+        # A fresh tensor each step, as the buffer is overwritten by the next.
         return torch.from_numpy(self._obs.astype(np.float32))
 
     def _tensordict(self, entries: dict[str, torch.Tensor]) -> TensorDictBase:
         if self._to_device:
             entries = {key: value.to(self.device) for key, value in entries.items()}
-        return TensorDict(entries, batch_size=self.batch_size, device=self.device)
+        # Every entry is built above with the batch size and dtype of its
+        # spec, so the validating constructor would only repeat those checks
+        # (TorchRL's brax and mujoco_playground envs do the same).
+        return TensorDict._new_unsafe(
+            entries, batch_size=self.batch_size, device=self.device
+        )
 
     def _set_seed(self, seed: int | None) -> None:
         # Rebuilding from env_fn makes a seeded environment exactly the one a
         # user would get from env_fn(seed + i), whatever the task draws from
-        # its seed and when.
-        if seed is not None:
-            self._build_envs(seed)
+        # its seed and when; reset before stepping, as after construction.
+        if seed is None:
+            return
+        self._envs = [self.env_fn(seed + i) for i in range(self.num_envs)]
+        self._bind_envs()

@@ -2,18 +2,30 @@
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from typing import Literal
 
 import torch
 from tensordict import TensorDict, TensorDictBase
-from tensordict.nn import ProbabilisticTensorDictSequential, TensorDictModuleBase
+from tensordict.nn import (
+    ProbabilisticTensorDictModule,
+    ProbabilisticTensorDictSequential,
+    TensorDictModule,
+    TensorDictModuleBase,
+)
 from tensordict.utils import NestedKey
+from torch import nn
+from torch.nn import functional as F
+from torchrl.modules import TanhNormal
 from torchrl.objectives import LossModule
 
 from torchrl_il import keys
 
-__all__ = ["BehaviorCloningLoss", "shrink_into_bounds"]
+__all__ = ["BehaviorCloningLoss", "shrink_into_bounds", "tanh_normal_log_prob"]
+
+_HALF_LOG_2PI = 0.5 * math.log(2 * math.pi)
+_LOG_2 = math.log(2.0)
 
 
 def shrink_into_bounds(
@@ -29,6 +41,82 @@ def shrink_into_bounds(
     return torch.minimum(torch.maximum(action, low + inset), high - inset)
 
 
+def tanh_normal_log_prob(
+    value: torch.Tensor,
+    loc: torch.Tensor,
+    scale: torch.Tensor,
+    low: torch.Tensor | float = -1.0,
+    high: torch.Tensor | float = 1.0,
+) -> torch.Tensor:
+    """Log-density of ``low + (high - low) * (tanh(z) + 1) / 2`` with ``z ~ N(loc, scale)``.
+
+    The closed form of ``TanhNormal(loc, scale, low=low, high=high).log_prob(value)``
+    (one event dimension, no ``tanh_loc``): the same change of variables without
+    building distribution and transform objects, so a training step pays for tensor
+    operations only.
+
+    Args:
+        value: points strictly inside ``(low, high)``, shape ``[..., d]``.
+        loc: the Gaussian's mean before squashing, broadcastable to ``value``.
+        scale: the Gaussian's standard deviation before squashing.
+        low: lower action bound.
+        high: upper action bound.
+
+    Returns:
+        The log-density summed over the last dimension, shape ``[...]``.
+
+    Example:
+        >>> import torch
+        >>> tanh_normal_log_prob(torch.zeros(4, 2), torch.zeros(4, 2), torch.ones(4, 2)).shape
+        torch.Size([4])
+    """
+    half_width = (high - low) / 2
+    pre_tanh = torch.atanh((value - (high + low) / 2) / half_width)
+    normal = -0.5 * ((pre_tanh - loc) / scale).pow(2) - scale.log() - _HALF_LOG_2PI
+    # log |d tanh(z) / dz| in the overflow-free form TanhTransform uses.
+    log_det = 2.0 * (_LOG_2 - pre_tanh - F.softplus(-2.0 * pre_tanh))
+    log_half_width = half_width.log() if torch.is_tensor(half_width) else math.log(half_width)
+    return (normal - log_det - log_half_width).sum(-1)
+
+
+def _tanh_normal_head(
+    actor: TensorDictModuleBase,
+) -> tuple[nn.Module, NestedKey, torch.Tensor, torch.Tensor] | None:
+    """The parameter network, its input key and the bounds of a tanh-Normal actor.
+
+    Returns ``None`` unless ``actor`` is a plain ``params -> TanhNormal`` sequence whose
+    parameter network reads one entry and writes the distribution's ``loc`` and
+    ``scale``: only then does :func:`tanh_normal_log_prob` compute exactly what the
+    actor's own distribution would.
+    """
+    if not isinstance(actor, ProbabilisticTensorDictSequential) or len(actor.module) != 2:
+        return None
+    params, head = actor.module
+    if type(params) is not TensorDictModule or not isinstance(head, ProbabilisticTensorDictModule):
+        return None
+    kwargs = dict(head.distribution_kwargs)
+    low = kwargs.pop("low", -1.0)
+    high = kwargs.pop("high", 1.0)
+    kwargs.pop("safe_tanh", None)
+    kwargs.pop("upscale", None)  # only read when tanh_loc is set
+    if (
+        head.distribution_class is not TanhNormal
+        or kwargs.pop("tanh_loc", False)
+        or kwargs.pop("event_dims", 1) != 1
+        or kwargs
+        or list(head.dist_keys) != ["loc", "scale"]
+        or list(head.in_keys) != list(params.out_keys)
+        or len(params.in_keys) != 1
+    ):
+        return None
+    return (
+        params.module,
+        params.in_keys[0],
+        torch.as_tensor(low, dtype=torch.float32).clone(),
+        torch.as_tensor(high, dtype=torch.float32).clone(),
+    )
+
+
 class BehaviorCloningLoss(LossModule):
     """Behavioral cloning (Pomerleau 1991): supervised learning of the expert's action.
 
@@ -39,6 +127,13 @@ class BehaviorCloningLoss(LossModule):
     executed ``"action"`` that DAgger also stores; this loss reads the target from its
     own key and keeps the actor's outputs where the actor writes them.
 
+    For the actors this library builds (a tanh-Normal ``ProbabilisticActor`` over one
+    ``TensorDictModule``, or a one-entry deterministic ``TensorDictModule``) the loss
+    calls the underlying network on the observation tensor and, for the tanh-Normal,
+    scores the label with :func:`tanh_normal_log_prob`: the same value as the actor's
+    distribution, without the per-step cost of TensorDict copies and distribution
+    objects. Other actors go through their TensorDict interface.
+
     Args:
         actor_network: the policy being trained.
 
@@ -46,6 +141,8 @@ class BehaviorCloningLoss(LossModule):
         label_margin: labels are moved this fraction of the half-range inside the
             bounds before scoring (see :func:`shrink_into_bounds`); 0 disables it.
         reduction: ``"mean"``, ``"sum"`` or ``"none"``.
+        direct: call the actor's network on tensors where the actor allows it (see
+            above); ``False`` always goes through the TensorDict interface.
 
     Returns (from ``forward``):
         ``"loss_bc"`` (differentiable) and the detached diagnostic ``"action_error"``
@@ -86,6 +183,7 @@ class BehaviorCloningLoss(LossModule):
         *,
         label_margin: float = 1e-3,
         reduction: Literal["mean", "sum", "none"] = "mean",
+        direct: bool = True,
     ) -> None:
         super().__init__()
         self.actor_network = actor_network
@@ -99,6 +197,22 @@ class BehaviorCloningLoss(LossModule):
             self.register_buffer("high", action_spec.space.high.clone().float(), persistent=False)
         else:
             self.low = self.high = None
+        self._direct_net: nn.Module | None = None
+        self._direct_in_key: NestedKey | None = None
+        if direct and self.probabilistic:
+            head = _tanh_normal_head(actor_network)
+            if head is not None:
+                self._direct_net, self._direct_in_key, dist_low, dist_high = head
+                self.register_buffer("dist_low", dist_low, persistent=False)
+                self.register_buffer("dist_high", dist_high, persistent=False)
+        elif (
+            direct
+            and type(actor_network) is TensorDictModule
+            and len(actor_network.in_keys) == 1
+            and len(actor_network.out_keys) == 1
+        ):
+            self._direct_net = actor_network.module
+            self._direct_in_key = actor_network.in_keys[0]
 
     @property
     def in_keys(self):
@@ -114,17 +228,32 @@ class BehaviorCloningLoss(LossModule):
             return loss.sum()
         return loss
 
+    def _shrink(self, target: torch.Tensor) -> torch.Tensor:
+        if self.low is None:
+            return target
+        return shrink_into_bounds(target, self.low, self.high, self.label_margin)
+
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
         target = tensordict.get(self.tensor_keys.expert_action)
-        if self.probabilistic:
+        if self.probabilistic and self._direct_net is not None:
+            loc, scale = self._direct_net(tensordict.get(self._direct_in_key))[:2]
+            target = self._shrink(target)
+            loss = -tanh_normal_log_prob(target, loc, scale, self.dist_low, self.dist_high)
+            with torch.no_grad():
+                center = (self.dist_high + self.dist_low) / 2
+                mode = center + (self.dist_high - self.dist_low) / 2 * loc.tanh()
+                error = (mode - target).abs().mean()
+        elif self.probabilistic:
             dist = self.actor_network.get_dist(tensordict.copy())
-            if self.low is not None:
-                target = shrink_into_bounds(target, self.low, self.high, self.label_margin)
+            target = self._shrink(target)
             loss = -dist.log_prob(target)
             with torch.no_grad():
                 error = (dist.deterministic_sample - target).abs().mean()
         else:
-            prediction = self.actor_network(tensordict.copy()).get(self.tensor_keys.action)
+            if self._direct_net is not None:
+                prediction = self._direct_net(tensordict.get(self._direct_in_key))
+            else:
+                prediction = self.actor_network(tensordict.copy()).get(self.tensor_keys.action)
             loss = (prediction - target).pow(2).sum(-1)
             error = (prediction.detach() - target).abs().mean()
         return TensorDict({"loss_bc": self._reduce(loss), "action_error": error.detach()})
