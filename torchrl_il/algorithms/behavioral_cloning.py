@@ -71,6 +71,7 @@ def run_bc(ctx: RunContext) -> dict:
         logger=ctx.logger,
         checkpoint_path=ctx.output_dir / "checkpoint.pt",
         compile=cfg.train.compile,
+        matmul_precision=cfg.train.matmul_precision,
         progress=cfg.train.progress,
     )
     ctx.logger.log({"data/demo_episodes": cfg.data.num_demos,

@@ -50,6 +50,7 @@ def validate(cfg: DictConfig) -> None:
         ("algo.name", cfg.algo.name, list(ALGORITHMS)),
         ("logger.kind", cfg.logger.kind, LOGGER_KINDS),
         ("logger.mode", cfg.logger.mode, ("offline", "online", "disabled")),
+        ("train.matmul_precision", cfg.train.matmul_precision, ("float32", "bfloat16")),
     ):
         if value not in valid:
             raise ConfigError(f"unknown {key} {value!r}; valid choices: {', '.join(valid)}")

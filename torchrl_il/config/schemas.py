@@ -103,6 +103,7 @@ class TrainConfig:
     val_every: int = 500
     eval_every: int = 0
     compile: bool = False
+    matmul_precision: str = "float32"
     progress: bool = True
 
 
