@@ -21,6 +21,7 @@ Usage:
 """
 
 import argparse
+import gc
 import time
 from collections.abc import Callable
 
@@ -51,8 +52,14 @@ SEED = 0
 
 # Collector options that cost time and buy nothing here. return_same_td: the
 # batch lives in a reused buffer, as the bare loop's does, instead of a clone
-# per batch; trust_policy: the policy is a TensorDictModule already.
-COLLECTOR_OPTIONS = {"return_same_td": True, "trust_policy": True}
+# per batch; trust_policy: the policy is a TensorDictModule already;
+# track_traj_ids: the bare loop keeps done flags, not trajectory ids, and the
+# ids cost about 50 us a step (the ends of trajectories are in the done flags).
+COLLECTOR_OPTIONS = {
+    "return_same_td": True,
+    "trust_policy": True,
+    "track_traj_ids": False,
+}
 
 
 class LinearExpert(nn.Module):
@@ -60,11 +67,13 @@ class LinearExpert(nn.Module):
 
     def __init__(self, generator: torch.Generator) -> None:
         super().__init__()
-        self.register_buffer("weight", torch.randn(ACTION_DIM, OBS_DIM, generator=generator))
+        weight = torch.randn(ACTION_DIM, OBS_DIM, generator=generator)
+        self.register_buffer("weight", weight)
         self.register_buffer("bias", torch.randn(ACTION_DIM, generator=generator))
 
     def forward(self, observation: torch.Tensor) -> torch.Tensor:
-        return torch.nn.functional.linear(observation, self.weight, self.bias).clamp(-1.0, 1.0)
+        action = nn.functional.linear(observation, self.weight, self.bias)
+        return action.clamp(-1.0, 1.0)
 
 
 def make_mlp(generator: torch.Generator) -> nn.Module:
@@ -94,13 +103,18 @@ class Rate:
     """Frames per wall second and per CPU second of this process."""
 
     def __init__(self) -> None:
-        self.frames = 0
+        # Setup leaves some 400k objects to the cycle collector, and one full
+        # collection of them costs about 0.3 s, landing on whichever side
+        # happens to trigger it: out of the count, on every side.
+        gc.collect()
+        gc.freeze()
         self._wall = time.perf_counter()
         self._cpu = time.process_time()
 
     def stop(self, frames: int) -> tuple[float, float]:
         wall = time.perf_counter() - self._wall
         cpu = time.process_time() - self._cpu
+        gc.unfreeze()
         return frames / wall, frames / cpu
 
 
@@ -146,12 +160,16 @@ def bare_loop(
 
 
 def collector_rate(
-    make_env: Callable[[], object], policy: nn.Module, frames: int, frames_per_batch: int
+    make_env: Callable[[], object],
+    policy: nn.Module,
+    frames: int,
+    frames_per_batch: int,
+    options: dict,
 ) -> tuple[float, float]:
     """Frames per wall and CPU second of a Collector; the first batch is warm-up."""
     module = TensorDictModule(policy, in_keys=[OBSERVATION], out_keys=[ACTION])
     collector = Collector(
-        make_env(), module, frames_per_batch=frames_per_batch, total_frames=-1, **COLLECTOR_OPTIONS
+        make_env(), module, frames_per_batch=frames_per_batch, total_frames=-1, **options
     )
     batches = iter(collector)
     next(batches)
@@ -193,7 +211,13 @@ def main() -> None:
     parser.add_argument("--steps-per-batch", type=int, default=64, help="steps per env in a batch")
     parser.add_argument("--threads", type=int, default=1, help="torch threads on every side")
     parser.add_argument("--repeats", type=int, default=3, help="the best of this many runs counts")
+    parser.add_argument(
+        "--stock-collector",
+        action="store_true",
+        help="run the Collectors with their default options, not COLLECTOR_OPTIONS",
+    )
     args = parser.parse_args()
+    options = {} if args.stock_collector else COLLECTOR_OPTIONS
 
     generator = torch.Generator().manual_seed(SEED)
     policies = {"linear expert": LinearExpert(generator), "2x256 MLP": make_mlp(generator)}
@@ -201,12 +225,16 @@ def main() -> None:
     sides = {
         "a": lambda policy: bare_loop(policy, args.num_envs, args.frames, args.steps_per_batch),
         "b": lambda policy: collector_rate(
-            lambda: batched_env(args.num_envs), policy, args.frames, frames_per_batch
+            lambda: batched_env(args.num_envs), policy, args.frames, frames_per_batch, options
         ),
     }
     if args.serial_frames:
         sides["c"] = lambda policy: collector_rate(
-            lambda: serial_env(args.num_envs), policy, args.serial_frames, frames_per_batch
+            lambda: serial_env(args.num_envs),
+            policy,
+            args.serial_frames,
+            frames_per_batch,
+            options,
         )
 
     header = (
@@ -215,7 +243,8 @@ def main() -> None:
     )
     lines = [
         f"cartpole_swingup, {args.num_envs} envs in one process, {args.threads} torch "
-        f"thread(s), frames/s (wall), best of {args.repeats}",
+        f"thread(s), frames/s (wall), best of {args.repeats}, Collector options: "
+        f"{options or 'defaults'}",
         header,
         "-" * len(header),
     ]

@@ -280,13 +280,24 @@ def reset_after_steps(env_fn, seeds: list[int], action: np.ndarray, steps: int):
     return np.stack(observations)
 
 
-def test_set_seed_rebuilds_the_seeded_envs():
-    actions, expected = reference_for("reacher_hard")
-    env = BatchedDMControlEnv(ENV_FNS["reacher_hard"], NUM_ENVS, seed=0)
-    env.set_seed(SEED)
-    np.testing.assert_array_equal(
-        rollout_fast(env, actions)[NEXT, OBSERVATION].numpy(), expected["next_obs"]
-    )
+def test_set_seed_is_deterministic():
+    actions = random_actions(ENV_FNS["reacher_hard"], 10, NUM_ENVS)
+    observations = []
+    for build_seed, seed in [(0, SEED), (SEED, SEED), (0, SEED + 1)]:
+        env = BatchedDMControlEnv(ENV_FNS["reacher_hard"], NUM_ENVS, seed=build_seed)
+        env.set_seed(seed)
+        observations.append(rollout_fast(env, actions)[NEXT, OBSERVATION])
+    assert torch.equal(observations[0], observations[1])
+    assert not torch.equal(observations[0], observations[2])
+    # set_seed resets, as DMControlEnv's does, so the rollout's own reset
+    # starts the second episode of env_fn(seed + i).
+    expected = []
+    for i in range(NUM_ENVS):
+        env = ENV_FNS["reacher_hard"](SEED + i)
+        env.reset()
+        env.reset()
+        expected.append(flat(env, env.step(actions[0, i].numpy()).observation))
+    np.testing.assert_array_equal(observations[0][:, 0].numpy(), np.stack(expected))
 
 
 def test_collector_auto_resets_envs_that_end_at_different_steps():

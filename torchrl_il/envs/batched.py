@@ -207,7 +207,6 @@ class BatchedDMControlEnv(EnvBase):
                 obs_row[columns] = value.ravel() if ravel else value
             self._step_count[i] = 0
             self._episode_reward[i] = 0.0
-            self._terminated[i] = self._truncated[i] = False
         not_done = torch.zeros(self.num_envs, 1, dtype=torch.bool)
         return self._tensordict(
             {
@@ -315,10 +314,12 @@ class BatchedDMControlEnv(EnvBase):
         )
 
     def _set_seed(self, seed: int | None) -> None:
-        # Rebuilding from env_fn makes a seeded environment exactly the one a
-        # user would get from env_fn(seed + i), whatever the task draws from
-        # its seed and when; reset before stepping, as after construction.
+        # Rebuilding from env_fn seeds whatever the task draws from its seed,
+        # and when, without relying on how a task stores its random state.
+        # Then a reset, as DMControlEnv._set_seed does, so that the envs are
+        # never left mid-episode on the old seeds.
         if seed is None:
             return
         self._envs = [self.env_fn(seed + i) for i in range(self.num_envs)]
         self._bind_envs()
+        self.reset()

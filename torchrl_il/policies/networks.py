@@ -33,11 +33,18 @@ class InputNormalizer(nn.Module):
 
     @torch.no_grad()
     def fit(self, x: torch.Tensor, *, min_scale: float = 1e-2) -> None:
-        """Sets the statistics from a ``[N, num_features]`` batch."""
-        x = x.reshape(-1, self.loc.shape[-1]).float()
-        self.loc.copy_(x.mean(0))
-        self.scale.copy_(x.std(0).clamp_min(min_scale))
+        """Sets the statistics from a ``[N, num_features]`` batch.
 
+        The scale is the larger of the standard deviation and a quarter of the
+        range: demonstrations spend most steps at rest, so the standard deviation
+        of, say, the distance to a target is tiny, and the rare large values at
+        the start of each episode would otherwise land far outside the region the
+        network sees most.
+        """
+        x = x.reshape(-1, self.loc.shape[-1]).float()
+        spread = (x.amax(0) - x.amin(0)) / 4
+        self.loc.copy_(x.mean(0))
+        self.scale.copy_(torch.maximum(x.std(0), spread).clamp_min(min_scale))
 
 def fit_input_normalizers(module: nn.Module, x: torch.Tensor) -> int:
     """Fits every :class:`InputNormalizer` inside ``module`` to ``x``; returns how many."""
