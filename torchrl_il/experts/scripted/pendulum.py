@@ -9,22 +9,25 @@ _MGL = 1.0 * 9.81 * 0.5
 
 
 class PendulumSwingupController:
-    """Energy-pumping swing-up, switching to a PD catch near the top.
+    """Energy-pumping swing-up blended smoothly into a PD catch near the top.
 
     The observation is ``[cos(angle), sin(angle), angular_velocity]`` with ``angle``
     zero when the pole points up. The torque limit (1 N m) is a fifth of the largest
-    gravity torque, so the pole has to be swung up over several swings. Away from the
-    top the torque follows ``k_energy * (energy_target - E) * angular_velocity``,
-    where ``E`` is the pole energy (zero when at rest upright): it saturates to full
-    torque along the motion while energy is missing, the fastest way to add it, and
-    fades as ``E`` reaches its target. The reward only counts steps within 8 degrees
-    of upright, so once ``cos(angle)`` exceeds ``switch_cos`` a stiff PD law on the
-    angle holds the pole there.
+    gravity torque, so the pole has to be swung up over several swings. The pumping
+    torque is ``tanh(k_energy * (energy_target - E) * angular_velocity)``, where ``E``
+    is the pole energy (zero when at rest upright): close to full torque along the
+    motion while energy is missing, fading as ``E`` reaches its target. The reward
+    only counts steps within 8 degrees of upright, so near the top a stiff PD law on
+    the angle holds the pole there. The two laws are mixed with the weight
+    ``sigmoid((cos(angle) - blend_cos) / blend_width)`` and the sum is saturated with
+    ``tanh``, so the action is a smooth function of the observation (no switch and no
+    hard clipping), which a learner imitates far more easily.
 
     Args:
         k_energy: Gain of the energy-pumping law.
         energy_target: Pole energy (J) the pumping aims for; upright at rest is 0.
-        switch_cos: ``cos(angle)`` above which the PD law takes over.
+        blend_cos: ``cos(angle)`` at which both laws weigh one half.
+        blend_width: Width, in ``cos(angle)``, of the sigmoid blend.
         kp: Proportional gain of the PD law on the angle.
         kd: Derivative gain of the PD law on the angular velocity.
     """
@@ -32,15 +35,17 @@ class PendulumSwingupController:
     def __init__(
         self,
         *,
-        k_energy: float = 10.0,
+        k_energy: float = 2.0,
         energy_target: float = 0.0,
-        switch_cos: float = 0.956,
+        blend_cos: float = 0.9,
+        blend_width: float = 0.05,
         kp: float = 10.7,
         kd: float = 1.9,
     ) -> None:
         self.k_energy = k_energy
         self.energy_target = energy_target
-        self.switch_cos = switch_cos
+        self.blend_cos = blend_cos
+        self.blend_width = blend_width
         self.kp = kp
         self.kd = kd
 
@@ -55,7 +60,8 @@ class PendulumSwingupController:
         """
         cos, sin, angular_velocity = observation.to(torch.float32).unbind(-1)
         energy = 0.5 * _INERTIA * angular_velocity**2 + _MGL * (cos - 1.0)
-        pump = self.k_energy * (self.energy_target - energy) * angular_velocity
+        pump = torch.tanh(self.k_energy * (self.energy_target - energy) * angular_velocity)
         catch = -self.kp * torch.atan2(sin, cos) - self.kd * angular_velocity
-        action = torch.where(cos > self.switch_cos, catch, pump)
-        return action.clamp(-1.0, 1.0).unsqueeze(-1)
+        weight = torch.sigmoid((cos - self.blend_cos) / self.blend_width)
+        action = weight * torch.tanh(catch) + (1.0 - weight) * pump
+        return action.unsqueeze(-1)
