@@ -1,8 +1,8 @@
 """Collection throughput on cartpole swingup: a bare loop against TorchRL paths.
 
 Three ways to collect ``frames`` transitions from ``num_envs`` environments in
-one process, each with the same two policies (a fixed linear map followed by a
-clamp, standing in for a scripted expert, and a 2x256 MLP with a tanh output):
+one process, each with the same three policies (the library's scripted swing-up
+expert, a fixed linear map followed by a clamp, and a 2x256 MLP with a tanh output):
 
 (a) a bare loop: ``suite.load`` environments stepped in Python, observations
     raveled and concatenated into one array, one batched policy call per step,
@@ -44,6 +44,7 @@ from torchrl.envs import (
 )
 
 from torchrl_il.envs.batched import BatchedDMControlEnv
+from torchrl_il.experts.scripted import CartpoleSwingupController
 from torchrl_il.keys import ACTION, OBSERVATION
 
 DOMAIN, TASK = "cartpole", "swingup"
@@ -74,6 +75,17 @@ class LinearExpert(nn.Module):
     def forward(self, observation: torch.Tensor) -> torch.Tensor:
         action = nn.functional.linear(observation, self.weight, self.bias)
         return action.clamp(-1.0, 1.0)
+
+
+class ScriptedExpert(nn.Module):
+    """The library's scripted cartpole swing-up expert, the policy that collects demonstrations."""
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.controller = CartpoleSwingupController()
+
+    def forward(self, observation: torch.Tensor) -> torch.Tensor:
+        return self.controller(observation)
 
 
 def make_mlp(generator: torch.Generator) -> nn.Module:
@@ -220,7 +232,11 @@ def main() -> None:
     options = {} if args.stock_collector else COLLECTOR_OPTIONS
 
     generator = torch.Generator().manual_seed(SEED)
-    policies = {"linear expert": LinearExpert(generator), "2x256 MLP": make_mlp(generator)}
+    policies = {
+        "scripted expert": ScriptedExpert(),
+        "linear expert": LinearExpert(generator),
+        "2x256 MLP": make_mlp(generator),
+    }
     frames_per_batch = args.num_envs * args.steps_per_batch
     sides = {
         "a": lambda policy: bare_loop(policy, args.num_envs, args.frames, args.steps_per_batch),
@@ -238,7 +254,7 @@ def main() -> None:
         )
 
     header = (
-        f"{'policy':<14} {'(a) bare loop':>14} {'(b) batched':>12} {'(c) serial':>11}"
+        f"{'policy':<16} {'(a) bare loop':>14} {'(b) batched':>12} {'(c) serial':>11}"
         f" {'(b)/(a)':>8} {'(b)/(a) cpu':>12}"
     )
     lines = [
@@ -260,7 +276,7 @@ def main() -> None:
         cpu = {side: max(rate[1] for rate in rates[side]) for side in sides}
         serial = f"{wall['c']:>11.0f}" if "c" in wall else f"{'-':>11}"
         lines.append(
-            f"{name:<14} {wall['a']:>14.0f} {wall['b']:>12.0f} {serial}"
+            f"{name:<16} {wall['a']:>14.0f} {wall['b']:>12.0f} {serial}"
             f" {wall['b'] / wall['a']:>8.2f} {cpu['b'] / cpu['a']:>12.2f}"
         )
     print("\n".join(lines))

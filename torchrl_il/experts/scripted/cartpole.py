@@ -91,13 +91,13 @@ class CartpoleSwingupController:
         self,
         *,
         k_energy: float = 5.0,
-        energy_target: float = 0.15,
+        energy_target: float = 0.0,
         pump_limit: float = 1.2,
         k_position: float = 0.9,
         k_velocity: float = 0.27,
         blend_cos: float = 0.7,
         blend_width: float = 0.05,
-        gains: tuple[float, float, float, float] = _SWINGUP_GAINS,
+        gains: tuple[float, float, float, float] = _BALANCE_GAINS,
     ) -> None:
         self.k_energy = k_energy
         self.energy_target = energy_target
