@@ -46,11 +46,11 @@ RESULTS_A := env=cartpole_balance,point_mass_easy,reacher_easy,reacher_hard
 RESULTS_B := env=cartpole_swingup,pendulum_swingup
 results: setup
 	rm -rf multirun/bc_demos
-	$(PY) scripts/train.py -m $(RESULTS_A) $(RESULTS_ARGS) hydra.sweep.dir=multirun/bc_demos/a
-	$(PY) scripts/train.py -m $(RESULTS_B) $(RESULTS_ARGS) hydra.sweep.dir=multirun/bc_demos/b
+	OMP_NUM_THREADS=1 $(PY) scripts/train.py -m $(RESULTS_A) $(RESULTS_ARGS) hydra.sweep.dir=multirun/bc_demos/a
+	OMP_NUM_THREADS=1 $(PY) scripts/train.py -m $(RESULTS_B) $(RESULTS_ARGS) hydra.sweep.dir=multirun/bc_demos/b
 	$(PY) scripts/aggregate.py multirun/bc_demos --doc docs/results.md --command \
-	  "python scripts/train.py -m $(RESULTS_A) $(RESULTS_ARGS) hydra.sweep.dir=multirun/bc_demos/a
-	python scripts/train.py -m $(RESULTS_B) $(RESULTS_ARGS) hydra.sweep.dir=multirun/bc_demos/b"
+	  "OMP_NUM_THREADS=1 python scripts/train.py -m $(RESULTS_A) $(RESULTS_ARGS) hydra.sweep.dir=multirun/bc_demos/a
+	OMP_NUM_THREADS=1 python scripts/train.py -m $(RESULTS_B) $(RESULTS_ARGS) hydra.sweep.dir=multirun/bc_demos/b"
 
 experts-doc: setup
 	$(PY) scripts/eval_experts.py --out docs/experts.md

@@ -1,0 +1,49 @@
+import json
+import math
+
+import pytest
+
+from torchrl_il.evaluation.aggregate import (
+    confidence_interval,
+    load_results,
+    plot_summary,
+    summarize,
+    to_markdown,
+)
+
+
+def test_confidence_interval_student_t():
+    mean, half = confidence_interval([1.0, 2.0, 3.0])
+    assert mean == pytest.approx(2.0)
+    # s = 1, n = 3, t(0.975, 2) = 4.303
+    assert half == pytest.approx(4.303 / math.sqrt(3), rel=1e-4)
+    assert math.isnan(confidence_interval([5.0])[1])
+
+
+def _result(task, demos, seed, value):
+    return {"task": task, "algo": "bc", "policy": "gaussian", "seed": seed,
+            "data": {"demo_episodes": demos}, "eval": {"normalized_return": value}}
+
+
+def test_summarize_groups_by_row_and_column(tmp_path):
+    results = [_result("a", 1, s, v) for s, v in enumerate([0.1, 0.2, 0.3])]
+    results += [_result("a", 5, s, 0.9) for s in range(3)] + [_result("b", 5, 0, 0.5)]
+    summary = summarize(results)
+    assert set(summary) == {("a", "bc", "gaussian"), ("b", "bc", "gaussian")}
+    cell = summary[("a", "bc", "gaussian")][1]
+    assert cell.mean == pytest.approx(0.2) and cell.seeds == 3
+    assert summary[("a", "bc", "gaussian")][5].half_width == pytest.approx(0.0)
+    table = to_markdown(summary)
+    assert "| a | bc | gaussian | 0.200 ± 0.248 | 0.900 ± 0.000 |" in table
+    assert "| b | bc | gaussian |  | 0.500 (n=1) |" in table
+    png = plot_summary(summary, tmp_path / "p.png")
+    assert png.stat().st_size > 1000
+
+
+def test_load_results_reads_completed_runs_only(tmp_path):
+    (tmp_path / "0").mkdir()
+    (tmp_path / "0" / "results.json").write_text(json.dumps(_result("a", 1, 0, 0.5)))
+    (tmp_path / "1").mkdir()  # a run that did not complete: no results.json
+    assert len(load_results(tmp_path)) == 1
+    with pytest.raises(FileNotFoundError, match="no results.json"):
+        load_results(tmp_path / "1")
