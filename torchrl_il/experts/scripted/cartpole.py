@@ -61,20 +61,16 @@ class CartpoleBalanceController:
 
 
 class CartpoleSwingupController:
-    """Energy-pumping swing-up with cart centring, blended smoothly into LQR near the top.
+    """Energy-pumping swing-up with cart centring, switching to LQR near the top.
 
     Away from the top the cart pumps energy into the pole: the cart's acceleration
     changes the pole energy ``E`` (zero when at rest upright) at a rate proportional to
     ``-u * angle_dot * cos(angle)``, so ``u = k_energy * (E - energy_target) *
-    angle_dot * cos(angle)``, saturated smoothly at ``pump_limit`` with ``tanh``,
-    drives ``E`` to its target. A slightly positive target gets the pole up sooner,
-    and the LQR absorbs the excess. A PD term on the cart keeps it off the rails and
-    near the centre, since the reward multiplies in a centring term. Near the top the
-    LQR catches the pole and brings the cart to rest at the centre. The two laws are
-    mixed with the weight ``sigmoid((cos(angle) - blend_cos) / blend_width)`` and
-    each is saturated with ``tanh``, so the action is a smooth function of the
-    observation (no switch and no hard clipping), which a learner imitates far more
-    easily.
+    angle_dot * cos(angle)``, saturated at ``pump_limit``, drives ``E`` to its target. A
+    slightly positive target gets the pole up sooner, and the LQR absorbs the excess.
+    A PD term on the cart keeps it off the rails and near the centre, since the reward
+    multiplies in a centring term. Once ``cos(angle)`` exceeds ``switch_cos`` the LQR
+    catches the pole and brings the cart to rest at the centre.
 
     Args:
         k_energy: Gain of the energy-pumping law.
@@ -82,30 +78,27 @@ class CartpoleSwingupController:
         pump_limit: Saturation of the pumping term, leaving room for centring.
         k_position: Cart-position gain while swinging up.
         k_velocity: Cart-velocity gain while swinging up.
-        blend_cos: ``cos(angle)`` at which both laws weigh one half.
-        blend_width: Width, in ``cos(angle)``, of the sigmoid blend.
+        switch_cos: ``cos(angle)`` above which the LQR takes over.
         gains: LQR gains on ``[x, angle, x_dot, angle_dot]``.
     """
 
     def __init__(
         self,
         *,
-        k_energy: float = 5.0,
-        energy_target: float = 0.0,
-        pump_limit: float = 1.2,
+        k_energy: float = 35.0,
+        energy_target: float = 0.15,
+        pump_limit: float = 0.95,
         k_position: float = 0.9,
         k_velocity: float = 0.27,
-        blend_cos: float = 0.7,
-        blend_width: float = 0.05,
-        gains: tuple[float, float, float, float] = _BALANCE_GAINS,
+        switch_cos: float = 0.7,
+        gains: tuple[float, float, float, float] = _SWINGUP_GAINS,
     ) -> None:
         self.k_energy = k_energy
         self.energy_target = energy_target
         self.pump_limit = pump_limit
         self.k_position = k_position
         self.k_velocity = k_velocity
-        self.blend_cos = blend_cos
-        self.blend_width = blend_width
+        self.switch_cos = switch_cos
         self.gains = tuple(float(g) for g in gains)
 
     def __call__(self, observation: torch.Tensor) -> torch.Tensor:
@@ -121,9 +114,7 @@ class CartpoleSwingupController:
         position, cos, _, velocity, angular_velocity = observation.unbind(-1)
         energy = 0.5 * _POLE_INERTIA * angular_velocity**2 + _POLE_MGL * (cos - 1.0)
         pump = self.k_energy * (energy - self.energy_target) * angular_velocity * cos
-        pump = self.pump_limit * torch.tanh(pump / self.pump_limit)
-        swing = torch.tanh(pump - self.k_position * position - self.k_velocity * velocity)
-        catch = torch.tanh(_lqr(observation, self.gains))
-        weight = torch.sigmoid((cos - self.blend_cos) / self.blend_width)
-        action = weight * catch + (1.0 - weight) * swing
-        return action.unsqueeze(-1)
+        pump = pump.clamp(-self.pump_limit, self.pump_limit)
+        swing = pump - self.k_position * position - self.k_velocity * velocity
+        action = torch.where(cos > self.switch_cos, _lqr(observation, self.gains), swing)
+        return action.clamp(-1.0, 1.0).unsqueeze(-1)
