@@ -112,9 +112,10 @@ def run(cfg: DictConfig, output_dir: str | Path, *, group: str | None = None) ->
         atomic_write_json(results, output_dir / RESULTS_FILE)
     log.info(
         "%s %s/%s seed %d: return %.1f (expert %.1f, random %.1f), normalized %.3f, "
-        "disagreement %.3f, %d expert labels, %.1f s",
+        "disagreement %.3f, %d expert labels, %.1f s; results in %s",
         task, cfg.algo.name, cfg.policy.name, cfg.seed, final["return_mean"],
         expert_eval.return_mean, random_eval.return_mean, final["normalized_return"],
         final["disagreement_rate"], outcome["data"]["expert_labels"], results["time"]["total_s"],
+        output_dir / RESULTS_FILE,
     )
     return results
