@@ -44,6 +44,7 @@ from torchrl.envs import (
 )
 
 from torchrl_il.envs.batched import BatchedDMControlEnv
+from torchrl_il.experts import ScriptedExpert as LibraryExpert
 from torchrl_il.experts.scripted import CartpoleSwingupController
 from torchrl_il.keys import ACTION, OBSERVATION
 
@@ -178,10 +179,18 @@ def collector_rate(
     frames_per_batch: int,
     options: dict,
 ) -> tuple[float, float]:
-    """Frames per wall and CPU second of a Collector; the first batch is warm-up."""
-    module = TensorDictModule(policy, in_keys=[OBSERVATION], out_keys=[ACTION])
+    """Frames per wall and CPU second of a Collector; the first batch is warm-up.
+
+    The scripted expert runs as the library's own expert module (what collects
+    demonstrations); the other policies as ``TensorDictModule``s.
+    """
+    env = make_env()
+    if isinstance(policy, ScriptedExpert):
+        module = LibraryExpert(policy.controller, env.action_spec, action_key=ACTION)
+    else:
+        module = TensorDictModule(policy, in_keys=[OBSERVATION], out_keys=[ACTION])
     collector = Collector(
-        make_env(), module, frames_per_batch=frames_per_batch, total_frames=-1, **options
+        env, module, frames_per_batch=frames_per_batch, total_frames=-1, **options
     )
     batches = iter(collector)
     next(batches)
@@ -273,12 +282,30 @@ def main() -> None:
                 torch.set_num_threads(args.threads)
                 rates[side].append(run(policy))
         wall = {side: max(rate[0] for rate in rates[side]) for side in sides}
+        if name == "scripted expert":
+            bare_expert = wall["a"]
         cpu = {side: max(rate[1] for rate in rates[side]) for side in sides}
         serial = f"{wall['c']:>11.0f}" if "c" in wall else f"{'-':>11}"
         lines.append(
             f"{name:<16} {wall['a']:>14.0f} {wall['b']:>12.0f} {serial}"
             f" {wall['b'] / wall['a']:>8.2f} {cpu['b'] / cpu['a']:>12.2f}"
         )
+    # The library's own entry point, end to end: env construction, the Collector,
+    # copying each batch out and the episode bookkeeping.
+    from torchrl_il.data import collect_demonstrations
+    from torchrl_il.envs import make_env
+    from torchrl_il.experts import make_expert
+
+    torch.set_num_threads(args.threads)
+    expert = make_expert("cartpole_swingup", action_spec=make_env("cartpole_swingup").action_spec)
+    episodes = max(args.num_envs, 16 * round(args.frames / 16_000))
+    rate = Rate()
+    demos = collect_demonstrations("cartpole_swingup", expert, episodes, num_envs=args.num_envs)
+    wall, _ = rate.stop(len(demos))
+    lines.append(
+        f"collect_demonstrations({episodes} episodes, {args.num_envs} envs), end to end: "
+        f"{wall:.0f} frames/s ({wall / bare_expert:.2f} of (a) with the scripted expert)"
+    )
     print("\n".join(lines))
 
 

@@ -91,8 +91,10 @@ def collect_episodes(
 ) -> TensorDictBase:
     """Runs a TorchRL ``Collector`` until ``num_episodes`` complete episodes are in.
 
-    Every environment of the batch runs episodes back to back; the complete episodes
-    are kept in trajectory order, so the result is deterministic for a seeded env.
+    Every environment of the batch runs episodes back to back. Episodes are told
+    apart by ``"is_init"`` and ordered by (episode index within its environment,
+    environment index), so the result is deterministic for a seeded env, and the
+    first ``num_envs`` episodes are the first episodes of task seeds ``seed + i``.
 
     Returns:
         A flat TensorDict of transitions with an ``"episode"`` id (0..num_episodes-1).
@@ -100,6 +102,8 @@ def collect_episodes(
     num_envs = env.batch_size.numel() if env.batch_size else 1
     rounds = math.ceil(num_episodes / num_envs)
     frames_per_batch = num_envs * max_steps
+    # The batch is copied out of the collector's reused buffer, and episodes come
+    # from the init flags, so the collector's own per-step bookkeeping is not needed.
     collector = Collector(
         env,
         policy,
@@ -107,32 +111,31 @@ def collect_episodes(
         total_frames=frames_per_batch * rounds,
         split_trajs=False,
         trust_policy=True,
+        track_traj_ids=False,
+        return_same_td=True,
     )
-    batches = []
-    for batch in collector:
-        batches.append(batch.reshape(-1))
+    batches = [batch.reshape(num_envs, -1).clone() for batch in collector]
     collector.shutdown()
-    data = torch.cat(batches, 0) if len(batches) > 1 else batches[0]
-    traj = data.get(("collector", "traj_ids"))
+    data = torch.cat(batches, 1) if len(batches) > 1 else batches[0]  # [env, time]
+    index_in_env = data.get(keys.IS_INIT).squeeze(-1).long().cumsum(1) - 1
+    order_key = index_in_env * num_envs + torch.arange(num_envs).unsqueeze(1)
+    data = data.reshape(-1)
+    order_key = order_key.reshape(-1)
     done = data.get((keys.NEXT, keys.DONE)).reshape(-1)
-    finished = torch.unique(traj[done])
+    finished = torch.unique(order_key[done])
     if finished.numel() < num_episodes:
         raise RuntimeError(
             f"collected {finished.numel()} complete episodes, expected {num_episodes}: "
             f"episodes longer than max_steps={max_steps}?"
         )
-    # Order episodes by trajectory id: env i's k-th episode has a fixed id for a fixed seed.
-    kept = torch.sort(finished).values[:num_episodes]
-    episode_of = torch.full((int(traj.max()) + 1,), -1, dtype=torch.long)
+    kept = finished[:num_episodes]  # torch.unique sorts
+    episode_of = torch.full((int(order_key.max()) + 1,), -1, dtype=torch.long)
     episode_of[kept] = torch.arange(num_episodes)
-    episode = episode_of[traj]
+    episode = episode_of[order_key]
     mask = episode >= 0
     data = data[mask]
     data.set(keys.EPISODE, episode[mask])
-    order = torch.argsort(data.get(keys.EPISODE), stable=True)
-    data = data[order]
-    del data["collector"]
-    return data
+    return data[torch.argsort(data.get(keys.EPISODE), stable=True)]
 
 
 def save_demonstrations(dataset: DemoDataset, path: str | Path) -> Path:
