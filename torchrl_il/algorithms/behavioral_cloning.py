@@ -87,5 +87,4 @@ def run_bc(ctx: RunContext) -> dict:
         "train_s": train_s,
         "collect_s": collect_s,
         "step": trainer.step,
-        "policy": policy,
     }
