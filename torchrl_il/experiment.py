@@ -55,7 +55,6 @@ def run(cfg: DictConfig, output_dir: str | Path, *, group: str | None = None) ->
     task = cfg.env.name
     env = make_env(task, seed=cfg.seed)
     expert = make_expert(task, cfg.expert.kind, action_spec=env.action_spec)
-    env.close()
     resolved = OmegaConf.to_container(cfg, resolve=True)
     logger = make_logger(
         cfg.logger.kind,
@@ -81,7 +80,7 @@ def run(cfg: DictConfig, output_dir: str | Path, *, group: str | None = None) ->
             result = evaluate(policy, expert=expert, **eval_kwargs)
             return _eval_fields(result, expert_eval.return_mean, random_eval.return_mean)
 
-        ctx = RunContext(cfg=cfg, expert=expert, logger=logger, output_dir=output_dir,
+        ctx = RunContext(cfg=cfg, env=env, expert=expert, logger=logger, output_dir=output_dir,
                          evaluate=evaluate_learner)
         outcome = ALGORITHMS[cfg.algo.name](ctx)
         final = outcome["eval"]
@@ -110,6 +109,7 @@ def run(cfg: DictConfig, output_dir: str | Path, *, group: str | None = None) ->
         if "rounds" in outcome:
             results["rounds"] = outcome["rounds"]
         atomic_write_json(results, output_dir / RESULTS_FILE)
+    env.close()
     log.info(
         "%s %s/%s seed %d: return %.1f (expert %.1f, random %.1f), normalized %.3f, "
         "disagreement %.3f, %d expert labels, %.1f s; results in %s",

@@ -10,7 +10,6 @@ from torchrl_il.algorithms.context import RunContext
 from torchrl_il.config import instantiate
 from torchrl_il.data import collect_demonstrations, load_demonstrations, split_by_episode
 from torchrl_il.data.demonstrations import DemoDataset
-from torchrl_il.envs import make_env
 from torchrl_il.objectives import BehaviorCloningLoss
 
 __all__ = ["run_bc", "get_demonstrations"]
@@ -24,9 +23,7 @@ def get_demonstrations(ctx: RunContext) -> DemoDataset:
     cfg = ctx.cfg
     wanted = cfg.data.num_demos + cfg.data.val_episodes
     if cfg.data.path:
-        env = make_env(cfg.env.name, seed=cfg.seed)
-        dataset = load_demonstrations(cfg.data.path, task=cfg.env.name, env=env)
-        env.close()
+        dataset = load_demonstrations(cfg.data.path, task=cfg.env.name, env=ctx.env)
         if dataset.num_episodes < wanted:
             raise ValueError(
                 f"dataset {cfg.data.path} has {dataset.num_episodes} episodes, the run needs "
@@ -54,10 +51,8 @@ def run_bc(ctx: RunContext) -> dict:
     dataset = get_demonstrations(ctx)
     train_data, val_data = split_by_episode(dataset, cfg.data.val_episodes)
     collect_s = time.perf_counter() - start
-    env = make_env(cfg.env.name, seed=cfg.seed)
-    policy = instantiate(cfg.policy, observation_spec=env.observation_spec[keys.OBSERVATION],
-                         action_spec=env.action_spec)
-    env.close()
+    policy = instantiate(cfg.policy, observation_spec=ctx.env.observation_spec[keys.OBSERVATION],
+                         action_spec=ctx.env.action_spec)
     loss = BehaviorCloningLoss(policy, label_margin=cfg.algo.label_margin)
     trainer = BCTrainer(
         loss,

@@ -7,6 +7,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from omegaconf import DictConfig
+from torchrl.envs import EnvBase
 
 from torchrl_il.experts import Expert
 from torchrl_il.loggers import MetricLogger
@@ -20,6 +21,7 @@ class RunContext:
 
     Attributes:
         cfg: the validated config.
+        env: one environment of the task, for its specs (built once per run).
         expert: the task's expert, writing ``"expert_action"``.
         logger: the run's metric logger.
         output_dir: the run directory (checkpoints go here).
@@ -28,6 +30,7 @@ class RunContext:
     """
 
     cfg: DictConfig
+    env: EnvBase
     expert: Expert
     logger: MetricLogger
     output_dir: Path

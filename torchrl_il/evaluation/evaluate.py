@@ -12,7 +12,12 @@ from dataclasses import asdict, dataclass
 
 import torch
 from tensordict import TensorDictBase
-from tensordict.nn import TensorDictModuleBase, set_interaction_type, InteractionType
+from tensordict.nn import (
+    InteractionType,
+    TensorDictModuleBase,
+    TensorDictSequential,
+    set_interaction_type,
+)
 from torchrl.envs import EnvBase
 
 from torchrl_il import keys
@@ -127,7 +132,8 @@ def evaluate(
         primer = getattr(module, "make_primer", lambda: None)()
         if primer is not None:
             env = env.append_transform(primer)
-    data = rollout(env, _Both(policy, expert), max_steps=max_steps)
+    # The policy acts; the expert, after it, only labels the same states.
+    data = rollout(env, TensorDictSequential(*modules), max_steps=max_steps)
     env.close()
     # An episode ends at its first done; later steps (if any) belong to no episode.
     done = data.get((keys.NEXT, keys.DONE)).squeeze(-1)
@@ -154,19 +160,3 @@ def evaluate(
         result.cost_per_step = (cost.sum(0) / alive.sum(0).clamp_min(1)).tolist()
     return result
 
-
-class _Both(TensorDictModuleBase):
-    """Runs the policy, then the expert on the same state (the expert never acts)."""
-
-    def __init__(self, policy: TensorDictModuleBase, expert: TensorDictModuleBase | None):
-        super().__init__()
-        self.policy = policy
-        self.expert = expert
-        self.in_keys = list(policy.in_keys) + (list(expert.in_keys) if expert is not None else [])
-        self.out_keys = list(policy.out_keys) + (list(expert.out_keys) if expert is not None else [])
-
-    def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
-        tensordict = self.policy(tensordict)
-        if self.expert is not None:
-            tensordict = self.expert(tensordict)
-        return tensordict
