@@ -49,7 +49,7 @@ def collect_entry(cfg: DictConfig) -> None:
     """Collects ``cfg.episodes`` expert episodes and writes the dataset folder ``cfg.out``."""
     from torchrl_il.data import collect_demonstrations, save_demonstrations
     from torchrl_il.envs import get_task, make_env
-    from torchrl_il.experts import make_expert
+    from torchrl_il.experts import expert_options, make_expert
 
     try:
         if cfg.episodes < 1:
@@ -58,7 +58,8 @@ def collect_entry(cfg: DictConfig) -> None:
             raise FileExistsError(f"{cfg.out} already exists; remove it or choose another out=")
         get_task(cfg.env.name)
         env = make_env(cfg.env.name)
-        expert = make_expert(cfg.env.name, cfg.expert.kind, action_spec=env.action_spec)
+        expert = make_expert(cfg.env.name, cfg.expert.kind, action_spec=env.action_spec,
+                             **expert_options(cfg.expert, seed=cfg.seed))
         env.close()
         dataset = collect_demonstrations(
             cfg.env.name, expert, cfg.episodes, seed=cfg.seed,

@@ -19,7 +19,7 @@ from torchrl_il.algorithms import ALGORITHMS, RunContext
 from torchrl_il.config import validate
 from torchrl_il.envs import make_env
 from torchrl_il.evaluation import evaluate, normalized_return
-from torchrl_il.experts import make_expert
+from torchrl_il.experts import expert_options, make_expert
 from torchrl_il.io import atomic_write_json
 from torchrl_il.loggers import make_logger
 from torchrl_il.policies import UniformRandomPolicy
@@ -54,7 +54,7 @@ def run(cfg: DictConfig, output_dir: str | Path, *, group: str | None = None) ->
     torch.manual_seed(cfg.seed)
     task = cfg.env.name
     env = make_env(task, seed=cfg.seed)
-    expert = make_expert(task, cfg.expert.kind, action_spec=env.action_spec)
+    expert = make_expert(task, cfg.expert.kind, action_spec=env.action_spec, **expert_options(cfg.expert, seed=cfg.seed))
     resolved = OmegaConf.to_container(cfg, resolve=True)
     logger = make_logger(
         cfg.logger.kind,
@@ -71,7 +71,8 @@ def run(cfg: DictConfig, output_dir: str | Path, *, group: str | None = None) ->
             task=task, episodes=cfg.eval.episodes, seed=cfg.eval.seed, tolerance=cfg.eval.tolerance
         )
         ref_start = time.perf_counter()
-        expert_policy = make_expert(task, cfg.expert.kind, action_spec=expert.action_spec, action_key="action")
+        expert_policy = make_expert(task, cfg.expert.kind, action_spec=expert.action_spec, action_key="action",
+                                    **expert_options(cfg.expert, seed=cfg.seed))
         expert_eval = evaluate(expert_policy, **eval_kwargs)
         random_eval = evaluate(UniformRandomPolicy(expert.action_spec, seed=cfg.seed), **eval_kwargs)
         ref_s = time.perf_counter() - ref_start

@@ -20,6 +20,12 @@ NEXT = "next"
 LOC = "loc"
 SCALE = "scale"
 SAMPLE_LOG_PROB = "sample_log_prob"
+# Interactive collection: who acted, where a transition came from, in which round.
+EXPERT_ACTED = "expert_acted"
+SOURCE = "source"
+ROUND = "round"
+# An ensemble policy's spread: the largest std of its members' actions over the range.
+ACTION_SPREAD = "action_spread"
 
 __all__ = [
     "OBSERVATION",
@@ -38,4 +44,8 @@ __all__ = [
     "LOC",
     "SCALE",
     "SAMPLE_LOG_PROB",
+    "EXPERT_ACTED",
+    "SOURCE",
+    "ROUND",
+    "ACTION_SPREAD",
 ]

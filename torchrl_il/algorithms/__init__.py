@@ -3,8 +3,34 @@
 from torchrl_il.algorithms.bc import BCTrainer
 from torchrl_il.algorithms.behavioral_cloning import get_demonstrations, run_bc
 from torchrl_il.algorithms.context import RunContext
+from torchrl_il.algorithms.corrective import run_bc_corrective
+from torchrl_il.algorithms.dagger import run_dagger
+from torchrl_il.algorithms.dart import run_dart
+from torchrl_il.algorithms.hg_dagger import run_hg_dagger
+from torchrl_il.algorithms.interactive import InteractiveRun, RoundCollector, RoundData, run_interactive
 
 #: name -> ``algorithm(ctx) -> outcome`` (``eval``, ``data``, timings, ``step``).
-ALGORITHMS = {"bc": run_bc}
+ALGORITHMS = {
+    "bc": run_bc,
+    "bc_corrective": run_bc_corrective,
+    "dagger": run_dagger,
+    "dart": run_dart,
+    "hg_dagger": run_hg_dagger,
+    "hg_dagger_ensemble": run_hg_dagger,
+}
 
-__all__ = ["ALGORITHMS", "BCTrainer", "RunContext", "get_demonstrations", "run_bc"]
+__all__ = [
+    "ALGORITHMS",
+    "BCTrainer",
+    "InteractiveRun",
+    "RoundCollector",
+    "RoundData",
+    "RunContext",
+    "get_demonstrations",
+    "run_bc",
+    "run_bc_corrective",
+    "run_dagger",
+    "run_dart",
+    "run_hg_dagger",
+    "run_interactive",
+]

@@ -13,7 +13,7 @@ from typing import Literal
 
 import torch
 from tensordict import TensorDict, TensorDictBase
-from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
+from torchrl.data import LazyMemmapStorage, LazyTensorStorage, TensorDictReplayBuffer
 from torchrl.objectives import LossModule
 from tqdm.auto import tqdm
 
@@ -64,6 +64,10 @@ class BCTrainer:
         generator: random number generator for the minibatch indices (default: the
             global one).
         progress: show a tqdm progress bar.
+        capacity: the most transitions the buffer will hold; more can be added with
+            :meth:`extend` (DAgger's aggregation). Defaults to ``len(train_data)``.
+        storage_dir: keep the buffer in memory-mapped files in this folder
+            (``LazyMemmapStorage``) rather than in memory.
 
     Example:
         >>> trainer = BCTrainer(loss, demos.data, batch_size=256)  # doctest: +SKIP
@@ -87,6 +91,8 @@ class BCTrainer:
         matmul_precision: Literal["float32", "bfloat16"] = "float32",
         generator: torch.Generator | None = None,
         progress: bool = True,
+        capacity: int | None = None,
+        storage_dir: str | Path | None = None,
     ) -> None:
         if batch_size < 1:
             raise ValueError(f"batch_size must be at least 1, got {batch_size}")
@@ -95,10 +101,18 @@ class BCTrainer:
                 f"matmul_precision must be 'float32' or 'bfloat16', got {matmul_precision!r}"
             )
         self.loss_module = loss_module
-        self.buffer = TensorDictReplayBuffer(
-            storage=LazyTensorStorage(train_data.shape[0]), batch_size=batch_size
+        capacity = train_data.shape[0] if capacity is None else capacity
+        if capacity < train_data.shape[0]:
+            raise ValueError(f"capacity {capacity} is below the {train_data.shape[0]} training transitions")
+        storage = (
+            LazyMemmapStorage(capacity, scratch_dir=storage_dir, existsok=True)
+            if storage_dir is not None
+            else LazyTensorStorage(capacity)
         )
+        self.buffer = TensorDictReplayBuffer(storage=storage, batch_size=batch_size)
+        self.capacity = capacity
         in_keys = list(loss_module.in_keys)
+        self._in_keys = in_keys
         self.buffer.extend(train_data.select(*in_keys, strict=False))
         # The policy's input statistics come from the data it is trained on.
         fit_input_normalizers(loss_module.actor_network, train_data.get(keys.OBSERVATION))
@@ -114,13 +128,23 @@ class BCTrainer:
         self.batch_size = batch_size
         self.matmul_precision = matmul_precision
         self.generator = generator
-        # Views of the preallocated storage: they stay valid when the buffer is
-        # extended later, since a full LazyTensorStorage is overwritten in place.
-        stored = self.buffer.storage[:]
+        # The storage's preallocated columns, all ``capacity`` rows of them (indexing
+        # the storage would give the filled rows only): they stay valid when the
+        # buffer is extended later, as the storage writes into them in place.
+        stored = self.buffer.storage._storage
         self._batch_keys = [key for key in in_keys if key in stored.keys(True)]
         self._columns = [stored.get(key) for key in self._batch_keys]
         self._compiled = torch.compile(self._loss_terms, dynamic=False) if compile else None
         self._compiled_once = False
+
+    def extend(self, data: TensorDictBase) -> None:
+        """Adds transitions to the training set (they are sampled from the next step on)."""
+        if len(self.buffer) + data.shape[0] > self.capacity:
+            raise ValueError(
+                f"the buffer holds {len(self.buffer)} of {self.capacity} transitions; "
+                f"{data.shape[0]} more do not fit (raise the capacity)"
+            )
+        self.buffer.extend(data.select(*self._in_keys, strict=False))
 
     def _loss_terms(
         self, index: torch.Tensor, *columns: torch.Tensor

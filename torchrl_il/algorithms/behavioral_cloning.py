@@ -45,8 +45,17 @@ def get_demonstrations(ctx: RunContext) -> DemoDataset:
 
 
 def run_bc(ctx: RunContext) -> dict:
-    """Collects or loads demonstrations, trains the policy by BC, and evaluates it."""
+    """Collects or loads demonstrations, trains the policy by BC, and evaluates it.
+
+    With ``algo.rounds > 0`` the expert's demonstrations come round by round, on
+    the same label and gradient-step budget as the interactive algorithms.
+    """
     cfg = ctx.cfg
+    if cfg.algo.rounds > 0:
+        from torchrl_il.algorithms.dagger import ExpertCollector
+        from torchrl_il.algorithms.interactive import run_interactive
+
+        return run_interactive(ctx, ExpertCollector())
     start = time.perf_counter()
     dataset = get_demonstrations(ctx)
     train_data, val_data = split_by_episode(dataset, cfg.data.val_episodes)

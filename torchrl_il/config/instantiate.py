@@ -24,6 +24,27 @@ _MINIMA = {
     "train.eval_every": 0,
     "eval.episodes": 1,
     "env.num_envs": 1,
+    "algo.rounds": 0,
+    "algo.labels_per_round": 1,
+    "algo.episode_steps": 1,
+    "algo.steps_per_round": 0,
+    "algo.workers": 0,
+    "algo.rounds_to_zero": 0,
+    "algo.hold": 0,
+    "algo.ensemble_size": 1,
+    "algo.max_steps_factor": 1,
+    "algo.noise_std": 0,
+    "algo.noise_gain": 0,
+    "algo.position_scale": 0,
+    "algo.velocity_scale": 0,
+}
+
+# (dotted key, valid choices) of the algorithm options that name a variant.
+_ALGO_CHOICES = {
+    "algo.beta_schedule": ("constant", "linear", "exponential", "first_round"),
+    "algo.mix_mode": ("step", "episode"),
+    "algo.noise_fit": ("learner_error", "fixed"),
+    "algo.gate": ("expert", "ensemble"),
 }
 
 
@@ -43,6 +64,29 @@ def validate(cfg: DictConfig) -> None:
         raise ConfigError(f"train.lr must be positive, got {cfg.train.lr}")
     if not 0 <= cfg.eval.tolerance <= 1:
         raise ConfigError(f"eval.tolerance must be in [0, 1], got {cfg.eval.tolerance}")
+    delay = OmegaConf.select(cfg, "expert.delay")
+    if delay is not None and (isinstance(delay, bool) or not isinstance(delay, int) or delay < 0):
+        raise ConfigError(f"expert.delay must be an integer of at least 0, got {delay}")
+    noise_std = OmegaConf.select(cfg, "expert.noise_std")
+    if noise_std is not None and not noise_std >= 0:
+        raise ConfigError(f"expert.noise_std must be at least 0, got {noise_std}")
+    smoothing = OmegaConf.select(cfg, "expert.smoothing")
+    if smoothing is not None and not 0 <= smoothing < 1:
+        raise ConfigError(f"expert.smoothing must be in [0, 1), got {smoothing}")
+    for key, valid in _ALGO_CHOICES.items():
+        value = OmegaConf.select(cfg, key)
+        if value is not None and value not in valid:
+            raise ConfigError(f"unknown {key} {value!r}; valid choices: {', '.join(valid)}")
+    for key in ("algo.beta0", "algo.p", "algo.corrective_fraction"):
+        value = OmegaConf.select(cfg, key)
+        if value is not None and not 0 <= value <= 1:
+            raise ConfigError(f"{key} must be in [0, 1], got {value}")
+    if cfg.algo.name != "bc" and cfg.algo.rounds < 1:
+        raise ConfigError(f"algo.rounds must be at least 1 for algo={cfg.algo.name}, got {cfg.algo.rounds}")
+    if cfg.algo.name == "hg_dagger_ensemble" and cfg.algo.gate != "ensemble":
+        raise ConfigError("algo=hg_dagger_ensemble needs algo.gate=ensemble")
+    if OmegaConf.select(cfg, "algo.gate") == "ensemble" and cfg.algo.ensemble_size < 2:
+        raise ConfigError(f"algo.gate=ensemble needs algo.ensemble_size of at least 2, got {cfg.algo.ensemble_size}")
     for key, value, valid in (
         ("env.name", cfg.env.name, list_tasks()),
         ("expert.kind", cfg.expert.kind, EXPERT_KINDS),

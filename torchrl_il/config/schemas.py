@@ -14,6 +14,10 @@ from omegaconf import MISSING
 
 __all__ = [
     "AlgoConfig",
+    "CorrectiveConfig",
+    "DAggerConfig",
+    "DARTConfig",
+    "HGDAggerConfig",
     "Config",
     "DataConfig",
     "DeterministicPolicyConfig",
@@ -40,9 +44,21 @@ class EnvConfig:
 
 @dataclass
 class ExpertConfig:
-    """The expert: ``scripted`` is a hand-designed controller of the task."""
+    """The expert: ``scripted`` is a hand-designed controller of the task.
+
+    The other kinds make the scripted expert imperfect, to study label quality, and
+    each reads one option: ``delayed`` acts ``delay`` steps late, ``noisy`` adds
+    Gaussian noise of std ``noise_std`` times half the action range, and ``smoothed``
+    outputs an exponential moving average of its actions with weight ``smoothing`` on
+    the previous one. The defaults keep each at 80% or more of the scripted expert's
+    return on cartpole swing-up and reacher easy and hard, and are those of
+    :func:`torchrl_il.experts.make_expert`.
+    """
 
     kind: str = "scripted"
+    delay: int = 4
+    noise_std: float = 0.2
+    smoothing: float = 0.8
 
 
 @dataclass
@@ -70,10 +86,99 @@ class DeterministicPolicyConfig(PolicyConfig):
 
 @dataclass
 class AlgoConfig:
-    """The algorithm; ``label_margin`` shrinks labels inside the action bounds."""
+    """The algorithm, and the rounds it collects and trains in.
+
+    ``label_margin`` shrinks labels inside the action bounds. Interactive
+    algorithms run ``rounds`` rounds; each collects about ``labels_per_round``
+    expert labels in episodes cut to ``episode_steps`` steps, adds them to the
+    aggregated dataset, and trains ``steps_per_round`` gradient steps, from the
+    previous round's weights (``warm_start``) or from scratch. For ``bc``,
+    ``rounds: 0`` trains once on ``data.num_demos`` full demonstrations for
+    ``train.steps`` steps; ``rounds > 0`` collects expert demonstrations round by
+    round on the same budget as the interactive algorithms. ``workers > 0``
+    collects in that many processes (``MultiSyncCollector``).
+    """
 
     name: str = "bc"
     label_margin: float = 1e-3
+    rounds: int = 0
+    labels_per_round: int = 1000
+    episode_steps: int = 250
+    steps_per_round: int = 300
+    warm_start: bool = True
+    workers: int = 0
+
+
+@dataclass
+class CorrectiveConfig(AlgoConfig):
+    """``bc_corrective``: demonstrations plus expert labels on perturbed physics states.
+
+    A ``corrective_fraction`` of each round's labels are perturbed states near the
+    round's demonstrations: joint positions moved by ``position_scale`` and
+    velocities by ``velocity_scale`` standard deviations (in the joints' units).
+    """
+
+    name: str = "bc_corrective"
+    rounds: int = 10
+    corrective_fraction: float = 0.5
+    position_scale: float = 0.1
+    velocity_scale: float = 0.5
+
+
+@dataclass
+class DAggerConfig(AlgoConfig):
+    """``dagger``: the expert acts with probability beta (per ``mix_mode``), labels always.
+
+    ``beta_schedule``: ``constant`` (``beta0``), ``linear`` (``beta0`` to 0 over
+    ``rounds_to_zero`` rounds), ``exponential`` (``p ** i``) or ``first_round``.
+    """
+
+    name: str = "dagger"
+    rounds: int = 10
+    beta_schedule: str = "first_round"
+    beta0: float = 1.0
+    p: float = 0.5
+    rounds_to_zero: int = 5
+    mix_mode: str = "step"
+
+
+@dataclass
+class DARTConfig(AlgoConfig):
+    """``dart``: the expert drives with Gaussian noise on its executed action.
+
+    ``noise_std`` is the first round's standard deviation, a fraction of the half
+    action range. ``noise_fit: learner_error`` then sets each round's covariance
+    (diagonal) to ``noise_gain`` times the trained learner's squared error on the
+    newest expert data before training on it (Laskey et al., 2017); ``fixed``
+    keeps ``noise_std``.
+    """
+
+    name: str = "dart"
+    rounds: int = 10
+    noise_std: float = 0.2
+    noise_fit: str = "learner_error"
+    noise_gain: float = 1.0
+
+
+@dataclass
+class HGDAggerConfig(AlgoConfig):
+    """``hg_dagger``: the learner drives and the expert takes over while a gate fires.
+
+    ``gate: expert`` fires where the learner's action is more than ``threshold``
+    (fraction of the action range, max-norm) from the expert's; ``gate: ensemble``
+    where the spread of ``ensemble_size`` learner heads exceeds ``threshold``. The
+    expert keeps control ``hold`` steps after the gate last fired. A round drives
+    until ``labels_per_round`` takeover labels are in or ``max_steps_factor`` times
+    that many environment steps have run.
+    """
+
+    name: str = "hg_dagger"
+    rounds: int = 10
+    gate: str = "expert"
+    threshold: float = 0.1
+    hold: int = 10
+    ensemble_size: int = 5
+    max_steps_factor: int = 10
 
 
 @dataclass
@@ -138,6 +243,10 @@ def register_configs() -> None:
     cs.store(group="policy", name="base_gaussian", node=GaussianPolicyConfig)
     cs.store(group="policy", name="base_deterministic", node=DeterministicPolicyConfig)
     cs.store(group="algo", name="base_algo", node=AlgoConfig)
+    cs.store(group="algo", name="base_corrective", node=CorrectiveConfig)
+    cs.store(group="algo", name="base_dagger", node=DAggerConfig)
+    cs.store(group="algo", name="base_dart", node=DARTConfig)
+    cs.store(group="algo", name="base_hg_dagger", node=HGDAggerConfig)
     cs.store(group="logger", name="base_logger", node=LoggerConfig)
 
 

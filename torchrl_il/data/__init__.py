@@ -1,5 +1,7 @@
 """Data: demonstration datasets and their train/validation split."""
 
+from torchrl_il.data.corrective import collect_corrective
+from torchrl_il.data.aggregation import RoundStore
 from torchrl_il.data.demonstrations import (
     DatasetMismatchError,
     DemoDataset,
@@ -14,6 +16,8 @@ from torchrl_il.data.demonstrations import (
 __all__ = [
     "DatasetMismatchError",
     "DemoDataset",
+    "RoundStore",
+    "collect_corrective",
     "collect_demonstrations",
     "collect_episodes",
     "load_demonstrations",

@@ -31,6 +31,7 @@ __all__ = [
     "DatasetMismatchError",
     "collect_demonstrations",
     "collect_episodes",
+    "episodes_from_batch",
     "load_demonstrations",
     "save_demonstrations",
     "spec_summary",
@@ -117,6 +118,16 @@ def collect_episodes(
     batches = [batch.reshape(num_envs, -1).clone() for batch in collector]
     collector.shutdown()
     data = torch.cat(batches, 1) if len(batches) > 1 else batches[0]  # [env, time]
+    return episodes_from_batch(data, num_episodes, max_steps=max_steps)
+
+
+def episodes_from_batch(data: TensorDictBase, num_episodes: int, *, max_steps: int = 1000) -> TensorDictBase:
+    """The first ``num_episodes`` complete episodes of an ``[env, time]`` batch, flat.
+
+    Episodes are told apart by ``"is_init"`` and ordered by (episode index within
+    its environment, environment index); each transition gets its ``"episode"`` id.
+    """
+    num_envs = data.shape[0]
     index_in_env = data.get(keys.IS_INIT).squeeze(-1).long().cumsum(1) - 1
     order_key = index_in_env * num_envs + torch.arange(num_envs).unsqueeze(1)
     data = data.reshape(-1)

@@ -72,6 +72,9 @@ class BatchedDMControlEnv(EnvBase):
         env_fn: Builds one dm-control environment from an integer task seed.
         num_envs: How many environments to step together.
         seed: Environment ``i`` is built by ``env_fn(seed + i)``.
+        max_episode_steps: Cut episodes short after this many steps (a
+            truncation, as the task's own time limit is); ``None`` keeps the
+            task's limit.
         device: Device of the returned tensors; stepping is on the CPU.
 
     Examples:
@@ -91,9 +94,13 @@ class BatchedDMControlEnv(EnvBase):
         num_envs: int,
         *,
         seed: int = 0,
+        max_episode_steps: int | None = None,
         device: torch.device | str | None = None,
     ) -> None:
+        if max_episode_steps is not None and max_episode_steps < 1:
+            raise ValueError(f"max_episode_steps must be at least 1, got {max_episode_steps}")
         super().__init__(device=device, batch_size=torch.Size([num_envs]))
+        self.max_episode_steps = max_episode_steps
         self.env_fn = env_fn
         self.num_envs = num_envs
         self._envs = [env_fn(seed + i) for i in range(num_envs)]
@@ -114,7 +121,10 @@ class BatchedDMControlEnv(EnvBase):
     def _bind_envs(self) -> None:
         # What the step loop touches, unpacked once rather than looked up per
         # environment per step.
-        self._step_limits = np.array([env._step_limit for env in self._envs])
+        limits = [env._step_limit for env in self._envs]
+        if self.max_episode_steps is not None:
+            limits = [min(limit, self.max_episode_steps) for limit in limits]
+        self._step_limits = np.array(limits)
         self._per_env = [
             (env.task, env.physics, env._n_sub_steps, self._obs[i])
             for i, env in enumerate(self._envs)

@@ -22,7 +22,9 @@ from torchrl_il.envs.registry import get_task
 __all__ = ["make_env"]
 
 
-def make_env(task: str, *, seed: int = 0, num_envs: int | None = None) -> EnvBase:
+def make_env(
+    task: str, *, seed: int = 0, num_envs: int | None = None, max_episode_steps: int | None = None
+) -> EnvBase:
     """Builds the environment of a registered task.
 
     Both forms expose the same entries: one float32 ``"observation"`` (the task's
@@ -35,6 +37,8 @@ def make_env(task: str, *, seed: int = 0, num_envs: int | None = None) -> EnvBas
         num_envs: ``None`` for one TorchRL ``DMControlEnv`` with transforms (the
             reference path); an integer for a :class:`BatchedDMControlEnv` of that many
             environments stepped in one process (the fast path used for collection).
+        max_episode_steps: with ``num_envs``, cut episodes short (truncated) after this
+            many steps; ``None`` keeps the task's own limit.
 
     Returns:
         A TorchRL environment.
@@ -48,7 +52,11 @@ def make_env(task: str, *, seed: int = 0, num_envs: int | None = None) -> EnvBas
     if num_envs is not None:
         if num_envs < 1:
             raise ValueError(f"num_envs must be at least 1, got {num_envs}")
-        return BatchedDMControlEnv(spec.builder, num_envs, seed=seed)
+        return BatchedDMControlEnv(
+            spec.builder, num_envs, seed=seed, max_episode_steps=max_episode_steps
+        )
+    if max_episode_steps is not None:
+        raise ValueError("max_episode_steps needs num_envs (the batched env)")
     if spec.domain is not None:
         # The task seed goes to suite.load; DMControlEnv.set_seed would reset the env
         # and so draw from the fresh random state before the first episode.

@@ -1,6 +1,17 @@
 """Experts: modules that label any state with the expert's action."""
 
 from torchrl_il.experts.base import EXPERT_STATE, Expert, ScriptedExpert
-from torchrl_il.experts.registry import EXPERT_KINDS, make_expert
+from torchrl_il.experts.imperfect import DelayedExpert, NoisyLabelExpert, SmoothedExpert
+from torchrl_il.experts.registry import EXPERT_KINDS, expert_options, make_expert
 
-__all__ = ["EXPERT_KINDS", "EXPERT_STATE", "Expert", "ScriptedExpert", "make_expert"]
+__all__ = [
+    "EXPERT_KINDS",
+    "EXPERT_STATE",
+    "DelayedExpert",
+    "Expert",
+    "NoisyLabelExpert",
+    "ScriptedExpert",
+    "SmoothedExpert",
+    "expert_options",
+    "make_expert",
+]

@@ -2,15 +2,22 @@
 
 from __future__ import annotations
 
+from collections.abc import Mapping
+from typing import Any
+
 from torchrl.data import TensorSpec
 
 from torchrl_il import keys
 from torchrl_il.envs.registry import get_task
 from torchrl_il.experts.base import Expert, ScriptedExpert
+from torchrl_il.experts.imperfect import DelayedExpert, NoisyLabelExpert, SmoothedExpert
 
-__all__ = ["EXPERT_KINDS", "make_expert"]
+__all__ = ["EXPERT_KINDS", "expert_options", "make_expert"]
 
-EXPERT_KINDS = ("scripted",)
+EXPERT_KINDS = ("scripted", "delayed", "noisy", "smoothed")
+
+# The options of make_expert that an expert config node carries, one per field.
+_OPTION_NAMES = ("delay", "noise_std", "smoothing")
 
 
 def make_expert(
@@ -19,19 +26,70 @@ def make_expert(
     *,
     action_spec: TensorSpec,
     action_key: str = keys.EXPERT_ACTION,
+    delay: int = 4,
+    noise_std: float = 0.2,
+    smoothing: float = 0.8,
+    seed: int = 0,
 ) -> Expert:
     """Builds the expert of a registered task.
 
+    The imperfect kinds wrap the task's scripted expert; each reads only its own
+    option and ignores the others, so one set of options serves every kind.
+
     Args:
         task: a registered task name.
-        kind: which expert; ``"scripted"`` (a hand-designed controller) for now.
+        kind: which expert: ``"scripted"`` (a hand-designed controller), or the
+            scripted expert made imperfect: ``"delayed"``
+            (:class:`~torchrl_il.experts.DelayedExpert`), ``"noisy"``
+            (:class:`~torchrl_il.experts.NoisyLabelExpert`) or ``"smoothed"``
+            (:class:`~torchrl_il.experts.SmoothedExpert`).
         action_spec: the task's action spec (``env.action_spec``).
         action_key: where the expert writes; ``"action"`` makes it the acting policy.
+        delay: steps of delay of ``"delayed"``.
+        noise_std: noise std of ``"noisy"``, a fraction of half the action range.
+        smoothing: weight of the previous output of ``"smoothed"``, in ``[0, 1)``.
+        seed: seeds the noise of ``"noisy"``.
 
     Returns:
         An :class:`~torchrl_il.experts.Expert`.
+
+    Example:
+        >>> from torchrl_il.envs import make_env
+        >>> spec = make_env("reacher_easy").action_spec
+        >>> type(make_expert("reacher_easy", "delayed", action_spec=spec, delay=2)).__name__
+        'DelayedExpert'
     """
     if kind not in EXPERT_KINDS:
         raise ValueError(f"unknown expert kind {kind!r}; valid kinds: {', '.join(EXPERT_KINDS)}")
     spec = get_task(task)
-    return ScriptedExpert(spec.expert(), action_spec, action_key=action_key)
+    scripted = ScriptedExpert(spec.expert(), action_spec, action_key=action_key)
+    if kind == "delayed":
+        return DelayedExpert(scripted, delay)
+    if kind == "noisy":
+        return NoisyLabelExpert(scripted, noise_std, seed=seed)
+    if kind == "smoothed":
+        return SmoothedExpert(scripted, smoothing)
+    return scripted
+
+
+def expert_options(cfg: Mapping[str, Any], *, seed: int | None = None) -> dict[str, Any]:
+    """The keyword arguments of :func:`make_expert` that an ``expert`` config node sets.
+
+    Args:
+        cfg: the ``expert`` node (an :class:`~torchrl_il.config.ExpertConfig`).
+        seed: the seed of the noisy expert's noise, where the run has one to give.
+
+    Returns:
+        ``delay``, ``noise_std`` and ``smoothing`` (those the node has), plus ``seed``
+        when given; ``kind`` is left out, it is :func:`make_expert`'s second argument.
+
+    Example:
+        >>> from omegaconf import OmegaConf
+        >>> from torchrl_il.config import ExpertConfig
+        >>> expert_options(OmegaConf.structured(ExpertConfig(kind="delayed", delay=5)))["delay"]
+        5
+    """
+    options = {name: cfg[name] for name in _OPTION_NAMES if name in cfg}
+    if seed is not None:
+        options["seed"] = seed
+    return options

@@ -1,6 +1,7 @@
 """Policies: a network with a head, acting through the ``"action"`` entry."""
 
 from torchrl_il.policies.deterministic import BoundedTanh, make_deterministic_policy
+from torchrl_il.policies.ensemble import EnsemblePolicy
 from torchrl_il.policies.gaussian import make_gaussian_policy
 from torchrl_il.policies.networks import make_mlp
 from torchrl_il.policies.random import UniformRandomPolicy
@@ -9,6 +10,7 @@ from torchrl_il.policies.registry import POLICIES, make_policy
 __all__ = [
     "POLICIES",
     "BoundedTanh",
+    "EnsemblePolicy",
     "UniformRandomPolicy",
     "make_deterministic_policy",
     "make_gaussian_policy",

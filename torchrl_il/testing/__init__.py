@@ -1,5 +1,5 @@
-"""Small fakes for tests: a stateful expert and tiny configs."""
+"""Small fakes for tests: a stateful expert, a stand-in recurrent learner."""
 
-from torchrl_il.testing.fakes import CountingExpert
+from torchrl_il.testing.fakes import LEARNER_COUNT, CountingExpert, CountingLearner
 
-__all__ = ["CountingExpert"]
+__all__ = ["LEARNER_COUNT", "CountingExpert", "CountingLearner"]

@@ -1,0 +1,5 @@
+# The scripted expert, acting expert.delay steps late.
+defaults:
+  - base_expert
+
+kind: delayed

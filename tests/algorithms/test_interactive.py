@@ -1,0 +1,164 @@
+"""The interactive algorithms: round bookkeeping, aggregation, resume after a kill, contracts."""
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+import torch
+from hydra import compose, initialize
+
+from torchrl_il import keys
+from torchrl_il.config import register_configs
+from torchrl_il.data import RoundStore
+from torchrl_il.data.sources import CORRECTIVE, DEMONSTRATION, ROLLOUT, TAKEOVER
+from torchrl_il.experiment import run
+from torchrl_il.experts import make_expert
+from torchrl_il.envs import make_env
+from torchrl_il.policies import POLICIES
+
+register_configs()
+ROOT = Path(__file__).resolve().parents[2]
+
+# A small budget: 3 rounds of 2 episodes of 50 steps, 30 gradient steps each.
+SMALL = ["algo.rounds=3", "algo.labels_per_round=100", "algo.episode_steps=50", "algo.steps_per_round=30",
+         "eval.episodes=2", "logger=none", "train.progress=false", "policy.num_cells=[32,32]", "env.num_envs=4"]
+
+
+def _cfg(*overrides):
+    with initialize(version_base=None, config_path="../../conf"):
+        return compose("config", overrides=[*SMALL, *overrides])
+
+
+def _dataset(run_dir: Path, rounds: int):
+    return RoundStore(run_dir / "interactive").aggregate(rounds)
+
+
+@pytest.mark.parametrize("algo", ["bc", "dagger", "dart", "bc_corrective"])
+def test_round_counts_add_up(tmp_path, algo):
+    res = run(_cfg("env=reacher_easy", f"algo={algo}"), tmp_path)
+    rounds = res["rounds"]
+    assert [r["round"] for r in rounds] == [0, 1, 2]
+    per_round = [r["data"]["round_labels"] for r in rounds]
+    assert per_round == [100, 100, 100]
+    assert [r["data"]["expert_labels"] for r in rounds] == [100, 200, 300]
+    assert res["data"]["expert_labels"] == 300 == res["data"]["transitions"]
+    assert [r["gradient_steps"] for r in rounds] == [30, 60, 90]
+    data = _dataset(tmp_path, 3)
+    assert data.shape[0] == 300
+    assert torch.bincount(data.get(keys.ROUND)).tolist() == [100, 100, 100]
+    # Episode ids are unique across rounds: every round's episodes get new ids.
+    ids_per_round = [set(data.get(keys.EPISODE)[data.get(keys.ROUND) == r].tolist()) for r in range(3)]
+    assert all(a.isdisjoint(b) for i, a in enumerate(ids_per_round) for b in ids_per_round[i + 1:])
+    sources = data.get(keys.SOURCE)
+    expected = {"bc": {DEMONSTRATION}, "dart": {DEMONSTRATION}, "dagger": {DEMONSTRATION, ROLLOUT},
+                "bc_corrective": {DEMONSTRATION, CORRECTIVE}}[algo]
+    assert set(sources.unique().tolist()) == expected
+    if algo == "dagger":
+        # first_round schedule: the expert alone in round 0, the learner after.
+        assert [r["beta"] for r in rounds] == [1.0, 0.0, 0.0]
+        assert bool((sources[data.get(keys.ROUND) > 0] == ROLLOUT).all())
+    assert (tmp_path / "results.json").is_file()
+
+
+def test_labels_are_clean_expert_actions(tmp_path):
+    """DART's stored labels carry no noise; DAgger's are the expert's on the visited states."""
+    for algo in ("dart", "dagger"):
+        out = tmp_path / algo
+        extra = ["algo.noise_std=0.5"] if algo == "dart" else []
+        run(_cfg("env=cartpole_swingup", f"algo={algo}", *extra), out)
+        data = _dataset(out, 3)
+        expert = make_expert("cartpole_swingup", action_spec=make_env("cartpole_swingup").action_spec)
+        labels = expert(data.select(keys.OBSERVATION).clone()).get(keys.EXPERT_ACTION)
+        assert torch.equal(data.get(keys.EXPERT_ACTION), labels)
+        if algo == "dart":
+            # The executed actions were noisy.
+            assert (data.get(keys.ACTION) - data.get(keys.EXPERT_ACTION)).abs().mean() > 0.05
+
+
+def test_dart_fits_noise_to_the_learner_error(tmp_path):
+    res = run(_cfg("env=reacher_easy", "algo=dart", "algo.noise_std=0.3"), tmp_path)
+    noise = [r["noise_std"] for r in res["rounds"]]
+    assert noise[0] == pytest.approx(0.3)  # the half range of reacher's actions is 1
+    assert noise[1] != pytest.approx(0.3) and noise[1] > 0
+    fixed = run(_cfg("env=reacher_easy", "algo=dart", "algo.noise_std=0.3", "algo.noise_fit=fixed"),
+                tmp_path / "fixed")
+    assert [r["noise_std"] for r in fixed["rounds"]] == pytest.approx([0.3] * 3)
+
+
+@pytest.mark.parametrize("algo", ["hg_dagger", "hg_dagger_ensemble"])
+def test_gated_dagger_labels_only_takeovers(tmp_path, algo):
+    res = run(_cfg("env=reacher_easy", f"algo={algo}", "algo.ensemble_size=2", "algo.max_steps_factor=2"), tmp_path)
+    data = _dataset(tmp_path, 3)
+    later = data[data.get(keys.ROUND) > 0]
+    assert bool((later.get(keys.SOURCE) == TAKEOVER).all())
+    assert bool(later.get(keys.EXPERT_ACTED).all())
+    for record in res["rounds"][1:]:
+        d = record["data"]
+        assert d["round_labels"] >= 100 or d["env_steps"] - res["rounds"][0]["data"]["env_steps"] >= 200
+    totals = res["data"]
+    assert totals["expert_labels"] == data.shape[0]
+    steps_after_round0 = totals["env_steps"] - 100
+    labels_after_round0 = totals["expert_labels"] - 100
+    if algo == "hg_dagger":
+        # The expert judges every step.
+        assert totals["expert_queries"] == totals["env_steps"]
+    else:
+        # The expert is asked only where it takes over.
+        assert totals["expert_queries"] == totals["expert_labels"]
+    assert labels_after_round0 <= steps_after_round0
+    assert 0 < totals["takeovers"] <= labels_after_round0
+
+
+@pytest.mark.parametrize("policy", sorted(POLICIES))
+def test_one_round_dagger_contract(tmp_path, policy):
+    res = run(_cfg("env=point_mass_easy", "algo=dagger", f"policy={policy}", "algo.rounds=1"), tmp_path)
+    saved = json.loads((tmp_path / "results.json").read_text())
+    assert saved["algo"] == "dagger" and saved["policy"] == policy
+    assert len(saved["rounds"]) == 1
+    record = saved["rounds"][0]
+    assert set(record["eval"]) >= {"return_mean", "normalized_return", "disagreement_rate"}
+    assert record["data"]["expert_labels"] == saved["data"]["expert_labels"] == 100
+    assert torch.load(tmp_path / "checkpoint.pt", weights_only=True)["step"] == 30
+    assert res["eval"] == saved["eval"]
+
+
+def _train(run_dir: Path, *args):
+    env = {**os.environ, "OMP_NUM_THREADS": "1", "WANDB_MODE": "offline", "WANDB_SILENT": "true"}
+    cmd = [sys.executable, str(ROOT / "scripts" / "train.py"), *SMALL, "env=reacher_easy", "algo=dagger",
+           "algo.rounds=4", "algo.steps_per_round=200", f"hydra.run.dir={run_dir}", *args]
+    return subprocess.Popen(cmd, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+
+
+def test_resume_after_sigkill_gives_the_same_dataset(tmp_path):
+    full, killed = tmp_path / "full", tmp_path / "killed"
+    reference = _train(full)
+    victim = _train(killed)
+    state = killed / "interactive" / "state.pt"
+    deadline = time.monotonic() + 120
+    while time.monotonic() < deadline and victim.poll() is None:
+        if state.is_file() and torch.load(state, weights_only=True)["round"] >= 2:
+            break
+        time.sleep(0.05)
+    assert victim.poll() is None, "the run ended before it could be killed"
+    time.sleep(0.3)  # into round 3
+    victim.send_signal(signal.SIGKILL)
+    victim.wait()
+    assert not (killed / "results.json").exists()
+    finished_before = torch.load(state, weights_only=True)["round"]
+    assert 2 <= finished_before < 4
+    resumed = _train(killed)
+    assert resumed.wait(timeout=300) == 0, resumed.stderr.read()[-2000:]
+    assert reference.wait(timeout=300) == 0, reference.stderr.read()[-2000:]
+    a, b = _dataset(full, 4), _dataset(killed, 4)
+    assert a.shape == b.shape == (400,)
+    for key in (keys.OBSERVATION, keys.EXPERT_ACTION, keys.ACTION, keys.ROUND, keys.EPISODE, keys.SOURCE):
+        assert torch.equal(a.get(key), b.get(key)), key
+    ra = json.loads((full / "results.json").read_text())
+    rb = json.loads((killed / "results.json").read_text())
+    assert ra["data"] == rb["data"]
+    assert [r["eval"]["return_mean"] for r in ra["rounds"]] == [r["eval"]["return_mean"] for r in rb["rounds"]]

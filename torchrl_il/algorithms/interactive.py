@@ -1,0 +1,260 @@
+"""The round loop shared by the interactive algorithms: collect, aggregate, train, evaluate.
+
+Every interactive algorithm (DAgger, DART, expert-gated DAgger, corrective BC, and
+BC itself when it is run on the same budget) is one :class:`RoundCollector`: what
+it does to gather round ``i``'s labelled transitions. The loop around it is the
+same for all, so that they are compared on the same network, the same gradient
+steps per round and the same evaluation:
+
+1. the collector gathers about ``algo.labels_per_round`` expert labels, in
+   episodes cut to ``algo.episode_steps`` steps, on seeds of its own per round;
+2. the transitions, tagged with their round, source and an episode id unique
+   across rounds, are persisted (:class:`~torchrl_il.data.RoundStore`) and added
+   to the one replay buffer the trainer samples from, ``D <- D u D_i``;
+3. ``algo.steps_per_round`` gradient steps, from the previous weights
+   (``algo.warm_start``) or from scratch;
+4. evaluation, then the run state is committed: a run killed at any moment
+   resumes from its last finished round and ends with the same dataset.
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+from dataclasses import dataclass, field
+
+import torch
+from tensordict import TensorDictBase
+
+from torchrl_il import keys
+from torchrl_il.algorithms.bc import BCTrainer
+from torchrl_il.algorithms.context import RunContext
+from torchrl_il.collectors import MixturePolicy, collect_rollouts
+from torchrl_il.config import ConfigError, instantiate
+from torchrl_il.data import RoundStore, spec_summary
+from torchrl_il.data.sources import DEMONSTRATION, SOURCE_NAMES
+from torchrl_il.objectives import BehaviorCloningLoss, EnsembleBCLoss
+from torchrl_il.policies import EnsemblePolicy
+
+__all__ = ["InteractiveRun", "RoundCollector", "RoundData", "run_interactive"]
+
+log = logging.getLogger(__name__)
+
+# Seeds of collected episodes: apart from the evaluation seeds (0..), distinct per
+# run seed, round and batch within the round.
+_SEED_PER_RUN = 1_000_000
+_SEED_PER_ROUND = 10_000
+
+
+@dataclass
+class RoundData:
+    """What one round gathered.
+
+    Attributes:
+        transitions: the labelled transitions to aggregate, with ``"source"`` and a
+            per-round ``"episode"`` id (made unique across rounds by the loop).
+        expert_queries: states on which the expert was asked for its action.
+        env_steps: environment steps run.
+        episodes: episodes run (labelled or not).
+        takeovers: expert takeover segments (expert-gated DAgger).
+        info: what else to record for the round (beta, noise level, ...).
+    """
+
+    transitions: TensorDictBase
+    expert_queries: int
+    env_steps: int
+    episodes: int
+    takeovers: int = 0
+    info: dict = field(default_factory=dict)
+
+    @property
+    def labels(self) -> int:
+        return int(self.transitions.shape[0])
+
+
+class RoundCollector:
+    """One algorithm's way of gathering a round of labels; see :func:`run_interactive`.
+
+    Attributes:
+        ensemble_size: how many policy heads the learner has (an ensemble above 1).
+    """
+
+    ensemble_size: int = 1
+
+    def collect(self, run: InteractiveRun, round_index: int) -> RoundData:
+        raise NotImplementedError
+
+    def after_training(self, run: InteractiveRun, round_index: int, data: RoundData) -> None:
+        """Called once round ``round_index``'s training is done (DART fits its noise here)."""
+
+    def state_dict(self) -> dict:
+        return {}
+
+    def load_state_dict(self, state: dict) -> None:
+        pass
+
+
+class InteractiveRun:
+    """The state of one interactive run, handed to its :class:`RoundCollector`.
+
+    Attributes:
+        ctx: the run context (config, env, expert, logger, evaluation).
+        policy: the current learner.
+    """
+
+    def __init__(self, ctx: RunContext, collector: RoundCollector) -> None:
+        self.ctx = ctx
+        self.cfg = ctx.cfg
+        self.algo = ctx.cfg.algo
+        self.collector = collector
+        self.task = ctx.cfg.env.name
+        self.action_spec = ctx.env.action_spec
+        self.policy, self.loss = self.build_learner(0)
+
+    # -- pieces the collectors use -------------------------------------------------
+    def build_learner(self, round_index: int):
+        """A fresh learner and its loss, initialized from the run seed and the round."""
+        torch.manual_seed(self.cfg.seed * _SEED_PER_RUN + round_index)
+        specs = dict(observation_spec=self.ctx.env.observation_spec[keys.OBSERVATION],
+                     action_spec=self.action_spec)
+        margin = self.algo.label_margin
+        if self.collector.ensemble_size > 1:
+            members = [instantiate(self.cfg.policy, **specs) for _ in range(self.collector.ensemble_size)]
+            policy = EnsemblePolicy(members, action_spec=self.action_spec)
+            return policy, EnsembleBCLoss(policy, label_margin=margin)
+        policy = instantiate(self.cfg.policy, **specs)
+        return policy, BehaviorCloningLoss(policy, label_margin=margin)
+
+    @property
+    def episode_steps(self) -> int:
+        return min(self.algo.episode_steps, self.algo.labels_per_round)
+
+    @property
+    def episodes_per_round(self) -> int:
+        """Episodes of ``episode_steps`` steps that make up ``labels_per_round``."""
+        return max(1, self.algo.labels_per_round // self.episode_steps)
+
+    def seed(self, round_index: int, batch: int = 0) -> int:
+        return (self.cfg.data.seed + self.cfg.seed * _SEED_PER_RUN + round_index * _SEED_PER_ROUND
+                + batch * self.episodes_per_round)
+
+    def mixture(self, round_index: int, **kwargs) -> MixturePolicy:
+        """The expert/learner mixture for a round, with a generator of its own."""
+        generator = torch.Generator().manual_seed(self.seed(round_index) + 1)
+        return MixturePolicy(self.ctx.expert, self.policy, action_spec=self.action_spec,
+                             generator=generator, **kwargs)
+
+    def rollouts(self, policy, round_index: int, batch: int = 0, num_episodes: int | None = None):
+        """Episodes of this round (batch ``batch``), cut to ``episode_steps`` steps."""
+        num_episodes = num_episodes or self.episodes_per_round
+        with torch.no_grad():
+            return collect_rollouts(
+                self.task, policy, num_episodes, episode_steps=self.episode_steps,
+                seed=self.seed(round_index, batch), num_envs=self.cfg.env.num_envs,
+                workers=self.algo.workers, generator_seed=self.seed(round_index, batch) + 2,
+            )
+
+
+def _tag(data: TensorDictBase, round_index: int, episode_offset: int) -> TensorDictBase:
+    n = data.shape[0]
+    data.set(keys.ROUND, torch.full((n,), round_index, dtype=torch.long))
+    if keys.SOURCE not in data.keys():
+        data.set(keys.SOURCE, torch.full((n,), DEMONSTRATION, dtype=torch.long))
+    episode = data.get(keys.EPISODE)
+    # Ids are renumbered densely within the round, then offset past earlier rounds.
+    _, dense = torch.unique(episode, return_inverse=True)
+    data.set(keys.EPISODE, dense + episode_offset)
+    return data
+
+
+def run_interactive(ctx: RunContext, collector: RoundCollector) -> dict:
+    """Runs ``algo.rounds`` rounds of ``collector``; resumes a killed run where it stopped.
+
+    Returns:
+        The algorithm outcome: the last round's evaluation, cumulative data counts,
+        the per-round records (``"rounds"``), timings and the gradient step.
+    """
+    cfg, algo = ctx.cfg, ctx.cfg.algo
+    if algo.rounds < 1:
+        raise ConfigError(f"algo.rounds must be at least 1 for algo={algo.name}, got {algo.rounds}")
+    run = InteractiveRun(ctx, collector)
+    root = ctx.output_dir / "interactive"
+    store = RoundStore(root, metadata={"task": run.task, "expert": cfg.expert.kind,
+                                       "algo": algo.name, "specs": spec_summary(ctx.env)})
+    # HG-DAgger may overshoot a round's labels by at most one batch of episodes.
+    capacity = algo.rounds * (algo.labels_per_round + run.episodes_per_round * run.episode_steps)
+    trainer_kwargs = dict(batch_size=cfg.train.batch_size, lr=cfg.train.lr, logger=ctx.logger,
+                          compile=cfg.train.compile, matmul_precision=cfg.train.matmul_precision,
+                          progress=cfg.train.progress, capacity=capacity, storage_dir=root / "buffer")
+    records: list[dict] = []
+    totals = {"expert_labels": 0, "expert_queries": 0, "env_steps": 0, "episodes": 0,
+              "takeovers": 0, "demo_episodes": 0}
+    collect_s = train_s = 0.0
+    trainer: BCTrainer | None = None
+    start = 0
+    state = store.load_state()
+    if state is not None:
+        start = int(state["round"])
+        records = list(state["records"])
+        totals = dict(state["totals"])
+        collect_s, train_s = float(state["collect_s"]), float(state["train_s"])
+        if not algo.warm_start:
+            run.policy, run.loss = run.build_learner(start - 1)
+        trainer = BCTrainer(run.loss, store.aggregate(start), **trainer_kwargs)
+        trainer.load_state_dict(state["trainer"])
+        collector.load_state_dict(state["collector"])
+        log.info("resuming %s from round %d of %d (%d expert labels so far)", algo.name, start,
+                 algo.rounds, totals["expert_labels"])
+    for r in range(start, algo.rounds):
+        t0 = time.perf_counter()
+        data = collector.collect(run, r)
+        transitions = _tag(data.transitions, r, totals["episodes"])
+        store.write_round(r, transitions)
+        collect_s += time.perf_counter() - t0
+        t1 = time.perf_counter()
+        if trainer is not None and algo.warm_start:
+            trainer.extend(transitions)
+        else:
+            if trainer is not None:
+                run.policy, run.loss = run.build_learner(r)
+            trainer = BCTrainer(run.loss, store.aggregate(r + 1), **trainer_kwargs)
+        trainer.generator = torch.Generator().manual_seed(run.seed(r) + 3)
+        trainer.train(algo.steps_per_round)
+        collector.after_training(run, r, data)
+        train_s += time.perf_counter() - t1
+        evaluation = ctx.evaluate(run.policy)
+        sources = transitions.get(keys.SOURCE)
+        totals["expert_labels"] += data.labels
+        totals["expert_queries"] += data.expert_queries
+        totals["env_steps"] += data.env_steps
+        totals["episodes"] += data.episodes
+        totals["takeovers"] += data.takeovers
+        demo = transitions.get(keys.EPISODE)[sources == DEMONSTRATION]
+        totals["demo_episodes"] += int(demo.unique().numel())
+        record = {
+            "round": r,
+            "eval": evaluation,
+            "data": {**totals, "round_labels": data.labels,
+                     "sources": {SOURCE_NAMES[int(s)]: int((sources == s).sum()) for s in sources.unique()}},
+            **{k: float(v) for k, v in data.info.items()},
+            "gradient_steps": trainer.step,
+        }
+        records.append(record)
+        ctx.logger.log({f"eval/{k}": v for k, v in evaluation.items() if isinstance(v, (int, float))},
+                       step=totals["expert_labels"])
+        ctx.logger.log({f"data/{k}": v for k, v in totals.items()} | {"data/round": r}, step=r)
+        log.info("%s round %d/%d: %d labels (%d total), normalized return %.3f", algo.name, r + 1,
+                 algo.rounds, data.labels, totals["expert_labels"], evaluation["normalized_return"])
+        store.commit({"round": r + 1, "records": records, "totals": totals, "trainer": trainer.state_dict(),
+                      "collector": collector.state_dict(), "collect_s": collect_s, "train_s": train_s})
+    trainer.save(ctx.output_dir / "checkpoint.pt")
+    return {
+        "eval": dict(records[-1]["eval"]),
+        "data": {"demo_episodes": totals["demo_episodes"], "expert_labels": totals["expert_labels"],
+                 "expert_queries": totals["expert_queries"], "env_steps": totals["env_steps"],
+                 "takeovers": totals["takeovers"], "transitions": len(trainer.buffer)},
+        "rounds": records,
+        "train_s": train_s,
+        "collect_s": collect_s,
+        "step": trainer.step,
+    }

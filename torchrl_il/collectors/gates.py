@@ -1,0 +1,83 @@
+"""Gates of expert-gated DAgger: when the expert takes the wheel from the learner.
+
+HG-DAgger (Kelly et al., 2019) lets the learner drive and hands control to the
+expert while a gate says the learner is going wrong; only those takeover segments
+are labelled. Two gates:
+
+* :class:`ExpertGate`, the expert's own judgement: the learner's action is further
+  from the expert's than a threshold. The expert watches (is queried) every step.
+* :class:`EnsembleGate`, the learner's uncertainty: the spread of an ensemble of
+  learner heads exceeds a threshold (as in EnsembleDAgger, Menda et al., 2019).
+  The expert is needed only once the gate fires.
+
+A gate maps a TensorDict that holds ``"learner_action"`` (and ``"expert_action"``
+or the ensemble spread) to a boolean ``[..., 1]`` "take over now".
+"""
+
+from __future__ import annotations
+
+import torch
+from tensordict import TensorDictBase
+
+from torchrl_il import keys
+
+__all__ = ["ACTION_SPREAD", "EnsembleGate", "ExpertGate", "Gate", "GATES"]
+
+#: Written by an ensemble policy: the spread of its members' actions, ``[..., 1]``,
+#: as a fraction of the action range (max over action dimensions of the std).
+ACTION_SPREAD = keys.ACTION_SPREAD
+
+
+class Gate:
+    """``gate(tensordict, low, high) -> bool [..., 1]``: whether the expert takes over.
+
+    Attributes:
+        needs_expert: whether the expert must be queried on every step to decide.
+    """
+
+    needs_expert: bool = True
+
+    def __call__(self, tensordict: TensorDictBase, low: torch.Tensor, high: torch.Tensor) -> torch.Tensor:
+        raise NotImplementedError
+
+
+class ExpertGate(Gate):
+    """Fires where ``max_i |a_i - a*_i| / (high_i - low_i) > threshold``.
+
+    Args:
+        threshold: the tolerated deviation, a fraction of the action range.
+    """
+
+    needs_expert = True
+
+    def __init__(self, threshold: float = 0.1) -> None:
+        self.threshold = threshold
+
+    def __call__(self, tensordict, low, high):
+        gap = (tensordict.get(keys.LEARNER_ACTION) - tensordict.get(keys.EXPERT_ACTION)).abs()
+        return ((gap / (high - low)).amax(-1, keepdim=True)) > self.threshold
+
+
+class EnsembleGate(Gate):
+    """Fires where the ensemble's spread (``"action_spread"``) exceeds ``threshold``.
+
+    Args:
+        threshold: the tolerated spread, a fraction of the action range.
+    """
+
+    needs_expert = False
+
+    def __init__(self, threshold: float = 0.05) -> None:
+        self.threshold = threshold
+
+    def __call__(self, tensordict, low, high):
+        spread = tensordict.get(ACTION_SPREAD, None)
+        if spread is None:
+            raise KeyError(
+                f"the ensemble gate needs {ACTION_SPREAD!r} from the learner; "
+                "use an ensemble policy (algo.ensemble_size > 1)"
+            )
+        return spread > self.threshold
+
+
+GATES = {"expert": ExpertGate, "ensemble": EnsembleGate}

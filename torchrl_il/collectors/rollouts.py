@@ -1,0 +1,131 @@
+"""Collecting whole episodes with the expert in the loop, in one process or several.
+
+One round of interactive imitation runs a policy (usually a :class:`MixturePolicy`)
+for a number of episodes, possibly cut short, and keeps the labelled transitions.
+In one process this is TorchRL's ``Collector`` over the batched task environment;
+with ``workers > 0`` it is ``MultiSyncCollector``, each worker stepping its own
+batch of environments with its own copy of the policy.
+"""
+
+from __future__ import annotations
+
+import copy
+import functools
+import math
+
+import torch
+from tensordict import TensorDictBase
+from tensordict.nn import TensorDictModuleBase
+from torchrl.collectors import MultiSyncCollector
+
+from torchrl_il import keys
+from torchrl_il.collectors.mixture import add_primers
+from torchrl_il.data.demonstrations import collect_episodes, episodes_from_batch
+from torchrl_il.envs import make_env
+
+__all__ = ["TRANSITION_KEYS", "collect_rollouts"]
+
+#: What a labelled transition keeps. Everything else the policies carried (a
+#: recurrent learner's hidden state, the expert's or the mixture's memory, the
+#: distribution parameters) is dropped, so no stale state enters a dataset.
+TRANSITION_KEYS = (
+    keys.OBSERVATION,
+    keys.ACTION,
+    keys.EXPERT_ACTION,
+    keys.LEARNER_ACTION,
+    keys.EXPERT_ACTED,
+    keys.IS_INIT,
+    keys.STEP_COUNT,
+    keys.EPISODE,
+    (keys.NEXT, keys.OBSERVATION),
+    (keys.NEXT, keys.REWARD),
+    (keys.NEXT, keys.DONE),
+    (keys.NEXT, keys.TERMINATED),
+    (keys.NEXT, keys.TRUNCATED),
+    (keys.NEXT, keys.EPISODE_REWARD),
+)
+
+
+def _worker_env(task: str, seed: int, num_envs: int, episode_steps: int, policy: TensorDictModuleBase):
+    return add_primers(make_env(task, seed=seed, num_envs=num_envs, max_episode_steps=episode_steps), policy)
+
+
+def _worker_policy(policy: TensorDictModuleBase, generator_seed: int | None) -> TensorDictModuleBase:
+    policy = copy.deepcopy(policy)
+    if generator_seed is not None and hasattr(policy, "generator"):
+        policy.generator = torch.Generator().manual_seed(generator_seed)
+    return policy
+
+
+def collect_rollouts(
+    task: str,
+    policy: TensorDictModuleBase,
+    num_episodes: int,
+    *,
+    episode_steps: int = 1000,
+    seed: int = 0,
+    num_envs: int = 16,
+    workers: int = 0,
+    generator_seed: int | None = None,
+) -> TensorDictBase:
+    """Runs ``policy`` for ``num_episodes`` episodes of at most ``episode_steps`` steps.
+
+    Episode ``i`` runs on task seed ``seed + i`` (``num_envs`` environments per
+    process, ``workers`` processes). The result is flat, ordered by episode, with an
+    ``"episode"`` id in ``0 .. num_episodes - 1`` and only :data:`TRANSITION_KEYS`.
+
+    Args:
+        task: a registered task name.
+        policy: writes ``"action"`` (and whatever else it records).
+        num_episodes: complete episodes to collect.
+        episode_steps: cut episodes short after this many steps.
+        seed: the task seed of the first environment.
+        num_envs: environments stepped together in each process.
+        workers: 0 collects in this process; ``n > 0`` uses ``MultiSyncCollector``
+            with ``n`` worker processes (call from under ``if __name__ == "__main__":``
+            in scripts, as for any spawning code).
+        generator_seed: with workers, worker ``w``'s copy of the policy gets a
+            generator seeded ``generator_seed + w`` (otherwise every copy would draw
+            the same coin flips).
+
+    Example:
+        >>> from torchrl_il.envs import make_env
+        >>> from torchrl_il.experts import make_expert
+        >>> spec = make_env("cartpole_swingup").action_spec
+        >>> expert = make_expert("cartpole_swingup", action_spec=spec, action_key="action")
+        >>> collect_rollouts("cartpole_swingup", expert, 2, episode_steps=50).shape
+        torch.Size([100])
+    """
+    if num_episodes < 1:
+        raise ValueError(f"num_episodes must be at least 1, got {num_episodes}")
+    if workers < 0:
+        raise ValueError(f"workers must be non-negative, got {workers}")
+    if workers == 0:
+        env = _worker_env(task, seed, min(num_envs, num_episodes), episode_steps, policy)
+        data = collect_episodes(env, policy, num_episodes, max_steps=episode_steps)
+        env.close()
+        return data.select(*TRANSITION_KEYS, strict=False)
+    per_worker = min(num_envs, math.ceil(num_episodes / workers))
+    rounds = math.ceil(num_episodes / (workers * per_worker))
+    frames = workers * per_worker * episode_steps
+    collector = MultiSyncCollector(
+        [functools.partial(_worker_env, task, seed + w * per_worker, per_worker, episode_steps, policy)
+         for w in range(workers)],
+        policy_factory=[functools.partial(_worker_policy, policy,
+                                          None if generator_seed is None else generator_seed + w)
+                        for w in range(workers)],
+        frames_per_batch=frames,
+        total_frames=frames * rounds,
+        split_trajs=False,
+        trust_policy=True,
+        cat_results="stack",
+    )
+    try:
+        batches = [batch.clone() for batch in collector]
+    finally:
+        collector.shutdown()
+    # [worker, env, time] -> [env, time], environment w * per_worker + j.
+    batches = [b.reshape(workers * per_worker, -1) for b in batches]
+    data = torch.cat(batches, 1) if len(batches) > 1 else batches[0]
+    data = episodes_from_batch(data, num_episodes, max_steps=episode_steps)
+    return data.select(*TRANSITION_KEYS, strict=False)

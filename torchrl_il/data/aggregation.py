@@ -1,0 +1,89 @@
+"""DAgger's aggregated dataset ``D <- D u D_i``, persisted round by round.
+
+An interactive run adds one round of labelled transitions at a time. Each round
+is written as its own dataset folder (atomically: a temporary folder renamed into
+place) before training on it, and the run's state (rounds finished, per-round
+records, trainer and algorithm state) is written after the round, atomically, in
+one file. A run killed at any moment therefore finds, on restart, the rounds of
+its last committed state and nothing half-written: a round folder left by a round
+that did not finish is overwritten when that round is collected again.
+
+Layout of ``root``::
+
+    rounds/round_000/    buffer/ (memory-mapped TensorDict storage) + metadata.json
+    rounds/round_001/
+    state.pt             {"round": rounds finished, "records": [...], ...}
+"""
+
+from __future__ import annotations
+
+import shutil
+from pathlib import Path
+
+import torch
+from tensordict import TensorDictBase
+
+from torchrl_il import keys
+from torchrl_il.data.demonstrations import DemoDataset, load_demonstrations, save_demonstrations
+from torchrl_il.io import atomic_torch_save
+
+__all__ = ["RoundStore"]
+
+STATE_FILE = "state.pt"
+ROUNDS_DIR = "rounds"
+
+
+class RoundStore:
+    """The rounds of one interactive run on disk.
+
+    Args:
+        root: the run's folder for its dataset and state (created if missing).
+        metadata: recorded in every round's ``metadata.json`` (task, specs, ...).
+
+    Example:
+        >>> store = RoundStore(tmp_path / "dagger")  # doctest: +SKIP
+        >>> store.write_round(0, transitions)  # doctest: +SKIP
+        >>> store.commit({"round": 1, "records": [...]})  # doctest: +SKIP
+    """
+
+    def __init__(self, root: str | Path, *, metadata: dict | None = None) -> None:
+        self.root = Path(root)
+        self.root.mkdir(parents=True, exist_ok=True)
+        self.metadata = dict(metadata or {})
+
+    def round_path(self, index: int) -> Path:
+        return self.root / ROUNDS_DIR / f"round_{index:03d}"
+
+    def load_state(self) -> dict | None:
+        """The last committed state, or ``None`` for a fresh run."""
+        path = self.root / STATE_FILE
+        if not path.is_file():
+            return None
+        return torch.load(path, weights_only=True)
+
+    def write_round(self, index: int, transitions: TensorDictBase) -> Path:
+        """Persists round ``index``'s transitions (replacing a leftover of an unfinished try)."""
+        path = self.round_path(index)
+        if path.exists():
+            shutil.rmtree(path)
+        episodes = transitions.get(keys.EPISODE)
+        metadata = {
+            **self.metadata,
+            "round": index,
+            "transitions": transitions.shape[0],
+            "episodes": int(episodes.unique().numel()) if episodes.numel() else 0,
+        }
+        return save_demonstrations(DemoDataset(transitions, metadata), path)
+
+    def read_rounds(self, count: int) -> list[TensorDictBase]:
+        """The transitions of rounds ``0 .. count - 1``."""
+        return [load_demonstrations(self.round_path(i)).data for i in range(count)]
+
+    def commit(self, state: dict) -> Path:
+        """Records that ``state["round"]`` rounds are finished (atomic)."""
+        return atomic_torch_save(state, self.root / STATE_FILE)
+
+    def aggregate(self, count: int) -> TensorDictBase:
+        """``D_0 u ... u D_{count-1}`` as one flat TensorDict."""
+        parts = self.read_rounds(count)
+        return torch.cat(parts) if len(parts) > 1 else parts[0]
