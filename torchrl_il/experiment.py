@@ -48,6 +48,8 @@ def run(cfg: DictConfig, output_dir: str | Path, *, group: str | None = None) ->
         The results dictionary that was written.
     """
     validate(cfg)
+    if cfg.train.threads:
+        torch.set_num_threads(cfg.train.threads)
     t0 = time.perf_counter()
     output_dir = Path(output_dir)
     output_dir.mkdir(parents=True, exist_ok=True)

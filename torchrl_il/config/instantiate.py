@@ -22,6 +22,7 @@ _MINIMA = {
     "train.batch_size": 1,
     "train.val_every": 0,
     "train.eval_every": 0,
+    "train.threads": 0,
     "eval.episodes": 1,
     "env.num_envs": 1,
     "algo.rounds": 0,

@@ -210,6 +210,9 @@ class TrainConfig:
     compile: bool = False
     matmul_precision: str = "float32"
     progress: bool = True
+    #: torch's intra-op threads for the run; 0 keeps torch's default. Parallel
+    #: sweeps want 1 per job, or the jobs' threads spin against each other.
+    threads: int = 0
 
 
 @dataclass
