@@ -1,12 +1,13 @@
 # @package _global_
 # BC, corrective BC, DART, DAgger and both gates of expert-gated DAgger on one budget:
-# the same network, 10 rounds of about 1000 expert labels (episodes cut to 250 steps),
+# the same network (a deterministic 2x256 MLP), 10 rounds of about 1000 expert labels (episodes cut to 250 steps),
 # 300 gradient steps per round from the previous round's weights, 5 seeds, 2 jobs at
 # a time with one thread each.
 #
 #   python scripts/train.py -m +experiment=interactive
 #   python scripts/aggregate.py multirun/interactive --interactive --doc docs/interactive.md
 defaults:
+  - override /policy: deterministic
   - override /hydra/launcher: joblib
 
 algo:
