@@ -4,15 +4,27 @@ Writes ``summary.md`` (mean and 95% confidence interval over seeds) and
 ``summary.png`` into the multirun directory (or ``--out``), and prints the table.
 With ``--doc FILE`` it also writes a results page: the command that produced the
 runs, the table, the plot, and per-column counts of groups reaching ``--bar``.
+
+``--interactive`` summarizes runs that went in rounds (DAgger and its relatives):
+normalized return at label budgets, labels needed to reach ``--target``, the
+comparison of DAgger with BC, the compute used, and a plot of return against
+expert labels. ``--imperfect`` tabulates the same runs by expert kind. With
+``--section NAME`` the output replaces the part of ``--doc`` between
+``<!-- NAME -->`` and ``<!-- /NAME -->`` (appended if absent), so one page can
+hold several generated sections.
 """
 
 import argparse
 import json
+import math
 import os
 import sys
 from pathlib import Path
 
-from torchrl_il.evaluation.aggregate import load_results, plot_summary, summarize, to_markdown
+from omegaconf import OmegaConf
+
+from torchrl_il.evaluation.aggregate import confidence_interval, load_results, plot_summary, summarize, to_markdown
+from torchrl_il.evaluation.rounds import budget_table, curves, labels_to_target_table, plot_curves
 
 
 def _doc(path: Path, table: str, png: Path, summary, args, n_runs: int) -> None:
@@ -32,6 +44,129 @@ def _doc(path: Path, table: str, png: Path, summary, args, n_runs: int) -> None:
     path.write_text("\n".join(lines))
 
 
+def _write_section(path: Path, name: str, body: str) -> None:
+    begin, end = f"<!-- {name} -->", f"<!-- /{name} -->"
+    text = path.read_text() if path.exists() else ""
+    block = f"{begin}\n{body.rstrip()}\n{end}"
+    if begin in text and end in text:
+        head, rest = text.split(begin, 1)
+        text = head + block + rest.split(end, 1)[1]
+    else:
+        text = text.rstrip() + ("\n\n" if text else "") + block + "\n"
+    tmp = path.with_name(f".{path.name}.tmp")
+    tmp.write_text(text)
+    os.replace(tmp, path)
+
+
+def _load_with_config(root: Path) -> list[dict]:
+    """The results, each with its run's composed config under ``"config"``."""
+    out = []
+    for file in sorted(root.rglob("results.json")):
+        res = json.loads(file.read_text())
+        cfg_file = file.parent / ".hydra" / "config.yaml"
+        res["config"] = OmegaConf.to_container(OmegaConf.load(cfg_file)) if cfg_file.is_file() else {}
+        res["expert_kind"] = res["config"].get("expert", {}).get("kind", "scripted")
+        res["results_mtime"] = file.stat().st_mtime
+        out.append(res)
+    if not out:
+        raise FileNotFoundError(f"no results.json below {root}: no run there completed")
+    return out
+
+
+def _compute(results: list[dict]) -> str:
+    total = sum(r["time"]["total_s"] for r in results)
+    first_start = min(r["results_mtime"] - r["time"]["total_s"] for r in results)
+    wall = max(r["results_mtime"] for r in results) - first_start
+    return (f"Compute: {len(results)} runs, {total / 3600:.2f} CPU-thread-hours of run time in all "
+            f"(sum of `time.total_s`, one thread per job), {wall / 60:.1f} minutes of wall-clock time "
+            f"from the first run's start to the last run's end.")
+
+
+def _comparison(values: dict, baseline: str = "bc", challenger: str = "dagger") -> list[str]:
+    lines = []
+    tasks = sorted({g[0] for g in values})
+    for task in tasks:
+        b, c = values.get((task, baseline)), values.get((task, challenger))
+        if b is None or c is None:
+            continue
+        b_need = b.mean if b.reached == len(b.per_seed) else math.inf
+        c_need = c.mean if c.reached == len(c.per_seed) else math.inf
+        if math.isinf(b_need) and math.isinf(c_need):
+            verdict = "neither reaches the target on every seed within the budget"
+        elif math.isinf(b_need):
+            verdict = f"{challenger} reaches it with {c_need:.0f} labels, {baseline} does not on every seed"
+        elif math.isinf(c_need):
+            verdict = f"{baseline} reaches it with {b_need:.0f} labels, {challenger} does not on every seed"
+        else:
+            ratio = c_need / b_need
+            verdict = (f"{challenger} needs {c_need:.0f}, {baseline} {b_need:.0f} labels "
+                       f"({ratio:.2f} of {baseline}'s)")
+        no_more = c_need <= b_need or (math.isinf(c_need) and math.isinf(b_need))
+        lines.append(f"- {task}: {verdict}; {challenger} needs no more labels than {baseline}: "
+                     f"{'yes' if no_more else 'no'}.")
+    return lines
+
+
+def _interactive(args) -> str:
+    results = [r for r in _load_with_config(args.multirun_dir) if "rounds" in r]
+    if args.expert:
+        results = [r for r in results if r["expert_kind"] == args.expert]
+    budgets = tuple(int(b) for b in args.budgets.split(","))
+    budgets_md = budget_table(results, budgets)
+    target_md, values = labels_to_target_table(results, args.target)
+    png = plot_curves(curves(results), args.png or (args.multirun_dir / "rounds.png"), target=args.target)
+    lines = [f"## {args.title}", ""]
+    if args.command:
+        lines += ["Produced by:", "", "```bash", args.command,
+                  f"python scripts/aggregate.py {args.multirun_dir} --interactive"
+                  + (f" --doc {args.doc} --section {args.section}" if args.doc else ""), "```", ""]
+    lines += [_compute(results), "",
+              "Normalized return (mean ± half-width of the 95% Student-t confidence interval over seeds) "
+              "at each budget B of expert labels: the last round with between B / 1.2 and 1.2 B labels.", "",
+              budgets_md, "",
+              f"Expert labels at the first round whose evaluation reaches {args.target} normalized return "
+              "(mean ± 95% CI over the seeds that reach it; `-`: never within the run).", "", target_md, ""]
+    lines += _comparison(values)
+    lines += ["", f"![normalized return against expert labels]({os.path.relpath(png, args.doc.parent) if args.doc else png})", ""]
+    return "\n".join(lines)
+
+
+def _imperfect(args) -> str:
+    results = [r for r in _load_with_config(args.multirun_dir) if "rounds" in r]
+    budget = int(args.budgets.split(",")[-1])
+    scripted = {}
+    for r in results:
+        if r["expert_kind"] == "scripted":
+            scripted.setdefault(r["task"], []).append(r["expert"]["return_mean"])
+    groups: dict[tuple, list[dict]] = {}
+    for r in results:
+        groups.setdefault((r["task"], r["expert_kind"], r["algo"]), []).append(r)
+    header = ["task", "expert", "algo", "expert's own return", f"learner return at {budget // 1000}k labels",
+              "learner / expert", "seeds"]
+    lines = [f"## {args.title}", ""]
+    if args.command:
+        lines += ["Produced by:", "", "```bash", args.command,
+                  f"python scripts/aggregate.py {args.multirun_dir} --imperfect"
+                  + (f" --doc {args.doc} --section {args.section}" if args.doc else ""), "```", ""]
+    lines += [_compute(results), "",
+              "Returns are raw episode returns over the evaluation seeds (mean ± 95% CI over run seeds); "
+              "the expert's own return is the imperfect expert acting on the same seeds"
+              + (", beside the scripted expert's: " + ", ".join(
+                  f"{t} {sum(v) / len(v):.1f}" for t, v in sorted(scripted.items())) if scripted else "") + ".",
+              "", "| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
+    for (task, kind, algo), runs in sorted(groups.items()):
+        expert_mean, expert_hw = confidence_interval([r["expert"]["return_mean"] for r in runs])
+        final = []
+        for r in runs:
+            eligible = [rec for rec in r["rounds"] if rec["data"]["expert_labels"] <= 1.2 * budget]
+            final.append(eligible[-1]["eval"]["return_mean"])
+        mean, hw = confidence_interval(final)
+        fmt = lambda m, h: f"{m:.1f}" if math.isnan(h) else f"{m:.1f} ± {h:.1f}"  # noqa: E731
+        lines.append(f"| {task} | {kind} | {algo} | {fmt(expert_mean, expert_hw)} | {fmt(mean, hw)} | "
+                     f"{mean / expert_mean:.2f} | {len(runs)} |")
+    return "\n".join(lines) + "\n"
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("multirun_dir", type=Path)
@@ -39,11 +174,27 @@ def main() -> None:
     parser.add_argument("--column", default="data.demo_episodes")
     parser.add_argument("--out", type=Path, default=None, help="folder for summary.md/.png")
     parser.add_argument("--doc", type=Path, default=None, help="also write a results page here")
-    parser.add_argument("--title", default="Behavioral cloning against the number of demonstrations")
+    parser.add_argument("--section", default=None, help="replace only this generated section of --doc")
+    parser.add_argument("--title", default=None)
     parser.add_argument("--command", default=None, help="the multirun command, quoted in --doc")
     parser.add_argument("--bar", type=float, default=0.8, help="level counted in --doc")
+    parser.add_argument("--interactive", action="store_true", help="summarize runs in rounds")
+    parser.add_argument("--imperfect", action="store_true", help="tabulate runs in rounds by expert kind")
+    parser.add_argument("--expert", default=None, help="with --interactive: only runs of this expert kind")
+    parser.add_argument("--target", type=float, default=0.95, help="normalized return to reach")
+    parser.add_argument("--budgets", default="1000,3000,10000", help="expert-label budgets to tabulate")
+    parser.add_argument("--png", type=Path, default=None, help="where the --interactive plot goes")
     args = parser.parse_args()
     try:
+        if args.interactive or args.imperfect:
+            args.title = args.title or ("Imperfect experts" if args.imperfect else
+                                        "Interactive imitation: normalized return against expert labels")
+            text = _imperfect(args) if args.imperfect else _interactive(args)
+            if args.doc is not None:
+                _write_section(args.doc, args.section or ("imperfect" if args.imperfect else "interactive"), text)
+            print(text, end="")
+            return
+        args.title = args.title or "Behavioral cloning against the number of demonstrations"
         results = load_results(args.multirun_dir)
         summary = summarize(results, column=args.column, metric=args.metric)
     except (FileNotFoundError, KeyError) as err:
@@ -58,7 +209,13 @@ def main() -> None:
     png = plot_summary(summary, (args.doc.with_suffix(".png") if args.doc else out / "summary.png"),
                        ylabel=args.metric.split(".")[-1].replace("_", " "))
     if args.doc is not None:
-        _doc(args.doc, table, png, summary, args, len(results))
+        if args.section:
+            tmp = args.doc.with_name(f".{args.doc.name}.section")
+            _doc(tmp, table, png, summary, args, len(results))
+            _write_section(args.doc, args.section, tmp.read_text())
+            tmp.unlink()
+        else:
+            _doc(args.doc, table, png, summary, args, len(results))
     print(table, end="")
     print(f"{len(results)} runs; wrote {out / 'summary.md'} and {png}")
 

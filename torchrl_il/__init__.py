@@ -4,12 +4,24 @@ The building blocks, usable without Hydra::
 
     from torchrl_il import (make_env, make_expert, collect_demonstrations, make_policy,
                             BehaviorCloningLoss, BCTrainer, evaluate)
+
+and for interactive imitation (DAgger and its relatives)::
+
+    from torchrl_il import MixturePolicy, collect_rollouts, make_beta_schedule, RoundStore
 """
 
 __version__ = "0.1.0"
 
 from torchrl_il.algorithms import BCTrainer
-from torchrl_il.data import collect_demonstrations, load_demonstrations, save_demonstrations, split_by_episode
+from torchrl_il.collectors import MixturePolicy, collect_rollouts, make_beta_schedule
+from torchrl_il.data import (
+    RoundStore,
+    collect_corrective,
+    collect_demonstrations,
+    load_demonstrations,
+    save_demonstrations,
+    split_by_episode,
+)
 from torchrl_il.envs import list_tasks, make_env, register_task
 from torchrl_il.evaluation import evaluate, normalized_return
 from torchrl_il.experts import make_expert
@@ -19,10 +31,15 @@ from torchrl_il.policies import make_policy
 __all__ = [
     "BCTrainer",
     "BehaviorCloningLoss",
+    "MixturePolicy",
+    "RoundStore",
+    "collect_corrective",
     "collect_demonstrations",
+    "collect_rollouts",
     "evaluate",
     "list_tasks",
     "load_demonstrations",
+    "make_beta_schedule",
     "make_env",
     "make_expert",
     "make_policy",

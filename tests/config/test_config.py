@@ -1,4 +1,5 @@
 import inspect
+import re
 
 import pytest
 from hydra import compose, initialize
@@ -81,3 +82,41 @@ def test_instantiate_policy(policy):
     env = make_env("cartpole_swingup")
     actor = instantiate(cfg.policy, observation_spec=env.observation_spec["observation"], action_spec=env.action_spec)
     assert sum(p.numel() for p in actor.parameters()) > 0
+
+
+@pytest.mark.parametrize("experiment", ["interactive", "imperfect"])
+def test_experiment_presets_compose_and_validate(experiment):
+    with initialize(version_base=None, config_path="../../conf"):
+        cfg = compose("config", overrides=[f"+experiment={experiment}"], return_hydra_config=True)
+    validate(cfg)
+    assert cfg.algo.rounds == 10 and cfg.algo.labels_per_round == 1000 and cfg.train.threads == 1
+    assert cfg.policy.name == "deterministic"
+    params = cfg.hydra.sweeper.params
+    assert "dagger" in params.algo and params.seed
+    assert cfg.hydra.launcher._target_.endswith("JoblibLauncher")
+
+
+@pytest.mark.parametrize("algo", ["bc", "bc_corrective", "dart", "dagger", "hg_dagger", "hg_dagger_ensemble"])
+def test_every_algo_composes_and_validates(algo):
+    cfg = _compose(f"algo={algo}")
+    validate(cfg)
+    assert cfg.algo.name == algo
+
+
+@pytest.mark.parametrize("override,message", [
+    ("algo.beta_schedule=cosine", "valid choices: constant, linear, exponential, first_round"),
+    ("algo.rounds=0", "algo.rounds must be at least 1 for algo=dagger"),
+    ("algo.mix_mode=round", "valid choices: step, episode"),
+    ("algo.beta0=1.5", "algo.beta0 must be in [0, 1]"),
+    ("algo.labels_per_round=0", "algo.labels_per_round must be at least 1"),
+])
+def test_dagger_options_are_checked(override, message):
+    with pytest.raises(ConfigError, match=re.escape(message)):
+        validate(_compose("algo=dagger", override))
+
+
+def test_gate_options_are_checked():
+    with pytest.raises(ConfigError, match="valid choices: expert, ensemble"):
+        validate(_compose("algo=hg_dagger", "algo.gate=human"))
+    with pytest.raises(ConfigError, match="ensemble_size of at least 2"):
+        validate(_compose("algo=hg_dagger_ensemble", "algo.ensemble_size=1"))

@@ -23,7 +23,7 @@ from torchrl_il.collectors.mixture import add_primers
 from torchrl_il.data.demonstrations import collect_episodes, episodes_from_batch
 from torchrl_il.envs import make_env
 
-__all__ = ["TRANSITION_KEYS", "collect_rollouts"]
+__all__ = ["TRANSITION_KEYS", "collect_rollouts", "make_multiprocess_collector"]
 
 #: What a labelled transition keeps. Everything else the policies carried (a
 #: recurrent learner's hidden state, the expert's or the mixture's memory, the
@@ -55,6 +55,39 @@ def _worker_policy(policy: TensorDictModuleBase, generator_seed: int | None) -> 
     if generator_seed is not None and hasattr(policy, "generator"):
         policy.generator = torch.Generator().manual_seed(generator_seed)
     return policy
+
+
+def make_multiprocess_collector(
+    task: str,
+    policy: TensorDictModuleBase,
+    *,
+    workers: int,
+    num_envs: int,
+    frames_per_batch: int,
+    total_frames: int = -1,
+    episode_steps: int = 1000,
+    seed: int = 0,
+    generator_seed: int | None = None,
+) -> MultiSyncCollector:
+    """TorchRL's ``MultiSyncCollector``: ``workers`` processes, each with its own batch of envs.
+
+    Worker ``w`` steps a :class:`~torchrl_il.envs.BatchedDMControlEnv` of ``num_envs``
+    environments on task seeds ``seed + w * num_envs + i``, with the state entries
+    the policy needs, and its own copy of the policy (with a generator seeded
+    ``generator_seed + w``). Batches stack the workers: ``[worker, env, time]``.
+    """
+    return MultiSyncCollector(
+        [functools.partial(_worker_env, task, seed + w * num_envs, num_envs, episode_steps, policy)
+         for w in range(workers)],
+        policy_factory=[functools.partial(_worker_policy, policy,
+                                          None if generator_seed is None else generator_seed + w)
+                        for w in range(workers)],
+        frames_per_batch=frames_per_batch,
+        total_frames=total_frames,
+        split_trajs=False,
+        trust_policy=True,
+        cat_results="stack",
+    )
 
 
 def collect_rollouts(
@@ -108,17 +141,9 @@ def collect_rollouts(
     per_worker = min(num_envs, math.ceil(num_episodes / workers))
     rounds = math.ceil(num_episodes / (workers * per_worker))
     frames = workers * per_worker * episode_steps
-    collector = MultiSyncCollector(
-        [functools.partial(_worker_env, task, seed + w * per_worker, per_worker, episode_steps, policy)
-         for w in range(workers)],
-        policy_factory=[functools.partial(_worker_policy, policy,
-                                          None if generator_seed is None else generator_seed + w)
-                        for w in range(workers)],
-        frames_per_batch=frames,
-        total_frames=frames * rounds,
-        split_trajs=False,
-        trust_policy=True,
-        cat_results="stack",
+    collector = make_multiprocess_collector(
+        task, policy, workers=workers, num_envs=per_worker, frames_per_batch=frames,
+        total_frames=frames * rounds, episode_steps=episode_steps, seed=seed, generator_seed=generator_seed,
     )
     try:
         batches = [batch.clone() for batch in collector]

@@ -1,0 +1,20 @@
+# @package _global_
+# BC, DAgger and expert-gated DAgger under each imperfect expert (and the scripted one)
+# on cartpole swing-up, on the budget of the interactive experiment, 3 seeds.
+#
+#   python scripts/train.py -m +experiment=imperfect
+#   python scripts/aggregate.py multirun/imperfect --imperfect --doc docs/results.md
+defaults:
+  - interactive
+  - _self_
+
+hydra:
+  sweep:
+    dir: multirun/imperfect
+    subdir: ${env.name}_${expert.kind}_${algo.name}_s${seed}
+  sweeper:
+    params:
+      env: cartpole_swingup
+      expert: scripted,delayed,noisy,smoothed
+      algo: bc,dagger,hg_dagger
+      seed: 0,1,2
