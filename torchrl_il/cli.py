@@ -32,6 +32,8 @@ def hydra_entry(cfg: DictConfig) -> dict:
     """
     from torchrl_il.experiment import run
 
+    # TorchRL announces every storage it allocates at INFO; a run in rounds makes many.
+    logging.getLogger("torchrl").setLevel(logging.WARNING)
     hc = HydraConfig.get()
     output_dir = Path(hc.runtime.output_dir)
     if hc.mode == RunMode.MULTIRUN:

@@ -194,3 +194,26 @@ def test_beta_schedules(kind, expected):
 def test_unknown_schedule_names_the_choices():
     with pytest.raises(ValueError, match="valid schedules: constant, linear, exponential, first_round"):
         make_beta_schedule("cosine")
+
+
+def test_recurrent_learner_state_follows_the_whole_trajectory(parts):
+    """An LSTM learner steps on every observation, whoever acts, and restarts at resets."""
+    from tensordict.nn import TensorDictSequential
+    from torchrl.modules import LSTMModule, set_recurrent_mode
+
+    spec, expert, _ = parts
+    torch.manual_seed(0)
+    lstm = LSTMModule(input_size=5, hidden_size=8, in_key=keys.OBSERVATION, out_key="embed")
+    head = TensorDictModule(torch.nn.Sequential(torch.nn.Linear(8, 1), torch.nn.Tanh()),
+                            in_keys=["embed"], out_keys=[keys.ACTION])
+    learner = TensorDictSequential(lstm, head)
+    policy = MixturePolicy(expert, learner, action_spec=spec, beta=0.5, generator=torch.Generator().manual_seed(0))
+    td = _rollout(policy, num_envs=3, steps=60, episode_steps=25)  # resets at steps 25 and 50
+    assert bool(td.get(keys.EXPERT_ACTED).any()) and not bool(td.get(keys.EXPERT_ACTED).all())
+    for env in range(3):
+        sequence = td[env].select(keys.OBSERVATION, keys.IS_INIT).clone()
+        with torch.no_grad(), set_recurrent_mode(True):
+            replayed = learner(sequence.unsqueeze(0)).get(keys.ACTION)[0]
+        assert torch.allclose(replayed, td[env].get(keys.LEARNER_ACTION), atol=1e-5)
+    data = collect_rollouts(TASK, policy, 2, episode_steps=20, num_envs=2)
+    assert not any("recurrent_state" in str(k) for k in data.keys(True, True))

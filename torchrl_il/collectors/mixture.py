@@ -17,6 +17,7 @@ from tensordict import TensorDictBase
 from tensordict.nn import InteractionType, TensorDictModuleBase, set_interaction_type
 from torchrl.data import Composite, Unbounded
 from torchrl.envs import EnvBase, TensorDictPrimer
+from torchrl.modules.utils import get_primers_from_module
 
 from torchrl_il import keys
 from torchrl_il.collectors.gates import Gate
@@ -30,8 +31,9 @@ _HOLD = (MIXTURE_STATE, "hold")
 
 
 def _primers_of(module) -> list[TensorDictPrimer]:
-    make = getattr(module, "make_primer", None) or getattr(module, "make_tensordict_primer", None)
-    primer = make() if make is not None else None
+    make = getattr(module, "make_primer", None)
+    # TorchRL's recurrent modules (LSTMModule, GRUModule), also inside a sequence.
+    primer = make() if make is not None else get_primers_from_module(module)
     if primer is None:
         return []
     return list(primer) if isinstance(primer, (list, tuple)) else [primer]

@@ -1,0 +1,144 @@
+"""The compounding-error analysis: expected mistakes against the horizon.
+
+With the cost ``c(s, a) = 1`` where the learner's action differs from the expert's
+(:func:`torchrl_il.evaluation.disagreement`, the same function evaluation uses) and a
+learner that errs with probability at most ``eps`` on its training distribution,
+the expected total cost over ``T`` steps is ``O(eps * T)`` when that distribution is
+the learner's own (DAgger) and ``O(eps * T^2)`` in the worst case when it is not
+(behavioral cloning): after a first mistake the learner is where it never trained
+(Ross and Bagnell, 2010; Ross, Gordon and Bagnell, 2011).
+
+Given per-step costs ``cost[episode, t]`` along a learner's own rollouts, this module
+computes the mean cumulative cost ``J(T)``, fits the exponent of ``J(T) ~ T^k`` on
+log-log axes with a bootstrap confidence interval (resampling whole episodes), and
+the survival curve ``P(no mistake before t)`` that the bound is built on.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import torch
+
+__all__ = [
+    "ExponentFit",
+    "bc_worst_case_cost",
+    "cumulative_cost",
+    "cumulative_cost_band",
+    "fit_exponent",
+    "horizon_grid",
+    "survival_curve",
+]
+
+
+def cumulative_cost(cost: torch.Tensor) -> torch.Tensor:
+    """``J(T)`` for ``T = 1 .. len``: the mean over episodes of the cost summed to ``T``.
+
+    Args:
+        cost: ``[episodes, T]`` per-step costs (0/1 mistakes).
+    """
+    return cost.double().cumsum(-1).mean(0)
+
+
+def cumulative_cost_band(
+    cost: torch.Tensor, horizons: torch.Tensor, *, bootstrap: int = 1000, generator: torch.Generator | None = None
+) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """``J(T)`` at ``horizons`` with its bootstrap 95% band (episodes resampled).
+
+    Returns:
+        ``(mean, low, high)``, each ``[len(horizons)]``.
+    """
+    totals = cost.double().cumsum(-1)[:, horizons.long() - 1]
+    n = totals.shape[0]
+    draws = torch.randint(n, (bootstrap, n), generator=generator)
+    means = torch.stack([totals[rows].mean(0) for rows in draws])
+    return totals.mean(0), means.quantile(0.025, dim=0), means.quantile(0.975, dim=0)
+
+
+def survival_curve(cost: torch.Tensor) -> torch.Tensor:
+    """``P(no mistake in steps 0 .. t-1)`` for ``t = 0 .. T-1``, over episodes."""
+    mistakes_before = torch.cumsum(cost.double(), -1) - cost.double()
+    return (mistakes_before == 0).double().mean(0)
+
+
+def horizon_grid(low: int, high: int, points: int = 20) -> torch.Tensor:
+    """About ``points`` integer horizons spaced evenly in log between ``low`` and ``high``."""
+    grid = torch.logspace(math.log10(low), math.log10(high), points, dtype=torch.float64)
+    return torch.unique(grid.round().long())
+
+
+def _slope(horizons: torch.Tensor, values: torch.Tensor) -> float:
+    x, y = horizons.double().log(), values.double().log()
+    x = x - x.mean()
+    return float((x * (y - y.mean())).sum() / (x * x).sum())
+
+
+@dataclass
+class ExponentFit:
+    """The fitted ``k`` of ``J(T) ~ T^k`` and its bootstrap 95% interval.
+
+    ``estimable`` is False where some horizon has zero mean cost (no mistake was
+    seen), so the log-log fit does not exist.
+    """
+
+    exponent: float
+    low: float
+    high: float
+    estimable: bool = True
+
+    def __str__(self) -> str:
+        if not self.estimable:
+            return "not estimable"
+        return f"{self.exponent:.2f} [{self.low:.2f}, {self.high:.2f}]"
+
+
+def fit_exponent(
+    cost: torch.Tensor,
+    horizons: torch.Tensor,
+    *,
+    bootstrap: int = 1000,
+    generator: torch.Generator | None = None,
+) -> ExponentFit:
+    """Least-squares slope of ``log J(T)`` on ``log T``, bootstrapped by episode.
+
+    Args:
+        cost: ``[episodes, T_max]`` per-step costs.
+        horizons: the ``T`` values to fit over (each at most ``T_max``).
+        bootstrap: resamples of the episodes, with replacement.
+        generator: random numbers for the resampling.
+
+    Example:
+        >>> cost = (torch.rand(2000, 100, generator=torch.Generator().manual_seed(0)) < 0.01).float()
+        >>> fit = fit_exponent(cost, horizon_grid(10, 100), bootstrap=200)
+        >>> 0.9 < fit.exponent < 1.1
+        True
+    """
+    index = horizons.long() - 1
+    totals = cost.double().cumsum(-1)[:, index]  # [episodes, horizons]
+    mean = totals.mean(0)
+    if bool((mean <= 0).any()):
+        return ExponentFit(math.nan, math.nan, math.nan, estimable=False)
+    exponent = _slope(horizons, mean)
+    n = totals.shape[0]
+    draws = torch.randint(n, (bootstrap, n), generator=generator)
+    slopes = []
+    for rows in draws:
+        resampled = totals[rows].mean(0)
+        if bool((resampled > 0).all()):
+            slopes.append(_slope(horizons, resampled))
+    if not slopes:
+        return ExponentFit(exponent, math.nan, math.nan)
+    s = torch.tensor(slopes, dtype=torch.float64)
+    return ExponentFit(exponent, float(s.quantile(0.025)), float(s.quantile(0.975)))
+
+
+def bc_worst_case_cost(eps: float, q: float, horizon: int) -> torch.Tensor:
+    """The closed form ``J(T) = sum_{t=1..T} [(1-eps)^(t-1) eps + (1 - (1-eps)^(t-1)) q]``.
+
+    The expected cost of a learner that errs with probability ``eps`` while on the
+    expert's states and ``q`` once a mistake has taken it off them for good.
+    """
+    t = torch.arange(1, horizon + 1, dtype=torch.float64)
+    on_path = (1 - eps) ** (t - 1)
+    return torch.cumsum(on_path * eps + (1 - on_path) * q, 0)
