@@ -25,6 +25,7 @@ from omegaconf import OmegaConf
 
 from torchrl_il.evaluation.aggregate import confidence_interval, load_results, plot_summary, summarize, to_markdown
 from torchrl_il.evaluation.rounds import budget_table, curves, labels_to_target_table, plot_curves
+from torchrl_il.io import write_doc_section
 
 
 def _doc(path: Path, table: str, png: Path, summary, args, n_runs: int) -> None:
@@ -42,20 +43,6 @@ def _doc(path: Path, table: str, png: Path, summary, args, n_runs: int) -> None:
                      f"mean of at least {args.bar}" + (f" ({', '.join(reached)})" if reached else ""))
     lines += ["", f"![{args.title}]({os.path.relpath(png, path.parent)})", ""]
     path.write_text("\n".join(lines))
-
-
-def _write_section(path: Path, name: str, body: str) -> None:
-    begin, end = f"<!-- {name} -->", f"<!-- /{name} -->"
-    text = path.read_text() if path.exists() else ""
-    block = f"{begin}\n{body.rstrip()}\n{end}"
-    if begin in text and end in text:
-        head, rest = text.split(begin, 1)
-        text = head + block + rest.split(end, 1)[1]
-    else:
-        text = text.rstrip() + ("\n\n" if text else "") + block + "\n"
-    tmp = path.with_name(f".{path.name}.tmp")
-    tmp.write_text(text)
-    os.replace(tmp, path)
 
 
 def _load_with_config(root: Path) -> list[dict]:
@@ -191,7 +178,7 @@ def main() -> None:
                                         "Interactive imitation: normalized return against expert labels")
             text = _imperfect(args) if args.imperfect else _interactive(args)
             if args.doc is not None:
-                _write_section(args.doc, args.section or ("imperfect" if args.imperfect else "interactive"), text)
+                write_doc_section(args.doc, args.section or ("imperfect" if args.imperfect else "interactive"), text)
             print(text, end="")
             return
         args.title = args.title or "Behavioral cloning against the number of demonstrations"
@@ -212,7 +199,7 @@ def main() -> None:
         if args.section:
             tmp = args.doc.with_name(f".{args.doc.name}.section")
             _doc(tmp, table, png, summary, args, len(results))
-            _write_section(args.doc, args.section, tmp.read_text())
+            write_doc_section(args.doc, args.section, tmp.read_text())
             tmp.unlink()
         else:
             _doc(args.doc, table, png, summary, args, len(results))

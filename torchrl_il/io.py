@@ -9,7 +9,7 @@ from pathlib import Path
 
 import torch
 
-__all__ = ["atomic_write_json", "atomic_torch_save"]
+__all__ = ["atomic_torch_save", "atomic_write_json", "write_doc_section"]
 
 
 def _atomic(path: str | Path, write) -> Path:
@@ -37,3 +37,22 @@ def atomic_write_json(obj, path: str | Path) -> Path:
 def atomic_torch_save(obj, path: str | Path) -> Path:
     """``torch.save`` to a temporary file, then renames it into place."""
     return _atomic(path, lambda f: torch.save(obj, f))
+
+
+def write_doc_section(path: str | Path, name: str, body: str) -> Path:
+    """Replaces the text between ``<!-- name -->`` and ``<!-- /name -->`` in a page, atomically.
+
+    The section is appended when the page has no such markers yet, so one page can
+    hold several generated sections, each rewritten by its own script.
+    """
+    path = Path(path)
+    begin, end = f"<!-- {name} -->", f"<!-- /{name} -->"
+    text = path.read_text() if path.exists() else ""
+    block = f"{begin}\n{body.rstrip()}\n{end}"
+    if begin in text and end in text:
+        head, rest = text.split(begin, 1)
+        text = head + block + rest.split(end, 1)[1]
+    else:
+        text = text.rstrip() + ("\n\n" if text else "") + block + "\n"
+    data = text.encode()
+    return _atomic(path, lambda f: f.write(data))

@@ -71,3 +71,29 @@ def test_no_mistakes_is_not_estimable():
 def test_bad_learner_is_refused():
     with pytest.raises(ValueError, match="'bc' or 'dagger'"):
         simulate_chain("gail", eps=0.1, q=0.5, horizon=5, rollouts=2)
+
+
+def test_chain_env_with_the_library_pieces():
+    from tensordict.nn import TensorDictSequential
+
+    from torchrl_il import keys
+    from torchrl_il.analysis.chain import ChainEnv, ChainExpert, ExecutionNoise
+    from torchrl_il.evaluation import disagreement
+
+    env = ChainEnv(400, horizon=50, generator=torch.Generator().manual_seed(0))
+    expert = ChainExpert(env.action_spec_unbatched)
+    acting = ChainExpert(env.action_spec_unbatched, action_key=keys.ACTION)
+    # The expert itself never leaves the chain and earns the full reward.
+    data = env.rollout(50, TensorDictSequential(acting, expert), break_when_any_done=False)
+    assert bool((data.get(keys.OBSERVATION)[..., 0] == 1).all())
+    assert data.get((keys.NEXT, keys.REWARD)).sum(1).mean().item() == 50
+    # With execution noise, mistakes happen at rate eps on the chain and leave it for good.
+    noisy = ExecutionNoise(acting, eps=0.05, generator=torch.Generator().manual_seed(1))
+    data = env.rollout(50, TensorDictSequential(noisy, expert), break_when_any_done=False)
+    cost = disagreement(data.get(keys.ACTION), data.get(keys.EXPERT_ACTION), torch.tensor([-1.0]),
+                        torch.tensor([1.0]))
+    on_chain = data.get(keys.OBSERVATION)[..., 0] == 1
+    assert abs(cost[on_chain].mean().item() - 0.05) < 0.01
+    left = ~on_chain[:, 1:] & on_chain[:, :-1]
+    assert bool((cost[:, :-1][left] == 1).all())  # every departure is a mistake
+    assert not bool((on_chain[:, 1:] & ~on_chain[:, :-1]).any())  # and there is no way back
