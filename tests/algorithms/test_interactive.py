@@ -124,6 +124,10 @@ def test_one_round_dagger_contract(tmp_path, policy):
     assert set(record["eval"]) >= {"return_mean", "normalized_return", "disagreement_rate"}
     assert record["data"]["expert_labels"] == saved["data"]["expert_labels"] == 100
     assert torch.load(tmp_path / "checkpoint.pt", weights_only=True)["step"] == 30
+    saved_policy = torch.load(tmp_path / "interactive" / "policies" / "round_000.pt", weights_only=True)
+    final_policy = torch.load(tmp_path / "checkpoint.pt", weights_only=True)["policy"]
+    assert saved_policy.keys() == final_policy.keys()
+    assert all(torch.equal(saved_policy[k], final_policy[k]) for k in saved_policy)
     assert res["eval"] == saved["eval"]
 
 

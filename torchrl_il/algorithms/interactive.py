@@ -13,8 +13,9 @@ steps per round and the same evaluation:
    to the one replay buffer the trainer samples from, ``D <- D u D_i``;
 3. ``algo.steps_per_round`` gradient steps, from the previous weights
    (``algo.warm_start``) or from scratch;
-4. evaluation, then the run state is committed: a run killed at any moment
-   resumes from its last finished round and ends with the same dataset.
+4. the round's policy is saved (``interactive/policies/round_XXX.pt``), it is
+   evaluated, then the run state is committed: a run killed at any moment resumes
+   from its last finished round and ends with the same dataset.
 """
 
 from __future__ import annotations
@@ -33,6 +34,7 @@ from torchrl_il.collectors import MixturePolicy, collect_rollouts
 from torchrl_il.config import ConfigError, instantiate
 from torchrl_il.data import RoundStore, spec_summary
 from torchrl_il.data.sources import DEMONSTRATION, SOURCE_NAMES
+from torchrl_il.io import atomic_torch_save
 from torchrl_il.objectives import BehaviorCloningLoss, EnsembleBCLoss
 from torchrl_il.policies import EnsemblePolicy
 
@@ -222,6 +224,8 @@ def run_interactive(ctx: RunContext, collector: RoundCollector) -> dict:
         trainer.train(algo.steps_per_round)
         collector.after_training(run, r, data)
         train_s += time.perf_counter() - t1
+        # Each round's learner, for analyses across rounds (a plain state dict).
+        atomic_torch_save(run.policy.state_dict(), root / "policies" / f"round_{r:03d}.pt")
         evaluation = ctx.evaluate(run.policy)
         sources = transitions.get(keys.SOURCE)
         totals["expert_labels"] += data.labels

@@ -32,8 +32,13 @@ _HOLD = (MIXTURE_STATE, "hold")
 
 def _primers_of(module) -> list[TensorDictPrimer]:
     make = getattr(module, "make_primer", None)
-    # TorchRL's recurrent modules (LSTMModule, GRUModule), also inside a sequence.
-    primer = make() if make is not None else get_primers_from_module(module)
+    if make is not None:
+        primer = make()
+    elif any(hasattr(m, "make_tensordict_primer") for m in module.modules()):
+        # TorchRL's recurrent modules (LSTMModule, GRUModule), also inside a sequence.
+        primer = get_primers_from_module(module)
+    else:
+        primer = None
     if primer is None:
         return []
     return list(primer) if isinstance(primer, (list, tuple)) else [primer]
