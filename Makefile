@@ -4,7 +4,7 @@ VENV ?= .venv
 PY := $(VENV)/bin/python
 PYTEST_ARGS ?= -n 2 --durations=15
 
-.PHONY: setup demo test bench bench-docs results experts-doc clean
+.PHONY: setup demo test bench bench-docs results interactive-results compounding-doc experts-doc clean
 
 $(VENV)/.installed: pyproject.toml constraints.txt
 	python3 -m venv $(VENV)
@@ -48,9 +48,24 @@ results: setup
 	rm -rf multirun/bc_demos
 	OMP_NUM_THREADS=1 $(PY) scripts/train.py -m $(RESULTS_A) $(RESULTS_ARGS) hydra.sweep.dir=multirun/bc_demos/a
 	OMP_NUM_THREADS=1 $(PY) scripts/train.py -m $(RESULTS_B) $(RESULTS_ARGS) hydra.sweep.dir=multirun/bc_demos/b
-	$(PY) scripts/aggregate.py multirun/bc_demos --doc docs/results.md --command \
+	$(PY) scripts/aggregate.py multirun/bc_demos --doc docs/results.md --section bc-demos --command \
 	  "OMP_NUM_THREADS=1 python scripts/train.py -m $(RESULTS_A) $(RESULTS_ARGS) hydra.sweep.dir=multirun/bc_demos/a
 	OMP_NUM_THREADS=1 python scripts/train.py -m $(RESULTS_B) $(RESULTS_ARGS) hydra.sweep.dir=multirun/bc_demos/b"
+
+# docs/results.md, interactive sections: every algorithm on one label budget (about an
+# hour on 2 cores), then the imperfect experts on cartpole swing-up.
+interactive-results: setup
+	rm -rf multirun/interactive multirun/imperfect
+	OMP_NUM_THREADS=1 $(PY) scripts/train.py -m +experiment=interactive
+	$(PY) scripts/aggregate.py multirun/interactive --interactive --doc docs/results.md \
+	  --png docs/interactive.png --command "OMP_NUM_THREADS=1 python scripts/train.py -m +experiment=interactive"
+	OMP_NUM_THREADS=1 $(PY) scripts/train.py -m +experiment=imperfect
+	$(PY) scripts/aggregate.py multirun/imperfect --imperfect --baseline multirun/interactive --doc docs/results.md \
+	  --command "OMP_NUM_THREADS=1 python scripts/train.py -m +experiment=imperfect"
+
+# docs/results.md, the compounding-error section on the chain MDP.
+compounding-doc: setup
+	$(PY) scripts/compounding_error.py chain --doc docs/results.md --png docs/compounding_chain.png
 
 experts-doc: setup
 	$(PY) scripts/eval_experts.py --out docs/experts.md

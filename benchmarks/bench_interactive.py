@@ -174,6 +174,7 @@ def main() -> None:
     parser.add_argument("--workers", type=int, default=2)
     parser.add_argument("--num-envs", type=int, default=16)
     parser.add_argument("--repeats", type=int, default=2)
+    parser.add_argument("--doc", default=None, help="also write the output as a section of this page")
     args = parser.parse_args()
     torch.set_num_threads(1)
     sides = {
@@ -183,11 +184,23 @@ def main() -> None:
     }
     rates = {name: max(fn(args.frames, args.workers, args.num_envs) for _ in range(args.repeats))
              for name, fn in sides.items()}
-    print(f"cartpole_swingup, {args.workers} worker processes x {args.num_envs} envs, learner 2x256 MLP acting, "
-          f"scripted expert labelling every step, beta={BETA}, {args.frames} frames, best of {args.repeats}")
+    lines = [f"cartpole_swingup, {args.workers} worker processes x {args.num_envs} envs, learner 2x256 MLP, "
+             f"scripted expert labelling every step, beta={BETA}, {args.frames} frames, best of {args.repeats}"]
     bare = rates["(c) bare dm-control loops"]
     for name, rate in rates.items():
-        print(f"  {name:<80s} {rate:8.0f} frames/s   {rate / bare:5.2f} of bare")
+        lines.append(f"  {name:<80s} {rate:8.0f} frames/s   {rate / bare:5.2f} of bare")
+    print("\n".join(lines))
+    if args.doc:
+        import os
+
+        from torchrl_il.io import write_doc_section
+
+        command = (f"python benchmarks/bench_interactive.py --frames {args.frames} --workers {args.workers} "
+                   f"--num-envs {args.num_envs} --repeats {args.repeats} --doc {args.doc}")
+        body = "\n".join(["## Interactive collection frames per second", "", "```", f"$ {command}", *lines, "```",
+                          "", f"nproc: {os.cpu_count()}, load average after: "
+                          f"{' '.join(f'{x:.2f}' for x in os.getloadavg())}"])
+        write_doc_section(args.doc, "interactive-collection", body)
 
 
 if __name__ == "__main__":

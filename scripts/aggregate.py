@@ -28,11 +28,12 @@ from torchrl_il.evaluation.rounds import budget_table, curves, labels_to_target_
 from torchrl_il.io import write_doc_section
 
 
-def _doc(path: Path, table: str, png: Path, summary, args, n_runs: int) -> None:
-    lines = [f"# {args.title}", ""]
+def _doc(path: Path, table: str, png: Path, summary, args, n_runs: int, *, level: str = "#") -> None:
+    lines = [f"{level} {args.title}", ""]
     if args.command:
         lines += ["Produced by:", "", "```bash", args.command,
-                  f"python scripts/aggregate.py {args.multirun_dir} --doc {path}", "```", ""]
+                  f"python scripts/aggregate.py {args.multirun_dir} --doc {args.doc}"
+                  + (f" --section {args.section}" if args.section else ""), "```", ""]
     lines += [f"{n_runs} runs; each cell is the mean ± the half-width of the 95% Student-t "
               f"confidence interval over seeds of `{args.metric}`.", "", table, ""]
     columns = sorted({c for cols in summary.values() for c in cols})
@@ -121,6 +122,11 @@ def _interactive(args) -> str:
 def _imperfect(args) -> str:
     results = [r for r in _load_with_config(args.multirun_dir) if "rounds" in r]
     budget = int(args.budgets.split(",")[-1])
+    if args.baseline is not None:
+        # The same algorithms with the scripted expert, from another multirun.
+        keep = {(r["task"], r["algo"]) for r in results}
+        results += [r for r in _load_with_config(args.baseline)
+                    if "rounds" in r and r["expert_kind"] == "scripted" and (r["task"], r["algo"]) in keep]
     scripted = {}
     for r in results:
         if r["expert_kind"] == "scripted":
@@ -134,6 +140,7 @@ def _imperfect(args) -> str:
     if args.command:
         lines += ["Produced by:", "", "```bash", args.command,
                   f"python scripts/aggregate.py {args.multirun_dir} --imperfect"
+                  + (f" --baseline {args.baseline}" if args.baseline else "")
                   + (f" --doc {args.doc} --section {args.section}" if args.doc else ""), "```", ""]
     lines += [_compute(results), "",
               "Returns are raw episode returns over the evaluation seeds (mean ± 95% CI over run seeds); "
@@ -171,6 +178,8 @@ def main() -> None:
     parser.add_argument("--target", type=float, default=0.95, help="normalized return to reach")
     parser.add_argument("--budgets", default="1000,3000,10000", help="expert-label budgets to tabulate")
     parser.add_argument("--png", type=Path, default=None, help="where the --interactive plot goes")
+    parser.add_argument("--baseline", type=Path, default=None,
+                        help="with --imperfect: a multirun whose scripted-expert runs join the table")
     args = parser.parse_args()
     try:
         if args.interactive or args.imperfect:
@@ -198,7 +207,7 @@ def main() -> None:
     if args.doc is not None:
         if args.section:
             tmp = args.doc.with_name(f".{args.doc.name}.section")
-            _doc(tmp, table, png, summary, args, len(results))
+            _doc(tmp, table, png, summary, args, len(results), level="##")
             write_doc_section(args.doc, args.section, tmp.read_text())
             tmp.unlink()
         else:

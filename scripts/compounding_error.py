@@ -1,4 +1,6 @@
-"""The compounding-error analysis on the chain MDP: ``python scripts/compounding_error.py``.
+"""The compounding-error analysis: ``python scripts/compounding_error.py chain|dmcontrol``.
+
+``chain`` (the default):
 
 1. The exact check: BC and DAgger learners simulated on the chain (mistake
    probability ``eps`` on the expert's states, ``q`` off them for BC, ``eps``
@@ -10,7 +12,15 @@
    same execution noise ``eps`` and the shared cost function
    (:func:`torchrl_il.evaluation.disagreement`).
 
-Writes a figure and, with ``--doc``, a section of the results page.
+``dmcontrol MULTIRUN_DIR`` (runs of ``+experiment=compounding``): for each task and
+seed, the BC and DAgger round policies whose held-out ``eps`` (mistake rate on expert
+states from seeds no run trained or was evaluated on) lie within 20% of each other are
+paired; each is rolled out on ``--episodes`` evaluation seeds with the expert labelling
+its states; per task, episodes are pooled over seeds and the exponent of the
+cumulative cost, its bootstrap interval (by episode), the survival curve and the state
+drift are reported.
+
+Each writes a figure and, with ``--doc``, a section of the results page.
 """
 
 import argparse
@@ -92,8 +102,8 @@ def train_library_learners(*, eps, horizon, demos, dagger_rounds, steps, seed):
     return learners, expert
 
 
-def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+def chain(argv: list[str]) -> None:
+    parser = argparse.ArgumentParser(prog="compounding_error.py chain", description="the chain MDP check")
     parser.add_argument("--eps", type=float, default=0.002)
     parser.add_argument("--q", type=float, default=0.5)
     parser.add_argument("--rollouts", type=int, default=10_000)
@@ -102,7 +112,7 @@ def main() -> None:
     parser.add_argument("--steps", type=int, default=3000, help="gradient steps per fit of the library learners")
     parser.add_argument("--png", type=Path, default=Path("docs/compounding_chain.png"))
     parser.add_argument("--doc", type=Path, default=None)
-    args = parser.parse_args()
+    args = parser.parse_args(argv)
     horizon = int(round(1 / args.eps))
     horizons = horizon_grid(10, horizon)
     g = torch.Generator().manual_seed(args.seed)
@@ -156,7 +166,7 @@ def main() -> None:
 
     lines = [
         "## The compounding-error bound on a chain MDP", "",
-        "Produced by:", "", "```bash", f"python scripts/compounding_error.py --doc {args.doc}", "```", "",
+        "Produced by:", "", "```bash", f"python scripts/compounding_error.py chain --doc {args.doc}", "```", "",
         f"A chain where one mistake leaves the expert's states for good; eps = {args.eps} on the expert's "
         f"states, horizons 10 to 1/eps = {horizon}, {args.rollouts} rollouts, exponents fitted on log-log "
         f"axes over {len(horizons)} horizons with {args.bootstrap} bootstrap resamples of the rollouts "
@@ -180,6 +190,153 @@ def main() -> None:
     if args.doc is not None:
         write_doc_section(args.doc, "compounding-chain", text)
     print(text)
+
+
+def dmcontrol(argv: list[str]) -> None:
+    import math
+
+    from torchrl_il.analysis import held_out_eps, load_checkpoints, match_by_eps, state_drift
+    from torchrl_il.data import collect_demonstrations
+    from torchrl_il.envs import make_env
+    from torchrl_il.evaluation import episode_costs, labelled_rollout
+    from torchrl_il.experts import make_expert
+
+    parser = argparse.ArgumentParser(prog="compounding_error.py dmcontrol", description="the dm-control study")
+    parser.add_argument("multirun_dir", type=Path)
+    parser.add_argument("--episodes", type=int, default=20, help="rollouts per matched checkpoint")
+    parser.add_argument("--held-out", type=int, default=10, help="held-out expert episodes for eps")
+    parser.add_argument("--within", type=float, default=0.2, help="largest relative eps gap of a pair")
+    parser.add_argument("--bootstrap", type=int, default=1000)
+    parser.add_argument("--png", type=Path, default=Path("docs/compounding_dmcontrol.png"))
+    parser.add_argument("--doc", type=Path, default=None)
+    args = parser.parse_args(argv)
+    checkpoints = load_checkpoints(args.multirun_dir)
+    tasks = sorted({c.task for c in checkpoints})
+    g = torch.Generator().manual_seed(0)
+    rows, panels = [], {}
+    for task in tasks:
+        spec = make_env(task).action_spec
+        expert = make_expert(task, action_spec=spec)
+        held_out = collect_demonstrations(task, expert, args.held_out, seed=900_000).data
+        mine = [c for c in checkpoints if c.task == task]
+        for c in mine:
+            c.eps = held_out_eps(c.policy(), held_out, spec)
+        pooled = {"bc": [], "dagger": []}
+        obs = {"bc": [], "dagger": []}
+        eps = {"bc": [], "dagger": []}
+        seeds = sorted({c.seed for c in mine})
+        matched = 0
+        for seed in seeds:
+            pair = match_by_eps([c for c in mine if c.algo == "bc" and c.seed == seed],
+                                # Round 0 of DAgger is the expert's demonstrations alone: BC.
+                                [c for c in mine if c.algo == "dagger" and c.seed == seed and c.round > 0],
+                                within=args.within)
+            if pair is None:
+                continue
+            matched += 1
+            for c in pair:
+                data, action_spec = labelled_rollout(c.policy(), task, episodes=args.episodes, seed=0,
+                                                     expert=expert)
+                pooled[c.algo].append(episode_costs(data, action_spec))
+                obs[c.algo].append(data.get(keys.OBSERVATION))
+                eps[c.algo].append(c.eps)
+        reference = held_out.get(keys.OBSERVATION).reshape(args.held_out, -1, held_out.get(keys.OBSERVATION).shape[-1])
+        bank = held_out.get(keys.OBSERVATION)[::4]
+        panel = {}
+        for algo in ("bc", "dagger"):
+            if not pooled[algo]:
+                rows.append(f"| {task} | {algo} | - | 0 of {len(seeds)} | no pair within {args.within:.0%} | | |")
+                continue
+            cost = torch.cat(pooled[algo])
+            horizon = cost.shape[1]
+            fit = fit_exponent(cost, horizon_grid(10, horizon), bootstrap=args.bootstrap, generator=g)
+            e = sum(eps[algo]) / len(eps[algo])
+            drift, level = state_drift(torch.cat(obs[algo]), bank, reference)
+            panel[algo] = {"cost": cost, "eps": e, "fit": fit, "drift": drift, "level": level}
+            rows.append(f"| {task} | {algo} | {e:.4f} ({', '.join(f'{x:.4f}' for x in eps[algo])}) | "
+                        f"{matched} of {len(seeds)} | {fit} | {cumulative_cost(cost)[-1].item():.1f} | "
+                        f"{survival_curve(cost)[-1].item():.3f} |")
+        panels[task] = panel
+
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(3, len(tasks), figsize=(5 * len(tasks), 11), squeeze=False)
+    for col, task in enumerate(tasks):
+        for algo, p in panels[task].items():
+            t = torch.arange(1, p["cost"].shape[1] + 1, dtype=torch.float64)
+            line, = axes[0][col].loglog(t, cumulative_cost(p["cost"]), label=f"{algo}: exponent {p['fit']}")
+            axes[0][col].loglog(t, p["eps"] * t, ls="--", lw=0.8, color=line.get_color(), label=f"{algo} eps T")
+            axes[0][col].loglog(t, p["eps"] * t**2, ls=":", lw=0.8, color=line.get_color(), label=f"{algo} eps T^2")
+            axes[1][col].plot(survival_curve(p["cost"]), color=line.get_color(), label=f"{algo}")
+            axes[1][col].plot((1 - p["eps"]) ** (t - 1), ls="--", color=line.get_color(), lw=0.8,
+                              label=f"{algo} (1 - eps)^t")
+            xs = torch.linspace(0, p["cost"].shape[1], len(p["drift"]) + 1)[:-1] + p["cost"].shape[1] / len(p["drift"]) / 2
+            axes[2][col].plot(xs, p["drift"], marker="o", color=line.get_color(), label=algo)
+            axes[2][col].plot(xs, p["level"], color="gray", ls=":", label="held-out expert" if algo == "bc" else None)
+        axes[0][col].set_title(task)
+        axes[0][col].set_xlabel("horizon T")
+        axes[0][col].set_ylabel("cumulative cost J(T)")
+        axes[1][col].set_xlabel("t")
+        axes[1][col].set_ylabel("P(no mistake before t)")
+        axes[2][col].set_xlabel("t")
+        axes[2][col].set_ylabel("distance to nearest expert state")
+        for row in axes:
+            row[col].legend(fontsize=6)
+            row[col].grid(alpha=0.3)
+    fig.tight_layout()
+    args.png.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(args.png, dpi=100)
+    plt.close(fig)
+
+    verdicts = []
+    for task in tasks:
+        p = panels[task]
+        if "bc" not in p or "dagger" not in p:
+            verdicts.append(f"- {task}: no BC/DAgger pair within {args.within:.0%} of each other's eps.")
+            continue
+        b, d = p["bc"]["fit"], p["dagger"]["fit"]
+        if not (b.estimable and d.estimable):
+            verdicts.append(f"- {task}: an exponent is not estimable (no mistakes).")
+        elif b.low > d.high:
+            verdicts.append(f"- {task}: BC's exponent ({b}) is above DAgger's ({d}); the intervals do not overlap.")
+        elif b.exponent > d.exponent:
+            verdicts.append(f"- {task}: BC's exponent ({b}) is above DAgger's ({d}), but the intervals overlap.")
+        else:
+            verdicts.append(f"- {task}: BC's exponent ({b}) is not above DAgger's ({d}).")
+    lines = [
+        "## Compounding errors on dm-control: BC against DAgger at matched eps", "",
+        "Produced by:", "", "```bash", "OMP_NUM_THREADS=1 python scripts/train.py -m +experiment=compounding",
+        f"python scripts/compounding_error.py dmcontrol {args.multirun_dir}"
+        + (f" --doc {args.doc}" if args.doc else ""), "```", "",
+        f"eps: mistake rate (10% of the action range, max-norm) of a round's policy on {args.held_out} held-out "
+        f"expert episodes (task seeds from 900000). Per seed, the BC and DAgger rounds with the closest eps "
+        f"(within {args.within:.0%}) are paired and rolled out for {args.episodes} episodes with the expert "
+        "labelling; episodes are pooled over seeds; exponents of J(T) ~ T^k over T from 10 to the episode "
+        f"length, 95% intervals from {args.bootstrap} bootstrap resamples of the episodes.", "",
+        "| task | algo | held-out eps (per seed) | seeds matched | exponent [95% CI] | J(T) at T = 1000 | "
+        "P(no mistake in the episode) |",
+        "|---|---|---|---|---|---|---|", *rows, "", *verdicts, "",
+        f"![cumulative cost, survival and drift]({os.path.relpath(args.png, args.doc.parent) if args.doc else args.png})",
+        "",
+        "Rows of the figure: cumulative cost on log-log axes with the eps T and eps T^2 lines from the measured "
+        "eps; the survival curve against (1 - eps)^t; the distance of the learner's states to the nearest "
+        "expert state over the episode, beside the same distance for held-out expert episodes.", "",
+    ]
+    text = "\n".join(lines)
+    if args.doc is not None:
+        write_doc_section(args.doc, "compounding-dmcontrol", text)
+    print(text)
+
+
+def main() -> None:
+    import sys
+
+    argv = sys.argv[1:]
+    command = argv.pop(0) if argv and argv[0] in ("chain", "dmcontrol") else "chain"
+    (chain if command == "chain" else dmcontrol)(argv)
 
 
 if __name__ == "__main__":

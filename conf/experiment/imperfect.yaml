@@ -1,6 +1,7 @@
 # @package _global_
-# BC, DAgger and expert-gated DAgger under each imperfect expert (and the scripted one)
-# on cartpole swing-up, on the budget of the interactive experiment, 3 seeds.
+# BC, DAgger and expert-gated DAgger under each imperfect expert on cartpole swing-up,
+# on the budget of the interactive experiment, 3 seeds (the scripted expert's runs are
+# those of the interactive experiment).
 #
 #   python scripts/train.py -m +experiment=imperfect
 #   python scripts/aggregate.py multirun/imperfect --imperfect --doc docs/results.md
@@ -15,6 +16,6 @@ hydra:
   sweeper:
     params:
       env: cartpole_swingup
-      expert: scripted,delayed,noisy,smoothed
+      expert: delayed,noisy,smoothed
       algo: bc,dagger,hg_dagger
       seed: 0,1,2

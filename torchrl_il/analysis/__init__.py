@@ -1,6 +1,7 @@
 """Analysis: the compounding-error measurements behind imitation's horizon dependence."""
 
 from torchrl_il.analysis.chain import simulate_chain
+from torchrl_il.analysis.checkpoints import Checkpoint, held_out_eps, load_checkpoints, match_by_eps, state_drift
 from torchrl_il.analysis.compounding import (
     ExponentFit,
     bc_worst_case_cost,
@@ -12,6 +13,11 @@ from torchrl_il.analysis.compounding import (
 )
 
 __all__ = [
+    "Checkpoint",
+    "held_out_eps",
+    "load_checkpoints",
+    "match_by_eps",
+    "state_drift",
     "ExponentFit",
     "bc_worst_case_cost",
     "cumulative_cost",

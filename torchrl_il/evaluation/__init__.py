@@ -2,10 +2,22 @@
 
 from torchrl_il.evaluation.evaluate import (
     EvalResult,
+    alive_mask,
     disagreement,
+    episode_costs,
     evaluate,
+    labelled_rollout,
     normalized_return,
     rollout,
 )
 
-__all__ = ["EvalResult", "disagreement", "evaluate", "normalized_return", "rollout"]
+__all__ = [
+    "EvalResult",
+    "alive_mask",
+    "disagreement",
+    "episode_costs",
+    "evaluate",
+    "labelled_rollout",
+    "normalized_return",
+    "rollout",
+]

@@ -18,6 +18,7 @@ from tensordict.nn import (
     TensorDictSequential,
     set_interaction_type,
 )
+from torchrl.data import TensorSpec
 from torchrl.envs import EnvBase
 
 from torchrl_il import keys
@@ -25,8 +26,11 @@ from torchrl_il.envs import get_task, make_env
 
 __all__ = [
     "EvalResult",
+    "alive_mask",
     "disagreement",
+    "episode_costs",
     "evaluate",
+    "labelled_rollout",
     "normalized_return",
     "rollout",
 ]
@@ -88,6 +92,56 @@ def normalized_return(learner: float, expert: float, random: float) -> float:
     return (learner - random) / (expert - random)
 
 
+def labelled_rollout(
+    policy: TensorDictModuleBase,
+    task: str,
+    *,
+    episodes: int = 10,
+    seed: int = 0,
+    expert: TensorDictModuleBase | None = None,
+    max_steps: int = 1000,
+) -> tuple[TensorDictBase, TensorSpec]:
+    """The policy's own episodes on seeds ``seed ..``, the expert labelling every state.
+
+    Returns:
+        ``([episodes, T] transitions, the action spec)``; with an expert they hold its
+        ``"expert_action"`` on each visited state.
+    """
+    if episodes < 1:
+        raise ValueError(f"episodes must be at least 1, got {episodes}")
+    env = make_env(task, seed=seed, num_envs=episodes)
+    modules = [policy]
+    if expert is not None:
+        modules.append(expert)
+    for module in modules:
+        primer = getattr(module, "make_primer", lambda: None)()
+        if primer is not None:
+            env = env.append_transform(primer)
+    # The policy acts; the expert, after it, only labels the same states.
+    data = rollout(env, TensorDictSequential(*modules), max_steps=max_steps)
+    env.close()
+    return data, env.action_spec
+
+
+def alive_mask(data: TensorDictBase) -> torch.Tensor:
+    """``[episodes, T]``: True up to and including each episode's first done."""
+    done = data.get((keys.NEXT, keys.DONE)).squeeze(-1)
+    return (done.long().cumsum(-1) - done.long()) == 0
+
+
+def episode_costs(data: TensorDictBase, action_spec: TensorSpec, tolerance: float = 0.1) -> torch.Tensor:
+    """The cost ``c(s_t, a_t)`` of every step of labelled episodes, ``[episodes, T]``.
+
+    :func:`disagreement` of the executed ``"action"`` and the ``"expert_action"``, zero
+    after an episode's end. This is the one definition of the cost, used by
+    :func:`evaluate` and by the compounding-error analysis.
+    """
+    low = action_spec.space.low.reshape(-1)[-action_spec.shape[-1]:]
+    high = action_spec.space.high.reshape(-1)[-action_spec.shape[-1]:]
+    cost = disagreement(data.get(keys.ACTION), data.get(keys.EXPERT_ACTION), low, high, tolerance)
+    return cost * alive_mask(data)
+
+
 def evaluate(
     policy: TensorDictModuleBase,
     task: str,
@@ -122,22 +176,9 @@ def evaluate(
         >>> res.return_mean > 900
         True
     """
-    if episodes < 1:
-        raise ValueError(f"episodes must be at least 1, got {episodes}")
-    env = make_env(task, seed=seed, num_envs=episodes)
-    modules = [policy]
-    if expert is not None:
-        modules.append(expert)
-    for module in modules:
-        primer = getattr(module, "make_primer", lambda: None)()
-        if primer is not None:
-            env = env.append_transform(primer)
-    # The policy acts; the expert, after it, only labels the same states.
-    data = rollout(env, TensorDictSequential(*modules), max_steps=max_steps)
-    env.close()
-    # An episode ends at its first done; later steps (if any) belong to no episode.
-    done = data.get((keys.NEXT, keys.DONE)).squeeze(-1)
-    alive = (done.long().cumsum(-1) - done.long()) == 0
+    data, action_spec = labelled_rollout(policy, task, episodes=episodes, seed=seed, expert=expert,
+                                         max_steps=max_steps)
+    alive = alive_mask(data)
     rewards = data.get((keys.NEXT, keys.REWARD)).squeeze(-1) * alive
     returns = rewards.sum(-1)
     result = EvalResult(
@@ -150,12 +191,7 @@ def evaluate(
     if success is not None:
         result.success_rate = success(rewards).float().mean().item()
     if expert is not None:
-        spec = env.action_spec
-        low = spec.space.low.reshape(-1)[-spec.shape[-1]:]
-        high = spec.space.high.reshape(-1)[-spec.shape[-1]:]
-        cost = disagreement(
-            data.get(keys.ACTION), data.get(keys.EXPERT_ACTION), low, high, tolerance
-        ) * alive
+        cost = episode_costs(data, action_spec, tolerance)
         result.disagreement_rate = (cost.sum() / alive.sum()).item()
         result.cost_per_step = (cost.sum(0) / alive.sum(0).clamp_min(1)).tolist()
     return result
