@@ -56,7 +56,8 @@ def run(cfg: DictConfig, output_dir: str | Path, *, group: str | None = None) ->
     torch.manual_seed(cfg.seed)
     task = cfg.env.name
     env = make_env(task, seed=cfg.seed)
-    expert = make_expert(task, cfg.expert.kind, action_spec=env.action_spec, **expert_options(cfg.expert, seed=cfg.seed))
+    expert = make_expert(task, cfg.expert.kind, action_spec=env.action_spec,
+                         **expert_options(cfg.expert, seed=cfg.seed))
     resolved = OmegaConf.to_container(cfg, resolve=True)
     logger = make_logger(
         cfg.logger.kind,
@@ -87,8 +88,9 @@ def run(cfg: DictConfig, output_dir: str | Path, *, group: str | None = None) ->
                          evaluate=evaluate_learner)
         outcome = ALGORITHMS[cfg.algo.name](ctx)
         final = outcome["eval"]
-        logger.log({f"eval/{k}": v for k, v in final.items() if isinstance(v, (int, float))},
-                   step=outcome["step"])
+        if "rounds" not in outcome:  # algorithms in rounds logged each round's evaluation
+            logger.log({f"eval/{k}": v for k, v in final.items() if isinstance(v, (int, float))},
+                       step=outcome["step"])
         results = {
             "task": task,
             "algo": cfg.algo.name,

@@ -166,3 +166,23 @@ def test_resume_after_sigkill_gives_the_same_dataset(tmp_path):
     rb = json.loads((killed / "results.json").read_text())
     assert ra["data"] == rb["data"]
     assert [r["eval"]["return_mean"] for r in ra["rounds"]] == [r["eval"]["return_mean"] for r in rb["rounds"]]
+
+
+def test_expert_labels_are_the_x_axis_of_the_eval_charts(tmp_path):
+    from torchrl_il.loggers import read_wandb_run
+
+    res = run(_cfg("env=point_mass_easy", "algo=dagger", "logger=wandb"), tmp_path)
+    rows = read_wandb_run(tmp_path)
+    evals = [r for r in rows if "eval/normalized_return" in r]
+    assert [r["eval/step"] for r in evals] == [100, 200, 300]
+    assert [r["eval/normalized_return"] for r in evals] == pytest.approx(
+        [r["eval"]["normalized_return"] for r in res["rounds"]])
+    data_rows = [r for r in rows if "data/expert_labels" in r]
+    assert [r["data/expert_labels"] for r in data_rows] == [100, 200, 300]
+
+
+def test_from_scratch_rounds(tmp_path):
+    res = run(_cfg("env=point_mass_easy", "algo=dagger", "algo.warm_start=false"), tmp_path)
+    # Each round trains a fresh learner for steps_per_round on everything so far.
+    assert [r["gradient_steps"] for r in res["rounds"]] == [30, 30, 30]
+    assert res["data"]["transitions"] == 300
