@@ -193,7 +193,6 @@ def chain(argv: list[str]) -> None:
 
 
 def dmcontrol(argv: list[str]) -> None:
-    import math
 
     from torchrl_il.analysis import held_out_eps, load_checkpoints, match_by_eps, state_drift
     from torchrl_il.data import collect_demonstrations

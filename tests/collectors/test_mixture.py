@@ -4,8 +4,7 @@ import pytest
 import torch
 from tensordict import TensorDict
 from tensordict.nn import TensorDictModule
-from torchrl.data import Composite, Unbounded
-from torchrl.envs import TensorDictPrimer
+from torchrl.data import Unbounded
 
 from torchrl_il import keys
 from torchrl_il.collectors import (

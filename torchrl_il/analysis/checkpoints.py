@@ -23,7 +23,7 @@ from tensordict.nn import InteractionType, set_interaction_type
 
 from torchrl_il import keys
 from torchrl_il.config import instantiate
-from torchrl_il.envs import make_env
+from torchrl_il.envs import action_bounds, make_env
 from torchrl_il.evaluation import disagreement
 
 __all__ = ["Checkpoint", "held_out_eps", "load_checkpoints", "match_by_eps", "state_drift"]
@@ -76,8 +76,7 @@ def held_out_eps(policy, states: TensorDictBase, action_spec, tolerance: float =
     """The fraction of held-out expert states where the policy's mode is a mistake."""
     with set_interaction_type(InteractionType.DETERMINISTIC):
         action = policy(states.select(keys.OBSERVATION).clone()).get(keys.ACTION)
-    low = action_spec.space.low.reshape(-1)[-action_spec.shape[-1]:]
-    high = action_spec.space.high.reshape(-1)[-action_spec.shape[-1]:]
+    low, high = action_bounds(action_spec)
     return disagreement(action, states.get(keys.EXPERT_ACTION), low, high, tolerance).mean().item()
 
 

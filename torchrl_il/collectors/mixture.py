@@ -21,6 +21,7 @@ from torchrl.modules.utils import get_primers_from_module
 
 from torchrl_il import keys
 from torchrl_il.collectors.gates import Gate
+from torchrl_il.envs.registry import action_bounds
 
 __all__ = ["MIXTURE_STATE", "MixturePolicy", "add_primers"]
 
@@ -133,8 +134,7 @@ class MixturePolicy(TensorDictModuleBase):
         self._interaction = (
             InteractionType.DETERMINISTIC if learner_interaction == "deterministic" else InteractionType.RANDOM
         )
-        low = action_spec.space.low.reshape(-1)[-action_spec.shape[-1]:].clone().float()
-        high = action_spec.space.high.reshape(-1)[-action_spec.shape[-1]:].clone().float()
+        low, high = action_bounds(action_spec)
         self.register_buffer("low", low, persistent=False)
         self.register_buffer("high", high, persistent=False)
         self.register_buffer("expert_noise", torch.as_tensor(expert_noise, dtype=torch.float32).clone(),

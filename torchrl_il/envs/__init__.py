@@ -2,12 +2,20 @@
 
 from torchrl_il.envs.batched import BatchedDMControlEnv
 from torchrl_il.envs.make import make_env
-from torchrl_il.envs.registry import TaskSpec, get_task, list_tasks, register_task, suite_builder
+from torchrl_il.envs.registry import (
+    TaskSpec,
+    action_bounds,
+    get_task,
+    list_tasks,
+    register_task,
+    suite_builder,
+)
 from torchrl_il.envs import tasks as _builtin_tasks  # noqa: F401  (registers the built-in tasks)
 
 __all__ = [
     "BatchedDMControlEnv",
     "TaskSpec",
+    "action_bounds",
     "get_task",
     "list_tasks",
     "make_env",

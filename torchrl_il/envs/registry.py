@@ -12,7 +12,15 @@ from collections.abc import Callable
 
 import torch
 
-__all__ = ["TaskSpec", "register_task", "get_task", "list_tasks", "suite_builder"]
+__all__ = ["TaskSpec", "action_bounds", "register_task", "get_task", "list_tasks", "suite_builder"]
+
+
+def action_bounds(action_spec) -> tuple[torch.Tensor, torch.Tensor]:
+    """The per-dimension ``(low, high)`` of a bounded action spec, batched or not, as float32."""
+    dim = action_spec.shape[-1]
+    low = action_spec.space.low.reshape(-1)[-dim:].clone().float()
+    high = action_spec.space.high.reshape(-1)[-dim:].clone().float()
+    return low, high
 
 
 @dataclasses.dataclass(frozen=True)

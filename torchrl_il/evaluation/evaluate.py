@@ -22,7 +22,7 @@ from torchrl.data import TensorSpec
 from torchrl.envs import EnvBase
 
 from torchrl_il import keys
-from torchrl_il.envs import get_task, make_env
+from torchrl_il.envs import action_bounds, get_task, make_env
 
 __all__ = [
     "EvalResult",
@@ -136,8 +136,7 @@ def episode_costs(data: TensorDictBase, action_spec: TensorSpec, tolerance: floa
     after an episode's end. This is the one definition of the cost, used by
     :func:`evaluate` and by the compounding-error analysis.
     """
-    low = action_spec.space.low.reshape(-1)[-action_spec.shape[-1]:]
-    high = action_spec.space.high.reshape(-1)[-action_spec.shape[-1]:]
+    low, high = action_bounds(action_spec)
     cost = disagreement(data.get(keys.ACTION), data.get(keys.EXPERT_ACTION), low, high, tolerance)
     return cost * alive_mask(data)
 

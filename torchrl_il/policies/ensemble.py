@@ -16,6 +16,7 @@ from torch import nn
 from torchrl.data import TensorSpec
 
 from torchrl_il import keys
+from torchrl_il.envs.registry import action_bounds
 
 __all__ = ["EnsemblePolicy"]
 
@@ -50,8 +51,7 @@ class EnsemblePolicy(TensorDictModuleBase):
         self.members = nn.ModuleList(members)
         self.in_keys = list(dict.fromkeys(k for m in members for k in m.in_keys))
         self.out_keys = [keys.ACTION, keys.ACTION_SPREAD]
-        low = action_spec.space.low.reshape(-1)[-action_spec.shape[-1]:].clone().float()
-        high = action_spec.space.high.reshape(-1)[-action_spec.shape[-1]:].clone().float()
+        low, high = action_bounds(action_spec)
         self.register_buffer("range", high - low, persistent=False)
 
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
