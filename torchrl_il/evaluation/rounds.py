@@ -89,7 +89,9 @@ def budget_table(
                 cells.append("")
                 continue
             mean, half = confidence_interval(values)
-            cells.append(f"{mean:.3f}" if math.isnan(half) else f"{mean:.3f} ± {half:.3f}")
+            cell = f"{mean:.3f}" if math.isnan(half) else f"{mean:.3f} ± {half:.3f}"
+            # Fewer seeds than the group's where some run has no round near the budget.
+            cells.append(cell if len(values) == len(runs) else f"{cell} (n={len(values)})")
         lines.append("| " + " | ".join([*map(str, group), *cells, str(len(runs))]) + " |")
     return "\n".join(lines) + "\n"
 
