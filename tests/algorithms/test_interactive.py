@@ -186,3 +186,14 @@ def test_from_scratch_rounds(tmp_path):
     # Each round trains a fresh learner for steps_per_round on everything so far.
     assert [r["gradient_steps"] for r in res["rounds"]] == [30, 30, 30]
     assert res["data"]["transitions"] == 300
+
+
+def test_a_round_that_labels_nothing(tmp_path):
+    """A gate that never fires gives a round without labels; the run goes on and resumes."""
+    res = run(_cfg("env=point_mass_easy", "algo=hg_dagger", "algo.threshold=1.0", "algo.max_steps_factor=1"),
+              tmp_path)
+    assert [r["data"]["round_labels"] for r in res["rounds"]] == [100, 0, 0]
+    assert res["data"]["expert_labels"] == 100 == res["data"]["transitions"]
+    assert res["data"]["expert_queries"] == res["data"]["env_steps"]  # the expert watched every step
+    store = RoundStore(tmp_path / "interactive")
+    assert store.aggregate(3).shape == (100,)

@@ -68,7 +68,7 @@ class GatedCollector(RoundCollector):
             kept.append(data[acted])
             labels += int(acted.sum())
             batch += 1
-        data = torch.cat(kept)
+        data = torch.cat(kept)  # possibly empty: the gate never fired
         data.set(keys.SOURCE, torch.full((data.shape[0],), TAKEOVER, dtype=torch.long))
         queries = steps if self.gate.needs_expert else labels
         return RoundData(data, expert_queries=queries, env_steps=steps, episodes=episodes,

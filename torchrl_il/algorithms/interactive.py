@@ -215,7 +215,8 @@ def run_interactive(ctx: RunContext, collector: RoundCollector) -> dict:
         collect_s += time.perf_counter() - t0
         t1 = time.perf_counter()
         if trainer is not None and algo.warm_start:
-            trainer.extend(transitions)
+            if transitions.shape[0]:
+                trainer.extend(transitions)
         else:
             if trainer is not None:
                 run.policy, run.loss = run.build_learner(r)

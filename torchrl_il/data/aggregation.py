@@ -17,6 +17,8 @@ Layout of ``root``::
 
 from __future__ import annotations
 
+import json
+import os
 import shutil
 from pathlib import Path
 
@@ -24,7 +26,7 @@ import torch
 from tensordict import TensorDictBase
 
 from torchrl_il import keys
-from torchrl_il.data.demonstrations import DemoDataset, load_demonstrations, save_demonstrations
+from torchrl_il.data.demonstrations import METADATA_FILE, DemoDataset, load_demonstrations, save_demonstrations
 from torchrl_il.io import atomic_torch_save
 
 __all__ = ["RoundStore"]
@@ -73,11 +75,23 @@ class RoundStore:
             "transitions": transitions.shape[0],
             "episodes": int(episodes.unique().numel()) if episodes.numel() else 0,
         }
+        if transitions.shape[0] == 0:
+            # A round can label nothing (a gate that never fired): its folder records that.
+            tmp = path.with_name(f".{path.name}.empty")
+            tmp.mkdir(parents=True, exist_ok=True)
+            (tmp / METADATA_FILE).write_text(json.dumps(metadata, indent=2))
+            os.replace(tmp, path)
+            return path
         return save_demonstrations(DemoDataset(transitions, metadata), path)
 
     def read_rounds(self, count: int) -> list[TensorDictBase]:
-        """The transitions of rounds ``0 .. count - 1``."""
-        return [load_demonstrations(self.round_path(i)).data for i in range(count)]
+        """The transitions of rounds ``0 .. count - 1`` (rounds that labelled nothing left out)."""
+        parts = []
+        for i in range(count):
+            metadata = json.loads((self.round_path(i) / METADATA_FILE).read_text())
+            if metadata["transitions"]:
+                parts.append(load_demonstrations(self.round_path(i)).data)
+        return parts
 
     def commit(self, state: dict) -> Path:
         """Records that ``state["round"]`` rounds are finished (atomic)."""
