@@ -107,10 +107,14 @@ def _interactive(args) -> str:
     if args.command:
         lines += ["Produced by:", "", "```bash", args.command,
                   f"python scripts/aggregate.py {args.multirun_dir} --interactive"
-                  + (f" --doc {args.doc} --section {args.section}" if args.doc else ""), "```", ""]
+                  + (f" --doc {args.doc}" if args.doc else "")
+                  + (f" --section {args.section}" if args.section else "")
+                  + (f" --png {args.png}" if args.png else ""), "```", ""]
     lines += [_compute(results), "",
               "Normalized return (mean ± half-width of the 95% Student-t confidence interval over seeds) "
-              "at each budget B of expert labels: the last round with between B / 1.2 and 1.2 B labels.", "",
+              "at each budget B of expert labels: the last round with between B / 1.2 and 1.2 B labels. "
+              "A blank cell: no round of the runs came near B (a gated run that was rarely taken over "
+              "collects fewer labels than its share); `(n=k)`: only k seeds had such a round.", "",
               budgets_md, "",
               f"Expert labels at the first round whose evaluation reaches {args.target} normalized return "
               "(mean ± 95% CI over the seeds that reach it; `-`: never within the run).", "", target_md, ""]
@@ -141,7 +145,8 @@ def _imperfect(args) -> str:
         lines += ["Produced by:", "", "```bash", args.command,
                   f"python scripts/aggregate.py {args.multirun_dir} --imperfect"
                   + (f" --baseline {args.baseline}" if args.baseline else "")
-                  + (f" --doc {args.doc} --section {args.section}" if args.doc else ""), "```", ""]
+                  + (f" --doc {args.doc}" if args.doc else "")
+                  + (f" --section {args.section}" if args.section else ""), "```", ""]
     lines += [_compute(results), "",
               "Returns are raw episode returns over the evaluation seeds (mean ± 95% CI over run seeds); "
               "the expert's own return is the imperfect expert acting on the same seeds"
