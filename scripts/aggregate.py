@@ -126,6 +126,7 @@ def _interactive(args) -> str:
 def _imperfect(args) -> str:
     results = [r for r in _load_with_config(args.multirun_dir) if "rounds" in r]
     budget = int(args.budgets.split(",")[-1])
+    compute = _compute(results)
     if args.baseline is not None:
         # The same algorithms with the scripted expert, from another multirun.
         keep = {(r["task"], r["algo"]) for r in results}
@@ -147,7 +148,7 @@ def _imperfect(args) -> str:
                   + (f" --baseline {args.baseline}" if args.baseline else "")
                   + (f" --doc {args.doc}" if args.doc else "")
                   + (f" --section {args.section}" if args.section else ""), "```", ""]
-    lines += [_compute(results), "",
+    lines += [compute + (" The scripted-expert rows are runs of the baseline multirun." if args.baseline else ""), "",
               "Returns are raw episode returns over the evaluation seeds (mean ± 95% CI over run seeds); "
               "the expert's own return is the imperfect expert acting on the same seeds"
               + (", beside the scripted expert's: " + ", ".join(
