@@ -216,3 +216,18 @@ def test_recurrent_learner_state_follows_the_whole_trajectory(parts):
         assert torch.allclose(replayed, td[env].get(keys.LEARNER_ACTION), atol=1e-5)
     data = collect_rollouts(TASK, policy, 2, episode_steps=20, num_envs=2)
     assert not any("recurrent_state" in str(k) for k in data.keys(True, True))
+
+
+@pytest.mark.parametrize("name", ["gaussian", "deterministic"])
+def test_direct_learner_action_is_the_policy_mode(parts, name):
+    from tensordict.nn import InteractionType, set_interaction_type
+
+    spec, expert, _ = parts
+    torch.manual_seed(3)
+    learner = make_policy(name, Unbounded(shape=(5,)), spec, num_cells=[32])
+    policy = MixturePolicy(expert, learner, action_spec=spec, beta=0.0)
+    assert policy._direct is not None
+    td = _rollout(policy, num_envs=4, steps=30)
+    with torch.no_grad(), set_interaction_type(InteractionType.DETERMINISTIC):
+        mode = learner(td.select(keys.OBSERVATION).clone()).get(keys.ACTION)
+    assert torch.allclose(td.get(keys.LEARNER_ACTION), mode, atol=1e-6)

@@ -2,7 +2,7 @@
 
 from torchrl_il.collectors.gates import ACTION_SPREAD, GATES, EnsembleGate, ExpertGate, Gate
 from torchrl_il.collectors.mixture import MIXTURE_STATE, MixturePolicy, add_primers
-from torchrl_il.collectors.rollouts import TRANSITION_KEYS, collect_rollouts
+from torchrl_il.collectors.rollouts import TRANSITION_KEYS, collect_rollouts, make_multiprocess_collector
 from torchrl_il.collectors.schedules import (
     BETA_SCHEDULES,
     BetaSchedule,
@@ -31,4 +31,5 @@ __all__ = [
     "add_primers",
     "collect_rollouts",
     "make_beta_schedule",
+    "make_multiprocess_collector",
 ]

@@ -22,6 +22,7 @@ from torchrl.modules.utils import get_primers_from_module
 from torchrl_il import keys
 from torchrl_il.collectors.gates import Gate
 from torchrl_il.envs.registry import action_bounds
+from torchrl_il.policies.direct import deterministic_action_fn
 
 __all__ = ["MIXTURE_STATE", "MixturePolicy", "add_primers"]
 
@@ -134,6 +135,9 @@ class MixturePolicy(TensorDictModuleBase):
         self._interaction = (
             InteractionType.DETERMINISTIC if learner_interaction == "deterministic" else InteractionType.RANDOM
         )
+        # The learner's mode as a plain function of the observation, where the policy
+        # allows it (see torchrl_il.policies.direct); the same action, less overhead.
+        self._direct = deterministic_action_fn(learner) if learner_interaction == "deterministic" else None
         low, high = action_bounds(action_spec)
         self.register_buffer("low", low, persistent=False)
         self.register_buffer("high", high, persistent=False)
@@ -177,10 +181,16 @@ class MixturePolicy(TensorDictModuleBase):
             return torch.zeros(*batch, 1, dtype=dtype)
         return torch.where(is_init, torch.zeros((), dtype=dtype), value)
 
-    def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
+    def _act_learner(self, tensordict: TensorDictBase) -> torch.Tensor:
+        if self._direct is not None:
+            in_key, mode = self._direct
+            return mode(tensordict.get(in_key))
         with set_interaction_type(self._interaction):
             self.learner(tensordict)
-        learner_action = tensordict.get(keys.ACTION)
+        return tensordict.get(keys.ACTION)
+
+    def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
+        learner_action = self._act_learner(tensordict)
         tensordict.set(keys.LEARNER_ACTION, learner_action)
         self.expert(tensordict)
         expert_action = tensordict.get(keys.EXPERT_ACTION)
