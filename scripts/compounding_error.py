@@ -203,7 +203,8 @@ def dmcontrol(argv: list[str]) -> None:
     parser = argparse.ArgumentParser(prog="compounding_error.py dmcontrol", description="the dm-control study")
     parser.add_argument("multirun_dir", type=Path)
     parser.add_argument("--episodes", type=int, default=20, help="rollouts per matched checkpoint")
-    parser.add_argument("--held-out", type=int, default=10, help="held-out expert episodes for eps")
+    parser.add_argument("--held-out", type=int, default=10,
+                        help="held-out expert episodes for eps (half of them are the drift reference)")
     parser.add_argument("--within", type=float, default=0.2, help="largest relative eps gap of a pair")
     parser.add_argument("--bootstrap", type=int, default=1000)
     parser.add_argument("--png", type=Path, default=Path("docs/compounding_dmcontrol.png"))
@@ -239,8 +240,12 @@ def dmcontrol(argv: list[str]) -> None:
                 pooled[c.algo].append(episode_costs(data, action_spec))
                 obs[c.algo].append(data.get(keys.OBSERVATION))
                 eps[c.algo].append(c.eps)
-        reference = held_out.get(keys.OBSERVATION).reshape(args.held_out, -1, held_out.get(keys.OBSERVATION).shape[-1])
-        bank = held_out.get(keys.OBSERVATION)[::4]
+        # Drift: distances to the states of half the held-out expert episodes; the other
+        # half, measured the same way, is the level of no drift.
+        episodes_obs = held_out.get(keys.OBSERVATION).reshape(args.held_out, -1, held_out.get(keys.OBSERVATION).shape[-1])
+        half = args.held_out // 2
+        bank = episodes_obs[:half].reshape(-1, episodes_obs.shape[-1])[::2]
+        reference = episodes_obs[half:]
         panel = {}
         for algo in ("bc", "dagger"):
             if not pooled[algo]:
@@ -301,8 +306,10 @@ def dmcontrol(argv: list[str]) -> None:
             verdicts.append(f"- {task}: an exponent is not estimable (no mistakes).")
         elif b.low > d.high:
             verdicts.append(f"- {task}: BC's exponent ({b}) is above DAgger's ({d}); the intervals do not overlap.")
-        elif b.exponent > d.exponent:
+        elif b.exponent > d.exponent + 0.005:
             verdicts.append(f"- {task}: BC's exponent ({b}) is above DAgger's ({d}), but the intervals overlap.")
+        elif abs(b.exponent - d.exponent) <= 0.005:
+            verdicts.append(f"- {task}: BC's exponent ({b}) is the same as DAgger's ({d}).")
         else:
             verdicts.append(f"- {task}: BC's exponent ({b}) is not above DAgger's ({d}).")
     lines = [
@@ -322,7 +329,11 @@ def dmcontrol(argv: list[str]) -> None:
         "",
         "Rows of the figure: cumulative cost on log-log axes with the eps T and eps T^2 lines from the measured "
         "eps; the survival curve against (1 - eps)^t; the distance of the learner's states to the nearest "
-        "expert state over the episode, beside the same distance for held-out expert episodes.", "",
+        "state of half the held-out expert episodes (observations scaled by their standard deviation), "
+        "over the episode, beside the same distance for the other half (the level of no drift).", "",
+        "eps is measured on the expert's whole episodes, mostly the states after the swing-up or the reach; "
+        "the learner's first steps, from the initial states, are where most of its early mistakes are, "
+        "which is why J(1) is far above eps on the swing-ups.", "",
     ]
     text = "\n".join(lines)
     if args.doc is not None:
