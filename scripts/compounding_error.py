@@ -267,7 +267,7 @@ def dmcontrol(argv: list[str]) -> None:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    fig, axes = plt.subplots(3, len(tasks), figsize=(5 * len(tasks), 11), squeeze=False)
+    fig, axes = plt.subplots(4, len(tasks), figsize=(5 * len(tasks), 14), squeeze=False)
     for col, task in enumerate(tasks):
         for algo, p in panels[task].items():
             t = torch.arange(1, p["cost"].shape[1] + 1, dtype=torch.float64)
@@ -280,6 +280,11 @@ def dmcontrol(argv: list[str]) -> None:
             xs = torch.linspace(0, p["cost"].shape[1], len(p["drift"]) + 1)[:-1] + p["cost"].shape[1] / len(p["drift"]) / 2
             axes[2][col].plot(xs, p["drift"], marker="o", color=line.get_color(), label=algo)
             axes[2][col].plot(xs, p["level"], color="gray", ls=":", label="held-out expert" if algo == "bc" else None)
+            per_step = p["cost"].double().mean(0)
+            window = 20  # a moving average, so the curve is readable at 1000 steps
+            smooth = torch.nn.functional.avg_pool1d(per_step.view(1, 1, -1), window, stride=1).view(-1)
+            axes[3][col].plot(torch.arange(len(smooth)) + window // 2, smooth, color=line.get_color(), label=algo)
+            axes[3][col].axhline(p["eps"], color=line.get_color(), ls="--", lw=0.8, label=f"{algo} eps")
         axes[0][col].set_title(task)
         axes[0][col].set_xlabel("horizon T")
         axes[0][col].set_ylabel("cumulative cost J(T)")
@@ -287,6 +292,8 @@ def dmcontrol(argv: list[str]) -> None:
         axes[1][col].set_ylabel("P(no mistake before t)")
         axes[2][col].set_xlabel("t")
         axes[2][col].set_ylabel("distance to nearest expert state")
+        axes[3][col].set_xlabel("t")
+        axes[3][col].set_ylabel("mean cost at step t (20-step average)")
         for row in axes:
             row[col].legend(fontsize=6)
             row[col].grid(alpha=0.3)
@@ -330,7 +337,8 @@ def dmcontrol(argv: list[str]) -> None:
         "Rows of the figure: cumulative cost on log-log axes with the eps T and eps T^2 lines from the measured "
         "eps; the survival curve against (1 - eps)^t; the distance of the learner's states to the nearest "
         "state of half the held-out expert episodes (observations scaled by their standard deviation), "
-        "over the episode, beside the same distance for the other half (the level of no drift).", "",
+        "over the episode, beside the same distance for the other half (the level of no drift); the mean "
+        "per-step cost against t beside the held-out eps.", "",
         "eps is measured on the expert's whole episodes, mostly the states after the swing-up or the reach; "
         "the learner's first steps, from the initial states, are where most of its early mistakes are, "
         "which is why J(1) is far above eps on the swing-ups.", "",
