@@ -4,7 +4,7 @@ VENV ?= .venv
 PY := $(VENV)/bin/python
 PYTEST_ARGS ?= -n 2 --durations=15
 
-.PHONY: setup demo test bench bench-docs results interactive-results compounding-doc experts-doc clean
+.PHONY: setup demo test bench bench-docs results interactive-results compounding-results experts-doc clean
 
 $(VENV)/.installed: pyproject.toml constraints.txt
 	python3 -m venv $(VENV)
@@ -63,9 +63,13 @@ interactive-results: setup
 	$(PY) scripts/aggregate.py multirun/imperfect --imperfect --baseline multirun/interactive --doc docs/results.md \
 	  --command "OMP_NUM_THREADS=1 python scripts/train.py -m +experiment=imperfect"
 
-# docs/results.md, the compounding-error section on the chain MDP.
-compounding-doc: setup
+# docs/results.md, the compounding-error sections: the chain MDP check, then BC and
+# DAgger on dm-control at matched eps (a 30-run multirun, about 12 minutes on 2 cores).
+compounding-results: setup
 	$(PY) scripts/compounding_error.py chain --doc docs/results.md --png docs/compounding_chain.png
+	rm -rf multirun/compounding
+	OMP_NUM_THREADS=1 $(PY) scripts/train.py -m +experiment=compounding
+	OMP_NUM_THREADS=1 $(PY) scripts/compounding_error.py dmcontrol multirun/compounding --doc docs/results.md
 
 experts-doc: setup
 	$(PY) scripts/eval_experts.py --out docs/experts.md
