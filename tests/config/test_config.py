@@ -84,7 +84,7 @@ def test_instantiate_policy(policy):
     assert sum(p.numel() for p in actor.parameters()) > 0
 
 
-@pytest.mark.parametrize("experiment", ["interactive", "imperfect"])
+@pytest.mark.parametrize("experiment", ["interactive", "imperfect", "interactive_short", "compounding"])
 def test_experiment_presets_compose_and_validate(experiment):
     with initialize(version_base=None, config_path="../../conf"):
         cfg = compose("config", overrides=[f"+experiment={experiment}"], return_hydra_config=True)
