@@ -10,7 +10,7 @@ from torchrl_il.algorithms.context import RunContext
 from torchrl_il.config import instantiate
 from torchrl_il.data import collect_demonstrations, load_demonstrations, split_by_episode
 from torchrl_il.data.demonstrations import DemoDataset
-from torchrl_il.objectives import BehaviorCloningLoss
+from torchrl_il.objectives import make_loss
 
 __all__ = ["run_bc", "get_demonstrations"]
 
@@ -62,7 +62,7 @@ def run_bc(ctx: RunContext) -> dict:
     collect_s = time.perf_counter() - start
     policy = instantiate(cfg.policy, observation_spec=ctx.env.observation_spec[keys.OBSERVATION],
                          action_spec=ctx.env.action_spec)
-    loss = BehaviorCloningLoss(policy, label_margin=cfg.algo.label_margin)
+    loss = make_loss(policy, label_margin=cfg.algo.label_margin)
     trainer = BCTrainer(
         loss,
         train_data,

@@ -35,7 +35,7 @@ from torchrl_il.config import ConfigError, instantiate
 from torchrl_il.data import RoundStore, spec_summary
 from torchrl_il.data.sources import DEMONSTRATION, SOURCE_NAMES
 from torchrl_il.io import atomic_torch_save
-from torchrl_il.objectives import BehaviorCloningLoss, EnsembleBCLoss
+from torchrl_il.objectives import make_loss
 from torchrl_il.policies import EnsemblePolicy
 
 __all__ = ["InteractiveRun", "RoundCollector", "RoundData", "run_interactive"]
@@ -123,9 +123,9 @@ class InteractiveRun:
         if self.collector.ensemble_size > 1:
             members = [instantiate(self.cfg.policy, **specs) for _ in range(self.collector.ensemble_size)]
             policy = EnsemblePolicy(members, action_spec=self.action_spec)
-            return policy, EnsembleBCLoss(policy, label_margin=margin)
-        policy = instantiate(self.cfg.policy, **specs)
-        return policy, BehaviorCloningLoss(policy, label_margin=margin)
+        else:
+            policy = instantiate(self.cfg.policy, **specs)
+        return policy, make_loss(policy, label_margin=margin)
 
     @property
     def episode_steps(self) -> int:

@@ -7,14 +7,13 @@ from tensordict import TensorDict, TensorDictBase
 from torch import nn
 from torchrl.objectives import LossModule
 
-from torchrl_il.objectives.bc import BehaviorCloningLoss
 from torchrl_il.policies.ensemble import EnsemblePolicy
 
 __all__ = ["EnsembleBCLoss"]
 
 
 class EnsembleBCLoss(LossModule):
-    """Sums the members' :class:`BehaviorCloningLoss` over one minibatch.
+    """Sums the members' losses (each from :func:`~torchrl_il.objectives.make_loss`) over one minibatch.
 
     Members differ by their initialization only, so one gradient step of the
     ensemble is one gradient step of each member on the same data.
@@ -34,8 +33,10 @@ class EnsembleBCLoss(LossModule):
     def __init__(self, actor_network: EnsemblePolicy, *, label_margin: float = 1e-3) -> None:
         super().__init__()
         self.actor_network = actor_network
+        from torchrl_il.objectives.heads import make_loss
+
         self.member_losses = nn.ModuleList(
-            BehaviorCloningLoss(m, label_margin=label_margin) for m in actor_network.members
+            make_loss(m, label_margin=label_margin) for m in actor_network.members
         )
 
     @property

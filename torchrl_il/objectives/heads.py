@@ -1,0 +1,141 @@
+"""The loss modules of the multimodal policy heads, and the loss of any policy.
+
+Every head of :mod:`torchrl_il.policies.multimodal` is trained by its own TorchRL
+``LossModule``; :func:`make_loss` picks the one that fits a policy, so BC, DAgger
+and every other algorithm build their loss the same way whatever the head.
+The outputs follow :class:`~torchrl_il.objectives.BehaviorCloningLoss`: ``"loss_bc"``
+(what the trainer minimizes, with any other ``"loss_*"`` term) and the detached
+diagnostic ``"action_error"``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import torch
+from tensordict import TensorDict, TensorDictBase
+from tensordict.nn import TensorDictModuleBase
+from tensordict.utils import NestedKey
+from torchrl.objectives import LossModule
+
+from torchrl_il import keys
+from torchrl_il.objectives.bc import BehaviorCloningLoss, shrink_into_bounds
+from torchrl_il.policies.multimodal.base import MultimodalPolicy
+
+__all__ = ["HEAD_LOSSES", "HeadLoss", "MaximumLikelihoodLoss", "make_loss", "register_head_loss"]
+
+#: policy class -> its loss module class.
+HEAD_LOSSES: dict[type, type[HeadLoss]] = {}
+
+
+def register_head_loss(policy_class: type):
+    """Class decorator: ``policy_class`` is trained by the decorated loss."""
+
+    def register(loss_class):
+        HEAD_LOSSES[policy_class] = loss_class
+        return loss_class
+
+    return register
+
+
+class HeadLoss(LossModule):
+    """Base of the loss modules of multimodal heads.
+
+    Reads the observation and the label, moves the label ``label_margin`` inside the
+    bounds (heads squashed by a tanh have no finite likelihood on the bounds), and
+    hands tensors to :meth:`terms`.
+
+    Args:
+        actor_network: the head being trained.
+
+    Keyword Args:
+        label_margin: fraction of the half-range that labels are moved inside the bounds.
+    """
+
+    @dataclass
+    class _AcceptedKeys:
+        """Entries read by the loss.
+
+        Attributes:
+            expert_action: the label. Defaults to ``"expert_action"``.
+            observation: the policy's input. Defaults to ``"observation"``.
+        """
+
+        expert_action: NestedKey = keys.EXPERT_ACTION
+        observation: NestedKey = keys.OBSERVATION
+
+    default_keys = _AcceptedKeys
+    tensor_keys: _AcceptedKeys
+    out_keys = ["loss_bc", "action_error"]
+
+    def __init__(self, actor_network: MultimodalPolicy, *, label_margin: float = 1e-3) -> None:
+        super().__init__()
+        if not isinstance(actor_network, MultimodalPolicy):
+            raise TypeError(f"{type(self).__name__} trains a MultimodalPolicy, got {type(actor_network).__name__}")
+        self.actor_network = actor_network
+        self.label_margin = label_margin
+
+    @property
+    def in_keys(self):
+        return [self.tensor_keys.expert_action, self.tensor_keys.observation]
+
+    def _forward_value_estimator_keys(self, **kwargs) -> None:
+        pass
+
+    def terms(self, observation: torch.Tensor, action: torch.Tensor) -> dict[str, torch.Tensor]:
+        """The loss terms (scalars) for a batch of observations and labels."""
+        raise NotImplementedError
+
+    def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
+        policy = self.actor_network
+        observation = tensordict.get(self.tensor_keys.observation)
+        target = tensordict.get(self.tensor_keys.expert_action)
+        if self.label_margin > 0:
+            low, high = policy.center - policy.half_width, policy.center + policy.half_width
+            target = shrink_into_bounds(target, low, high, self.label_margin)
+        out = self.terms(observation, target)
+        if "action_error" not in out:
+            with torch.no_grad():
+                out["action_error"] = (policy.sample(observation) - target).abs().mean()
+        return TensorDict(out)
+
+
+class MaximumLikelihoodLoss(HeadLoss):
+    """The negative log-likelihood of the label, for heads with an exact density."""
+
+    def terms(self, observation: torch.Tensor, action: torch.Tensor) -> dict[str, torch.Tensor]:
+        return {"loss_bc": -self.actor_network.log_prob(observation, action).mean()}
+
+
+def _head_loss_class(policy: MultimodalPolicy) -> type[HeadLoss]:
+    for cls in type(policy).__mro__:
+        if cls in HEAD_LOSSES:
+            return HEAD_LOSSES[cls]
+    raise ValueError(
+        f"no loss registered for {type(policy).__name__}; registered heads: "
+        f"{', '.join(c.__name__ for c in HEAD_LOSSES)}"
+    )
+
+
+def make_loss(policy: TensorDictModuleBase, *, label_margin: float = 1e-3) -> LossModule:
+    """The loss that trains ``policy``: its head's loss module, or BC's likelihood / regression.
+
+    A multimodal head's loss gets the head's ``loss_options`` (its KL weight, its
+    number of particles, ...); an :class:`~torchrl_il.policies.EnsemblePolicy` gets
+    one loss per member.
+
+    Example:
+        >>> from torchrl.data import Bounded, Unbounded
+        >>> from torchrl_il.policies import make_policy
+        >>> policy = make_policy("gaussian", Unbounded(shape=(3,)), Bounded(-1, 1, shape=(1,)))
+        >>> type(make_loss(policy)).__name__
+        'BehaviorCloningLoss'
+    """
+    from torchrl_il.objectives.ensemble import EnsembleBCLoss
+    from torchrl_il.policies.ensemble import EnsemblePolicy
+
+    if isinstance(policy, EnsemblePolicy):
+        return EnsembleBCLoss(policy, label_margin=label_margin)
+    if isinstance(policy, MultimodalPolicy):
+        return _head_loss_class(policy)(policy, label_margin=label_margin, **policy.loss_options)
+    return BehaviorCloningLoss(policy, label_margin=label_margin)
