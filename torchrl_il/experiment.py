@@ -80,14 +80,22 @@ def run(cfg: DictConfig, output_dir: str | Path, *, group: str | None = None) ->
         random_eval = evaluate(UniformRandomPolicy(expert.action_spec, seed=cfg.seed), **eval_kwargs)
         ref_s = time.perf_counter() - ref_start
 
-        def evaluate_learner(policy) -> dict:
-            result = evaluate(policy, expert=expert, **eval_kwargs)
+        def evaluate_learner(policy, interaction: str = "deterministic") -> dict:
+            result = evaluate(policy, expert=expert, interaction=interaction, **eval_kwargs)
             return _eval_fields(result, expert_eval.return_mean, random_eval.return_mean)
 
         ctx = RunContext(cfg=cfg, env=env, expert=expert, logger=logger, output_dir=output_dir,
                          evaluate=evaluate_learner)
         outcome = ALGORITHMS[cfg.algo.name](ctx)
         final = outcome["eval"]
+        learner = outcome.pop("policy", None)
+        final_sample = None
+        if cfg.eval.sample and learner is not None:
+            eval_start = time.perf_counter()
+            final_sample = evaluate_learner(learner, interaction="random")
+            logger.log({f"eval/sample_{k}": v for k, v in final_sample.items() if isinstance(v, (int, float))},
+                       step=outcome["step"])
+            final_sample["eval_s"] = time.perf_counter() - eval_start
         if "rounds" not in outcome:  # algorithms in rounds logged each round's evaluation
             logger.log({f"eval/{k}": v for k, v in final.items() if isinstance(v, (int, float))},
                        step=outcome["step"])
@@ -103,6 +111,7 @@ def run(cfg: DictConfig, output_dir: str | Path, *, group: str | None = None) ->
             },
             "random": {"return_mean": random_eval.return_mean, "return_std": random_eval.return_std},
             "eval": final,
+            **({"eval_sample": final_sample} if final_sample is not None else {}),
             "data": outcome["data"],
             "time": {
                 "total_s": time.perf_counter() - t0,

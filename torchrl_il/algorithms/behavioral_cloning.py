@@ -88,6 +88,7 @@ def run_bc(ctx: RunContext) -> dict:
     return {
         "eval": final,
         "data": {"demo_episodes": cfg.data.num_demos, "expert_labels": int(train_data.shape[0])},
+        "policy": policy,
         "train_s": train_s,
         "collect_s": collect_s,
         "step": trainer.step,

@@ -259,6 +259,7 @@ def run_interactive(ctx: RunContext, collector: RoundCollector) -> dict:
                  "expert_queries": totals["expert_queries"], "env_steps": totals["env_steps"],
                  "takeovers": totals["takeovers"], "transitions": len(trainer.buffer)},
         "rounds": records,
+        "policy": run.policy,
         "train_s": train_s,
         "collect_s": collect_s,
         "step": trainer.step,

@@ -217,11 +217,16 @@ class TrainConfig:
 
 @dataclass
 class EvalConfig:
-    """Evaluation seeds ``seed .. seed + episodes - 1``; disagreement tolerance."""
+    """Evaluation seeds ``seed .. seed + episodes - 1``; disagreement tolerance.
+
+    ``sample``: the final evaluation is also run with the learner sampling its
+    actions (``results.json``'s ``eval_sample``), beside its deterministic rule.
+    """
 
     episodes: int = 10
     seed: int = 0
     tolerance: float = 0.1
+    sample: bool = True
 
 
 @dataclass

@@ -25,6 +25,7 @@ from torchrl_il import keys
 from torchrl_il.envs import action_bounds, get_task, make_env
 
 __all__ = [
+    "INTERACTIONS",
     "EvalResult",
     "alive_mask",
     "disagreement",
@@ -67,11 +68,30 @@ class EvalResult:
         return out
 
 
+#: How a policy acts in evaluation: its deterministic rule, or plain sampling.
+INTERACTIONS = {"deterministic": InteractionType.DETERMINISTIC, "random": InteractionType.RANDOM}
+
+
+def _interaction(name: str) -> InteractionType:
+    if name not in INTERACTIONS:
+        raise ValueError(f"unknown interaction {name!r}; valid choices: {', '.join(INTERACTIONS)}")
+    return INTERACTIONS[name]
+
+
 def rollout(
-    env: EnvBase, policy: TensorDictModuleBase, *, max_steps: int = 1000
+    env: EnvBase,
+    policy: TensorDictModuleBase,
+    *,
+    max_steps: int = 1000,
+    interaction: str = "deterministic",
 ) -> TensorDictBase:
-    """Runs one episode in each environment of the batch with the policy's mode."""
-    with torch.no_grad(), set_interaction_type(InteractionType.DETERMINISTIC):
+    """Runs one episode in each environment of the batch.
+
+    ``interaction="deterministic"`` acts with the policy's deterministic rule (the
+    mode of a unimodal head, a committed mode of a multimodal one); ``"random"``
+    samples from the policy's distribution at every step.
+    """
+    with torch.no_grad(), set_interaction_type(_interaction(interaction)):
         return env.rollout(max_steps, policy, break_when_any_done=False)
 
 
@@ -100,6 +120,7 @@ def labelled_rollout(
     seed: int = 0,
     expert: TensorDictModuleBase | None = None,
     max_steps: int = 1000,
+    interaction: str = "deterministic",
 ) -> tuple[TensorDictBase, TensorSpec]:
     """The policy's own episodes on seeds ``seed ..``, the expert labelling every state.
 
@@ -109,6 +130,7 @@ def labelled_rollout(
     """
     if episodes < 1:
         raise ValueError(f"episodes must be at least 1, got {episodes}")
+    _interaction(interaction)
     env = make_env(task, seed=seed, num_envs=episodes)
     modules = [policy]
     if expert is not None:
@@ -118,7 +140,7 @@ def labelled_rollout(
         if primer is not None:
             env = env.append_transform(primer)
     # The policy acts; the expert, after it, only labels the same states.
-    data = rollout(env, TensorDictSequential(*modules), max_steps=max_steps)
+    data = rollout(env, TensorDictSequential(*modules), max_steps=max_steps, interaction=interaction)
     env.close()
     return data, env.action_spec
 
@@ -127,6 +149,14 @@ def alive_mask(data: TensorDictBase) -> torch.Tensor:
     """``[episodes, T]``: True up to and including each episode's first done."""
     done = data.get((keys.NEXT, keys.DONE)).squeeze(-1)
     return (done.long().cumsum(-1) - done.long()) == 0
+
+
+def _held_after_end(values: torch.Tensor, alive: torch.Tensor) -> torch.Tensor:
+    """``[episodes, T, ...]`` values with each episode's last alive step repeated after it."""
+    last = alive.sum(-1, keepdim=True) - 1
+    index = torch.minimum(torch.arange(alive.shape[-1], device=alive.device), last)
+    index = index.reshape(*index.shape, *([1] * (values.ndim - index.ndim))).expand_as(values)
+    return values.gather(1, index)
 
 
 def episode_costs(data: TensorDictBase, action_spec: TensorSpec, tolerance: float = 0.1) -> torch.Tensor:
@@ -150,6 +180,7 @@ def evaluate(
     expert: TensorDictModuleBase | None = None,
     tolerance: float = 0.1,
     max_steps: int = 1000,
+    interaction: str = "deterministic",
 ) -> EvalResult:
     """Evaluates a policy on fixed seeds: episode ``i`` runs on task seed ``seed + i``.
 
@@ -158,13 +189,15 @@ def evaluate(
     and the disagreement rate is measured.
 
     Args:
-        policy: writes ``"action"``; evaluated with its deterministic action (the mode).
+        policy: writes ``"action"``.
         task: a registered task name.
         episodes: how many episodes (one per seed).
         seed: the first seed.
         expert: the expert to compare against, or ``None``.
         tolerance: the disagreement threshold, a fraction of the action range.
         max_steps: the episode length cap.
+        interaction: ``"deterministic"`` (the policy's deterministic rule) or
+            ``"random"`` (plain sampling); see :func:`rollout`.
 
     Example:
         >>> from torchrl_il.envs import make_env
@@ -176,7 +209,7 @@ def evaluate(
         True
     """
     data, action_spec = labelled_rollout(policy, task, episodes=episodes, seed=seed, expert=expert,
-                                         max_steps=max_steps)
+                                         max_steps=max_steps, interaction=interaction)
     alive = alive_mask(data)
     rewards = data.get((keys.NEXT, keys.REWARD)).squeeze(-1) * alive
     returns = rewards.sum(-1)
@@ -186,9 +219,13 @@ def evaluate(
         episodes=episodes,
         returns=returns.tolist(),
     )
-    success = get_task(task).success
-    if success is not None:
-        result.success_rate = success(rewards).float().mean().item()
+    spec = get_task(task)
+    if spec.success is not None:
+        if spec.success_from == "observations":
+            judged = _held_after_end(data.get((keys.NEXT, keys.OBSERVATION)), alive)
+        else:
+            judged = rewards
+        result.success_rate = spec.success(judged).float().mean().item()
     if expert is not None:
         cost = episode_costs(data, action_spec, tolerance)
         result.disagreement_rate = (cost.sum() / alive.sum()).item()
