@@ -13,3 +13,10 @@ __all__ = [
     "make_loss",
     "shrink_into_bounds",
 ]
+
+# Importing a head's loss module registers it for make_loss.
+from torchrl_il.objectives.autoregressive import AutoregressiveLoss  # noqa: E402
+from torchrl_il.objectives.mog import MoGLoss  # noqa: E402
+from torchrl_il.objectives.realnvp import RealNVPLoss  # noqa: E402
+
+__all__ += ["AutoregressiveLoss", "MoGLoss", "RealNVPLoss"]

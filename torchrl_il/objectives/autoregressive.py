@@ -1,0 +1,34 @@
+"""The loss of the autoregressive head."""
+
+from __future__ import annotations
+
+from torchrl_il.objectives.heads import MaximumLikelihoodLoss, register_head_loss
+from torchrl_il.policies.multimodal.autoregressive import AutoregressivePolicy
+
+__all__ = ["AutoregressiveLoss"]
+
+
+@register_head_loss(AutoregressivePolicy)
+class AutoregressiveLoss(MaximumLikelihoodLoss):
+    """The exact negative log-likelihood of the label under the binned autoregressive density.
+
+    Teacher forcing: each dimension's factor is conditioned on the label's earlier
+    dimensions, so all factors are scored in one pass.
+
+    Args:
+        actor_network: the :class:`~torchrl_il.policies.multimodal.autoregressive.AutoregressivePolicy`.
+
+    Keyword Args:
+        label_margin: fraction of the half-range that labels are moved inside the bounds.
+
+    Example:
+        >>> import torch
+        >>> from tensordict import TensorDict
+        >>> from torchrl.data import Bounded, Unbounded
+        >>> from torchrl_il.policies.multimodal import make_autoregressive_policy
+        >>> policy = make_autoregressive_policy(
+        ...     Unbounded(shape=(3,)), Bounded(-1, 1, shape=(2,)), num_cells=(16,))
+        >>> batch = TensorDict({"observation": torch.zeros(8, 3), "expert_action": torch.zeros(8, 2)}, [8])
+        >>> AutoregressiveLoss(policy)(batch)["loss_bc"].shape
+        torch.Size([])
+    """

@@ -1,0 +1,18 @@
+"""Policy heads that can represent several modes of the expert's actions."""
+
+from torchrl_il.policies.multimodal.autoregressive import AutoregressivePolicy, make_autoregressive_policy
+from torchrl_il.policies.multimodal.base import LATENT, POLICY_STATE, MultimodalPolicy
+from torchrl_il.policies.multimodal.mog import MixtureOfGaussiansPolicy, make_mog_policy
+from torchrl_il.policies.multimodal.realnvp import RealNVPPolicy, make_realnvp_policy
+
+__all__ = [
+    "LATENT",
+    "POLICY_STATE",
+    "AutoregressivePolicy",
+    "MixtureOfGaussiansPolicy",
+    "MultimodalPolicy",
+    "RealNVPPolicy",
+    "make_autoregressive_policy",
+    "make_mog_policy",
+    "make_realnvp_policy",
+]
