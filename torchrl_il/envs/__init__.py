@@ -2,6 +2,7 @@
 
 from torchrl_il.envs.batched import BatchedDMControlEnv
 from torchrl_il.envs.make import make_env
+from torchrl_il.envs.point_mass_obstacle import obstacle_outcome
 from torchrl_il.envs.registry import (
     TaskSpec,
     action_bounds,
@@ -19,6 +20,7 @@ __all__ = [
     "get_task",
     "list_tasks",
     "make_env",
+    "obstacle_outcome",
     "register_task",
     "suite_builder",
 ]

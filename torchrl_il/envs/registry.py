@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import dataclasses
 from collections.abc import Callable
+from typing import Literal
 
 import torch
 
@@ -32,19 +33,32 @@ class TaskSpec:
         builder: ``builder(seed) -> dm_control.rl.control.Environment``; the seed fixes the
             task's random state, as ``suite.load(..., task_kwargs={"random": seed})`` does.
         expert: a zero-argument factory for the scripted controller, a callable mapping a
-            batch of flat observations to actions.
-        success: optional ``success(rewards) -> bool tensor`` over a ``[..., T]`` batch of
-            per-step rewards; ``None`` when the task defines no success.
+            batch of flat observations to actions; or, for an expert with memory, an
+            :class:`~torchrl_il.experts.Expert` subclass, built as
+            ``expert(action_spec, action_key=..., seed=...)``.
+        success: optional ``success(x) -> bool tensor`` of each episode, ``None`` when
+            the task defines no success; ``x`` is what ``success_from`` names.
         domain: the dm-control domain, ``None`` for a custom task.
         task: the dm-control task name within the domain, ``None`` for a custom task.
+        success_from: what ``success`` reads: ``"rewards"``, the ``[..., T]`` per-step
+            rewards (zero after an episode's end), or ``"observations"``, the
+            ``[..., T, obs_dim]`` observations after each step (an episode's last one
+            repeated after its end).
     """
 
     name: str
     builder: Callable[[int], object]
-    expert: Callable[[], Callable[[torch.Tensor], torch.Tensor]]
+    expert: Callable[..., object]
     success: Callable[[torch.Tensor], torch.Tensor] | None = None
     domain: str | None = None
     task: str | None = None
+    success_from: Literal["rewards", "observations"] = "rewards"
+
+    def __post_init__(self) -> None:
+        if self.success_from not in ("rewards", "observations"):
+            raise ValueError(
+                f"success_from must be 'rewards' or 'observations', got {self.success_from!r}"
+            )
 
 
 _TASKS: dict[str, TaskSpec] = {}

@@ -1,15 +1,17 @@
-"""The built-in tasks: six dm-control suite tasks with their scripted experts."""
+"""The built-in tasks: six dm-control suite tasks and one custom task, with their scripted experts."""
 
 from __future__ import annotations
 
 import torch
 
+from torchrl_il.envs.point_mass_obstacle import build_point_mass_obstacle, obstacle_success
 from torchrl_il.envs.registry import TaskSpec, register_task, suite_builder
 from torchrl_il.experts.scripted import (
     CartpoleBalanceController,
     CartpoleSwingupController,
     PendulumSwingupController,
     PointMassController,
+    PointMassObstacleExpert,
     ReacherController,
 )
 
@@ -38,6 +40,8 @@ BUILTIN_TASKS = (
     TaskSpec("reacher_hard", suite_builder("reacher", "hard"),
              ReacherController,
              success=settled_in_target, domain="reacher", task="hard"),
+    TaskSpec("point_mass_obstacle", build_point_mass_obstacle, PointMassObstacleExpert,
+             success=obstacle_success, success_from="observations"),
 )
 
 for _spec in BUILTIN_TASKS:

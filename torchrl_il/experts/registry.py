@@ -48,7 +48,8 @@ def make_expert(
         delay: steps of delay of ``"delayed"``.
         noise_std: noise std of ``"noisy"``, a fraction of half the action range.
         smoothing: weight of the previous output of ``"smoothed"``, in ``[0, 1)``.
-        seed: seeds the noise of ``"noisy"``.
+        seed: seeds the noise of ``"noisy"``, and the coins of a task's expert that
+            draws any (``point_mass_obstacle``).
 
     Returns:
         An :class:`~torchrl_il.experts.Expert`.
@@ -62,7 +63,10 @@ def make_expert(
     if kind not in EXPERT_KINDS:
         raise ValueError(f"unknown expert kind {kind!r}; valid kinds: {', '.join(EXPERT_KINDS)}")
     spec = get_task(task)
-    scripted = ScriptedExpert(spec.expert(), action_spec, action_key=action_key)
+    if isinstance(spec.expert, type) and issubclass(spec.expert, Expert):
+        scripted = spec.expert(action_spec, action_key=action_key, seed=seed)
+    else:
+        scripted = ScriptedExpert(spec.expert(), action_spec, action_key=action_key)
     if kind == "delayed":
         return DelayedExpert(scripted, delay)
     if kind == "noisy":
