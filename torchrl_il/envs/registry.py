@@ -44,6 +44,10 @@ class TaskSpec:
             rewards (zero after an episode's end), or ``"observations"``, the
             ``[..., T, obs_dim]`` observations after each step (an episode's last one
             repeated after its end).
+        outcomes: optional ``outcomes(observations) -> {name: [...] tensor}`` of
+            per-episode outcomes beyond success (which side of an obstacle an
+            episode took, say), on the same observations as ``success_from="observations"``;
+            evaluation reports them episode by episode.
     """
 
     name: str
@@ -53,6 +57,7 @@ class TaskSpec:
     domain: str | None = None
     task: str | None = None
     success_from: Literal["rewards", "observations"] = "rewards"
+    outcomes: Callable[[torch.Tensor], dict[str, torch.Tensor]] | None = None
 
     def __post_init__(self) -> None:
         if self.success_from not in ("rewards", "observations"):

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import torch
 
-from torchrl_il.envs.point_mass_obstacle import build_point_mass_obstacle, obstacle_success
+from torchrl_il.envs.point_mass_obstacle import build_point_mass_obstacle, obstacle_outcome, obstacle_success
 from torchrl_il.envs.registry import TaskSpec, register_task, suite_builder
 from torchrl_il.experts.scripted import (
     CartpoleBalanceController,
@@ -41,7 +41,7 @@ BUILTIN_TASKS = (
              ReacherController,
              success=settled_in_target, domain="reacher", task="hard"),
     TaskSpec("point_mass_obstacle", build_point_mass_obstacle, PointMassObstacleExpert,
-             success=obstacle_success, success_from="observations"),
+             success=obstacle_success, success_from="observations", outcomes=obstacle_outcome),
 )
 
 for _spec in BUILTIN_TASKS:

@@ -50,6 +50,8 @@ class EvalResult:
         disagreement_rate: fraction of visited states with a disagreement, ``None``
             without an expert.
         cost_per_step: the disagreement indicator averaged over episodes, per step.
+        outcomes: the task's per-episode outcomes (``TaskSpec.outcomes``), in seed
+            order, ``None`` where the task defines none.
     """
 
     return_mean: float
@@ -59,6 +61,7 @@ class EvalResult:
     success_rate: float | None = None
     disagreement_rate: float | None = None
     cost_per_step: list[float] | None = None
+    outcomes: dict[str, list] | None = None
 
     def summary(self) -> dict:
         """The scalar fields, as written in ``results.json``."""
@@ -220,12 +223,14 @@ def evaluate(
         returns=returns.tolist(),
     )
     spec = get_task(task)
+    observations = None
+    if spec.success_from == "observations" or spec.outcomes is not None:
+        observations = _held_after_end(data.get((keys.NEXT, keys.OBSERVATION)), alive)
     if spec.success is not None:
-        if spec.success_from == "observations":
-            judged = _held_after_end(data.get((keys.NEXT, keys.OBSERVATION)), alive)
-        else:
-            judged = rewards
+        judged = observations if spec.success_from == "observations" else rewards
         result.success_rate = spec.success(judged).float().mean().item()
+    if spec.outcomes is not None:
+        result.outcomes = {name: value.tolist() for name, value in spec.outcomes(observations).items()}
     if expert is not None:
         cost = episode_costs(data, action_spec, tolerance)
         result.disagreement_rate = (cost.sum() / alive.sum()).item()
