@@ -14,6 +14,8 @@ from torchrl_il.envs.point_mass_obstacle import (
     MASS_RADIUS,
     OBSTACLE_RADIUS,
     POSITION,
+    START_X,
+    START_X_SPREAD,
     TO_GOAL,
     VELOCITY,
     build_point_mass_obstacle,
@@ -60,7 +62,7 @@ def test_env_builds_with_flat_float32_observation():
     assert not td.get((keys.NEXT, keys.TERMINATED)).any()
     torch.testing.assert_close(obs[:, TO_GOAL], torch.tensor(GOAL) - obs[:, POSITION])
     start = obs[0]
-    assert -0.25 < start[0] < -0.19 and start[1].abs() < 0.005
+    assert START_X - START_X_SPREAD - 0.01 < start[0] < START_X + START_X_SPREAD + 0.01 and start[1].abs() < 0.005
     assert (start[VELOCITY] == 0).all()
 
 
@@ -143,7 +145,7 @@ def test_expert_commits_to_the_side_it_is_on():
     torch.testing.assert_close(state["side"], torch.sign(y))
     # Short of the passing distance and not already moving outwards, the lateral
     # command points to that side.
-    inward = (y.abs() < expert.pass_y) & (obs[:, 5:6] * torch.sign(y) <= 0)
+    inward = (y.abs() < expert.pass_y) & (obs[:, 5:6] * torch.sign(y) <= 0) & (obs[:, :1] <= expert.pass_x)
     assert inward.sum() > 500
     assert (torch.sign(action[:, 1:2])[inward] == torch.sign(y)[inward]).all()
 
@@ -236,6 +238,29 @@ def test_averaging_the_two_sides_never_succeeds():
     data = _run(_ModeAverage(expert), 40)
     outcome = obstacle_outcome(data.get((keys.NEXT, keys.OBSERVATION)))
     assert not outcome["success"].any()
+
+
+class _Hesitant(TensorDictModule):
+    """The expert, with no lateral command for its first ``steps`` steps."""
+
+    def __init__(self, expert, steps):
+        def act(obs, step_count, side):
+            action, next_side = expert.act(obs, {"side": side})
+            lateral = torch.where(step_count < steps, torch.zeros_like(action[..., 1:]), action[..., 1:])
+            return torch.cat([action[..., :1], lateral], -1), next_side["side"]
+
+        super().__init__(act, in_keys=[keys.OBSERVATION, keys.STEP_COUNT, (EXPERT_STATE, "side")],
+                         out_keys=[keys.ACTION, (keys.NEXT, EXPERT_STATE, "side")])
+
+
+@pytest.mark.parametrize(("steps", "at_least", "at_most"), [(0, 1.0, 1.0), (6, 0.0, 0.0)])
+def test_hesitating_before_steering_touches_the_obstacle(steps, at_least, at_most):
+    expert = PointMassObstacleExpert(_spec(), seed=0)
+    env = make_env(TASK, seed=0, num_envs=40)
+    env = env.append_transform(expert.make_primer())
+    data = rollout(env, _Hesitant(expert, steps), max_steps=EPISODE_STEPS)
+    success = obstacle_outcome(data.get((keys.NEXT, keys.OBSERVATION)))["success"].float().mean()
+    assert at_least <= success.item() <= at_most
 
 
 def test_evaluate_reports_success_from_observations():

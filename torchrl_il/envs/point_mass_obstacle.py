@@ -1,9 +1,10 @@
 """``point_mass_obstacle``: a point mass that must go round an obstacle, left or right.
 
 The arena is the dm-control ``point_mass`` square (two actuated slide joints, action
-in ``[-1, 1]^2``) with a round obstacle in the middle. The mass starts near the
-``-x`` end on the axis of symmetry ``y = 0``, the goal sits at the ``+x`` end on the
-same axis, and there is room to pass the obstacle on either side. Going round on the
+in ``[-1, 1]^2``, twice the suite's gear) with a round obstacle in the middle. The
+mass starts at rest just in front of the obstacle on the axis of symmetry ``y = 0``,
+the goal sits at the ``+x`` end on the same axis, and there is room to pass the
+obstacle on either side. Going round on the
 left (``y > 0``) and on the right (``y < 0``) are equally good, so an expert that
 picks a side by a coin is bimodal at the start, and the average of its two actions,
 straight ahead, runs into the obstacle.
@@ -53,8 +54,8 @@ GOAL = (0.22, 0.0)
 GOAL_RADIUS = 0.03
 #: Start: ``x`` uniform in ``START_X +- START_X_SPREAD``, ``y`` uniform in
 #: ``+- START_Y_SPREAD``, at rest.
-START_X = -0.22
-START_X_SPREAD = 0.02
+START_X = -0.125
+START_X_SPREAD = 0.005
 START_Y_SPREAD = 0.002
 #: Steps of ``CONTROL_TIMESTEP`` seconds per episode (5 s).
 CONTROL_TIMESTEP = 0.02
@@ -65,6 +66,10 @@ EPISODE_STEPS = 250
 POSITION = slice(0, 2)
 TO_GOAL = slice(2, 4)
 VELOCITY = slice(4, 6)
+
+#: Actuator gear: twice the suite point mass's, so that the expert steers with half the
+#: action range (see :class:`~torchrl_il.experts.scripted.PointMassObstacleExpert`).
+GEAR = 0.2
 
 _TOUCH_DISTANCE = OBSTACLE_RADIUS + MASS_RADIUS
 # Reward shaping: 0.1 of the goal reward at 0.2 m from the goal's edge.
@@ -82,7 +87,7 @@ _MODEL = f"""
 
   <default>
     <joint type="slide" limited="true" range="-.29 .29" damping=".5"/>
-    <motor gear=".1" ctrlrange="-1 1" ctrllimited="true"/>
+    <motor gear="{GEAR}" ctrlrange="-1 1" ctrllimited="true"/>
   </default>
 
   <worldbody>

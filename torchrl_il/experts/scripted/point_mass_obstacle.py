@@ -26,13 +26,17 @@ class PointMassObstacleExpert(Expert):
     its own coin once, at its first step. The coin is part of the expert, not
     exploration: it is drawn in every interaction mode.
 
-    The controller is a saturated PD law towards a waypoint. Before the mass is
-    past ``pass_x``, the waypoint is at ``y = side * pass_y`` (beside the obstacle)
-    and, until the mass is ``clear_y`` aside, at ``x = wait_x`` (short of the
-    obstacle): the lateral command starts at full strength, so the mass leaves the
-    symmetric zone within a few steps and only then advances. Past ``pass_x`` the
-    waypoint is the goal. On the task's start states it reaches the goal in about
-    140 of the 250 steps, passing the obstacle's edge with about 7 cm to spare.
+    The controller steers with half the action range (``authority``; the task's
+    actuators have twice the suite's gear), so that its labels are not on the bounds,
+    where a tanh-squashed Gaussian would put its mode at the heavier end and so pick
+    a side rather than average the two. From the start it accelerates to ``cruise``
+    along ``x`` and, once a side is chosen, moves at full lateral strength towards
+    the passing line ``y = side * pass_y``; past ``pass_x`` it heads for the goal.
+    The mass starts at rest close enough to the obstacle that the expert clears it
+    by about 1 cm: 4 steps of hesitation at the start (no lateral command) make it
+    touch the obstacle in about half of the episodes, 6 steps in all of them. This
+    is the crash of the mean action: the average of the two sides' commands has no
+    lateral part.
 
     Args:
         action_spec: the task's action spec.
@@ -40,12 +44,15 @@ class PointMassObstacleExpert(Expert):
     Keyword Args:
         seed: seeds the expert's ``torch.Generator`` (its coins).
         zone: half-width of the symmetric zone around the axis, in metres.
-        kp: proportional gain on the waypoint error.
+        decide_x: from this ``x`` on, a coin picks the side (before it, on the axis,
+            the expert keeps to the axis); the default decides at the start.
+        cruise: forward speed (m/s).
+        kp: proportional gain on the position error.
         kd: derivative gain on the velocity.
+        kv: gain on the forward speed error.
         pass_y: distance from the axis at which the obstacle is passed.
-        clear_y: distance from the axis from which the mass advances past ``wait_x``.
-        wait_x: where the mass waits (in ``x``) until it is ``clear_y`` aside.
         pass_x: past this ``x`` the expert heads for the goal.
+        authority: the fraction of the action range the expert uses.
         observation_key: the entry read.
         action_key: the entry written; ``"action"`` to act.
 
@@ -68,12 +75,14 @@ class PointMassObstacleExpert(Expert):
         *,
         seed: int = 0,
         zone: float = 0.005,
+        decide_x: float = -1.0,
+        cruise: float = 0.2,
         kp: float = 20.0,
         kd: float = 2.0,
-        pass_y: float = 0.15,
-        clear_y: float = 0.1,
-        wait_x: float = -0.13,
-        pass_x: float = 0.06,
+        kv: float = 20.0,
+        pass_y: float = 0.12,
+        pass_x: float = 0.04,
+        authority: float = 0.5,
         observation_key: str = keys.OBSERVATION,
         action_key: str = keys.EXPERT_ACTION,
     ) -> None:
@@ -83,20 +92,31 @@ class PointMassObstacleExpert(Expert):
         self.seed = seed
         self.generator = torch.Generator().manual_seed(seed)
         self.zone = zone
+        self.decide_x = decide_x
+        self.cruise = cruise
         self.kp = kp
         self.kd = kd
+        self.kv = kv
         self.pass_y = pass_y
-        self.clear_y = clear_y
-        self.wait_x = wait_x
         self.pass_x = pass_x
+        if not 0 < authority <= 1:
+            raise ValueError(f"authority must be in (0, 1], got {authority}")
+        self.authority = authority
 
     def side(self, observation: torch.Tensor, held: torch.Tensor) -> torch.Tensor:
-        """The side ``+1`` / ``-1`` of each state, ``[..., 1]``; a coin in the zone where none is held."""
+        """The side of each state, ``[..., 1]``: ``+1`` / ``-1``, or 0 before the decision.
+
+        Off the axis (``|y| >= zone``) it is ``sign(y)``. On the axis it is the side
+        held from an earlier step or, from ``decide_x`` on where none is held, a
+        fair coin; before ``decide_x`` on the axis no side is chosen yet (0).
+        """
         y = observation[..., POSITION][..., 1:] - OBSTACLE[1]
+        x = observation[..., POSITION][..., :1]
         # Drawn on the CPU generator for the whole batch, then moved: the same seed
         # gives the same coins whatever device the observations are on.
         coin = torch.rand(y.shape, generator=self.generator).to(y.device) < 0.5
         coin = torch.where(coin, 1.0, -1.0).to(y.dtype)
+        coin = torch.where(x >= self.decide_x, coin, torch.zeros_like(coin))
         inside = torch.where(held != 0, held.to(y.dtype), coin)
         return torch.where(y.abs() >= self.zone, torch.sign(y), inside)
 
@@ -105,12 +125,14 @@ class PointMassObstacleExpert(Expert):
         side = self.side(observation, state["side"])
         position = observation[..., POSITION]
         velocity = observation[..., VELOCITY]
-        x = position[..., :1]
-        aside = side * (position[..., 1:] - OBSTACLE[1]) >= self.clear_y
-        waypoint_x = torch.where(
-            aside, torch.full_like(x, self.pass_x + 0.04), torch.full_like(x, self.wait_x)
-        )
-        waypoint = torch.cat([waypoint_x, OBSTACLE[1] + side * self.pass_y], -1)
-        waypoint = torch.where(x > self.pass_x, position.new_tensor(GOAL), waypoint)
-        action = self.kp * (waypoint - position) - self.kd * velocity
-        return action.clamp(-1.0, 1.0), {"side": side.to(torch.float32)}
+        x, y = position[..., :1], position[..., 1:] - OBSTACLE[1]
+        vx, vy = velocity[..., :1], velocity[..., 1:]
+        forward = self.kv * (self.cruise - vx)
+        # On the axis before the decision: keep to the axis; once a side is chosen:
+        # full lateral command towards the passing line on that side.
+        lateral = torch.where(side == 0, -self.kp * y - self.kd * vy,
+                              self.kp * (side * self.pass_y - y) - self.kd * vy)
+        action = torch.cat([forward, lateral], -1)
+        to_goal = self.kp * (position.new_tensor(GOAL) - position) - self.kd * velocity
+        action = torch.where(x > self.pass_x, to_goal, action)
+        return self.authority * action.clamp(-1.0, 1.0), {"side": side.to(torch.float32)}
