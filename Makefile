@@ -62,6 +62,12 @@ interactive-results: setup
 	OMP_NUM_THREADS=1 $(PY) scripts/train.py -m +experiment=imperfect
 	$(PY) scripts/aggregate.py multirun/imperfect --imperfect --baseline multirun/interactive --doc docs/results.md \
 	  --command "OMP_NUM_THREADS=1 python scripts/train.py -m +experiment=imperfect"
+	rm -rf multirun/interactive_short
+	OMP_NUM_THREADS=1 $(PY) scripts/train.py -m +experiment=interactive_short
+	$(PY) scripts/aggregate.py multirun/interactive_short --interactive --doc docs/results.md \
+	  --section interactive-short --png docs/interactive_short.png \
+	  --title "Interactive imitation on reacher_hard with 50-step episodes" \
+	  --command "OMP_NUM_THREADS=1 python scripts/train.py -m +experiment=interactive_short"
 
 # docs/results.md, the compounding-error sections: the chain MDP check, then BC and
 # DAgger on dm-control at matched eps (a 30-run multirun, about 12 minutes on 2 cores).

@@ -109,7 +109,8 @@ def _interactive(args) -> str:
                   f"python scripts/aggregate.py {args.multirun_dir} --interactive"
                   + (f" --doc {args.doc}" if args.doc else "")
                   + (f" --section {args.section}" if args.section else "")
-                  + (f" --png {args.png}" if args.png else ""), "```", ""]
+                  + (f" --png {args.png}" if args.png else "")
+                  + (f' --title "{args.title}"' if args.title else ""), "```", ""]
     lines += [_compute(results), "",
               "Normalized return (mean ± half-width of the 95% Student-t confidence interval over seeds) "
               "at each budget B of expert labels: the last round with between B / 1.2 and 1.2 B labels. "
