@@ -1,4 +1,4 @@
-"""Analysis: the compounding-error measurements behind imitation's horizon dependence."""
+"""Analysis: the compounding-error measurements, and the multimodal study."""
 
 from torchrl_il.analysis.chain import simulate_chain
 from torchrl_il.analysis.checkpoints import Checkpoint, held_out_eps, load_checkpoints, match_by_eps, state_drift

@@ -32,7 +32,7 @@ class AutoregressivePolicy(MultimodalPolicy):
     input is ``[obs_n, a_<d zero-padded to d, one_hot(d)]``, so the likelihood of a
     batch is one forward pass over ``d`` copies of it, and sampling loops over the
     ``d`` dimensions only. Acting takes the best of ``num_action_samples`` samples by
-    log-likelihood (in the spirit of the discretized autoregressive actions of
+    log-likelihood, at the centres of their bins (see :meth:`_act_unit`; in the spirit of the discretized autoregressive actions of
     Metz et al., "Discrete Sequential Prediction of Continuous Actions for Deep
     RL", 2017).
 
@@ -106,15 +106,40 @@ class AutoregressivePolicy(MultimodalPolicy):
         inside = ((u >= -1.0) & (u <= 1.0)).all(-1)
         return torch.where(inside, log_p, torch.full_like(log_p, -math.inf))
 
-    def _sample_unit(self, obs: torch.Tensor, num_samples: int) -> torch.Tensor:
+    def _draw(self, obs: torch.Tensor, num_samples: int, *, midpoints: bool) -> tuple[torch.Tensor, torch.Tensor]:
+        """``num_samples`` draws, dimension by dimension, and their log-probabilities of bins.
+
+        Each dimension's value is a uniform draw inside its sampled bin, or, with
+        ``midpoints``, the bin's centre; later dimensions condition on those values.
+        """
         obs = obs.expand(num_samples, *obs.shape)
         u = obs.new_zeros(*obs.shape[:-1], self.act_dim)
+        log_pi = obs.new_zeros(obs.shape[:-1])
         for j in range(self.act_dim):
-            logits = self._logits(obs, u, self.dim_code[j])
+            logits = self._logits(obs, u, self.dim_code[j]).log_softmax(-1)
             index = torch.distributions.Categorical(logits=logits).sample()
-            value = -1.0 + self.bin_width * (index + torch.rand_like(u[..., j]))
+            log_pi = log_pi + logits.gather(-1, index.unsqueeze(-1)).squeeze(-1)
+            offset = torch.full_like(u[..., j], 0.5) if midpoints else torch.rand_like(u[..., j])
+            value = -1.0 + self.bin_width * (index + offset)
             u = u + value.unsqueeze(-1) * self.dim_code[j]
-        return u
+        return u, log_pi
+
+    def _sample_unit(self, obs: torch.Tensor, num_samples: int) -> torch.Tensor:
+        return self._draw(obs, num_samples, midpoints=False)[0]
+
+    def _act_unit(self, obs: torch.Tensor, latent: torch.Tensor | None) -> torch.Tensor:
+        """The most probable of N bin sequences, acted at the bins' centres.
+
+        The density is flat inside a bin, so the best of N samples is a choice of
+        bins; where in the winning bins to act is a tie, broken at their centres
+        (a uniform draw there would be a fixed offset of up to half a bin, since the
+        deterministic rule draws from fixed noise). The sequences are drawn each
+        dimension conditioned on the centres of the earlier ones, the values acted on.
+        """
+        u, log_pi = self._draw(obs, self.num_action_samples, midpoints=True)  # [N, *B, d], [N, *B]
+        best = log_pi.argmax(0)
+        index = best.unsqueeze(0).unsqueeze(-1).expand(1, *u.shape[1:])
+        return u.gather(0, index).squeeze(0)
 
     def extra_repr(self) -> str:
         return f"{super().extra_repr()}, num_bins={self.num_bins}"

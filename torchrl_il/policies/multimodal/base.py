@@ -75,6 +75,8 @@ class MultimodalPolicy(TensorDictModuleBase):
 
     #: Size of the per-episode latent of the deterministic rule; 0: no latent.
     latent_dim: int = 0
+    #: Seed of the fixed noise that the best-of-N acting rule draws from.
+    act_seed: int = 0
 
     def __init__(
         self,
@@ -157,10 +159,21 @@ class MultimodalPolicy(TensorDictModuleBase):
         return u.squeeze(0) if num_samples is None else u
 
     def act(self, observation: torch.Tensor, latent: torch.Tensor | None = None) -> torch.Tensor:
-        """The committed deterministic action (a latent head needs its held ``latent``)."""
-        if self.latent_dim and latent is None:
-            latent = self._sample_latent(observation.shape[:-1])
-        return self.from_unit(self._act_unit(self.normalizer(observation), latent))
+        """The committed deterministic action (a latent head needs its held ``latent``).
+
+        Heads that act by the best of N samples draw them from the same fixed noise
+        at every call (common random numbers, seeded by ``act_seed``), so the
+        deterministic action is a function of the observation: the same state
+        gives the same action, as for every other policy of the library, and the
+        global random stream is left untouched.
+        """
+        if self.latent_dim:
+            if latent is None:
+                latent = self._sample_latent(observation.shape[:-1])
+            return self.from_unit(self._act_unit(self.normalizer(observation), latent))
+        with torch.random.fork_rng(devices=[]):
+            torch.manual_seed(self.act_seed)
+            return self.from_unit(self._act_unit(self.normalizer(observation), None))
 
     # -- TensorDict interface ---------------------------------------------------------
     def make_primer(self) -> TensorDictPrimer | None:
