@@ -20,3 +20,9 @@ from torchrl_il.objectives.mog import MoGLoss  # noqa: E402
 from torchrl_il.objectives.realnvp import RealNVPLoss  # noqa: E402
 
 __all__ += ["AutoregressiveLoss", "MoGLoss", "RealNVPLoss"]
+
+from torchrl_il.objectives.cvae import CVAELoss
+from torchrl_il.objectives.stein import svgd_direction
+from torchrl_il.objectives.svgd import SVGDLoss
+
+__all__ += ["CVAELoss", "SVGDLoss", "svgd_direction"]
