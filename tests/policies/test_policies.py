@@ -6,6 +6,7 @@ from torchrl.data import Bounded, Unbounded
 
 from torchrl_il import keys
 from torchrl_il.policies import POLICIES, UniformRandomPolicy, make_policy
+from torchrl_il.policies.multimodal import LATENT
 
 OBS = Unbounded(shape=(5,))
 ACT = Bounded(low=torch.tensor([-1.0, -2.0]), high=torch.tensor([1.0, 0.5]), shape=(2,))
@@ -16,6 +17,10 @@ def test_policy_contract(name):
     torch.manual_seed(0)
     policy = make_policy(name, OBS, ACT)
     td = TensorDict({keys.OBSERVATION: torch.randn(6, 5) * 10}, [6])
+    latent_dim = getattr(policy, "latent_dim", 0)
+    if latent_dim:  # a latent head acts with the latent it holds for the episode
+        td.set(LATENT, torch.randn(6, latent_dim))
+        td.set(keys.IS_INIT, torch.zeros(6, 1, dtype=torch.bool))
     with set_interaction_type(InteractionType.DETERMINISTIC):
         a1 = policy(td.clone()).get(keys.ACTION)
         a2 = policy(td.clone()).get(keys.ACTION)
@@ -36,7 +41,7 @@ def test_gaussian_log_prob_finite_inside_bounds():
 
 
 def test_unknown_policy():
-    with pytest.raises(ValueError, match="unknown policy 'flow'; valid policies: gaussian, deterministic"):
+    with pytest.raises(ValueError, match="unknown policy 'flow'; valid policies: gaussian, deterministic, mog, cvae"):
         make_policy("flow", OBS, ACT)
 
 

@@ -85,6 +85,52 @@ class DeterministicPolicyConfig(PolicyConfig):
 
 
 @dataclass
+class MoGPolicyConfig(PolicyConfig):
+    _target_: str = "torchrl_il.policies.multimodal.make_mog_policy"
+    name: str = "mog"
+    num_components: int = 5
+    scale_lb: float = 1e-3
+
+
+@dataclass
+class CVAEPolicyConfig(PolicyConfig):
+    _target_: str = "torchrl_il.policies.multimodal.make_cvae_policy"
+    name: str = "cvae"
+    latent_dim: int = 2
+    #: Below 1 (the ELBO's own weight): tighter posteriors, so fewer prior latents
+    #: decode between the modes (see docs/results.md, multimodal section).
+    kl_weight: float = 0.25
+    scale_lb: float = 1e-3
+
+
+@dataclass
+class RealNVPPolicyConfig(PolicyConfig):
+    _target_: str = "torchrl_il.policies.multimodal.make_realnvp_policy"
+    name: str = "realnvp"
+    num_couplings: int = 4
+    coupling_cells: list[int] = field(default_factory=lambda: [128, 128])
+    max_log_scale: float = 2.0
+    num_action_samples: int = 32
+
+
+@dataclass
+class SVGDPolicyConfig(PolicyConfig):
+    _target_: str = "torchrl_il.policies.multimodal.make_svgd_policy"
+    name: str = "svgd"
+    latent_dim: int = 2
+    num_particles: int = 16
+    scale_lb: float = 1e-3
+
+
+@dataclass
+class AutoregressivePolicyConfig(PolicyConfig):
+    _target_: str = "torchrl_il.policies.multimodal.make_autoregressive_policy"
+    name: str = "autoregressive"
+    num_bins: int = 32
+    num_action_samples: int = 32
+
+
+@dataclass
 class AlgoConfig:
     """The algorithm, and the rounds it collects and trains in.
 
@@ -250,6 +296,9 @@ def register_configs() -> None:
     cs.store(group="expert", name="base_expert", node=ExpertConfig)
     cs.store(group="policy", name="base_gaussian", node=GaussianPolicyConfig)
     cs.store(group="policy", name="base_deterministic", node=DeterministicPolicyConfig)
+    for name, node in (("mog", MoGPolicyConfig), ("cvae", CVAEPolicyConfig), ("realnvp", RealNVPPolicyConfig),
+                       ("svgd", SVGDPolicyConfig), ("autoregressive", AutoregressivePolicyConfig)):
+        cs.store(group="policy", name=f"base_{name}", node=node)
     cs.store(group="algo", name="base_algo", node=AlgoConfig)
     cs.store(group="algo", name="base_corrective", node=CorrectiveConfig)
     cs.store(group="algo", name="base_dagger", node=DAggerConfig)

@@ -10,10 +10,12 @@ __all__ = ["AutoregressiveLoss"]
 
 @register_head_loss(AutoregressivePolicy)
 class AutoregressiveLoss(MaximumLikelihoodLoss):
-    """The exact negative log-likelihood of the label under the binned autoregressive density.
+    """The negative log-likelihood of the label under the binned autoregressive density.
 
-    Teacher forcing: each dimension's factor is conditioned on the label's earlier
-    dimensions, so all factors are scored in one pass.
+    Teacher forcing: each dimension's factor scores the label's bin, conditioned on a
+    uniform draw inside the label's earlier bins (the values sampling conditions on;
+    see :meth:`~torchrl_il.policies.multimodal.autoregressive.AutoregressivePolicy.log_prob_dequantized`),
+    so all factors are scored in one pass.
 
     Args:
         actor_network: the :class:`~torchrl_il.policies.multimodal.autoregressive.AutoregressivePolicy`.
@@ -32,3 +34,6 @@ class AutoregressiveLoss(MaximumLikelihoodLoss):
         >>> AutoregressiveLoss(policy)(batch)["loss_bc"].shape
         torch.Size([])
     """
+
+    def terms(self, observation, action):
+        return {"loss_bc": -self.actor_network.log_prob_dequantized(observation, action).mean()}

@@ -9,6 +9,13 @@ from torchrl.data import TensorSpec
 
 from torchrl_il.policies.deterministic import make_deterministic_policy
 from torchrl_il.policies.gaussian import make_gaussian_policy
+from torchrl_il.policies.multimodal import (
+    make_autoregressive_policy,
+    make_cvae_policy,
+    make_mog_policy,
+    make_realnvp_policy,
+    make_svgd_policy,
+)
 
 __all__ = ["POLICIES", "make_policy"]
 
@@ -16,6 +23,11 @@ __all__ = ["POLICIES", "make_policy"]
 POLICIES: dict[str, Callable[..., TensorDictModuleBase]] = {
     "gaussian": make_gaussian_policy,
     "deterministic": make_deterministic_policy,
+    "mog": make_mog_policy,
+    "cvae": make_cvae_policy,
+    "realnvp": make_realnvp_policy,
+    "svgd": make_svgd_policy,
+    "autoregressive": make_autoregressive_policy,
 }
 
 

@@ -92,12 +92,30 @@ class AutoregressivePolicy(MultimodalPolicy):
     def _logits(self, obs: torch.Tensor, prefix: torch.Tensor, code: torch.Tensor) -> torch.Tensor:
         return self.network(torch.cat([obs, prefix, code.expand(*prefix.shape[:-1], -1)], dim=-1))
 
-    def _log_prob_unit(self, obs: torch.Tensor, u: torch.Tensor) -> torch.Tensor:
+    def dequantize(self, u: torch.Tensor) -> torch.Tensor:
+        """A uniform draw inside the bin of each coordinate: what sampling conditions on."""
+        return -1.0 + self.bin_width * (self.bin_index(u) + torch.rand_like(u))
+
+    def log_prob_dequantized(self, observation: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
+        """``log p(a | o)`` with each factor conditioned on a uniform draw inside the earlier bins.
+
+        The training objective: sampling conditions each dimension on a uniform value
+        inside the earlier dimensions' sampled bins, so training conditions on the
+        same, rather than on the labels' exact values. Labels that sit on a few
+        values (an expert saturating at a fixed command) would otherwise leave the
+        network conditioned at sampling time on values it never saw.
+        """
+        u = self.to_unit(action)
+        log_det = self.half_width.log().sum()
+        return self._log_prob_unit(self.normalizer(observation), u, prefix=self.dequantize(u)) - log_det
+
+    def _log_prob_unit(self, obs: torch.Tensor, u: torch.Tensor, prefix: torch.Tensor | None = None) -> torch.Tensor:
         d = self.act_dim
         batch = torch.broadcast_shapes(obs.shape[:-1], u.shape[:-1])
         obs, u = obs.expand(*batch, -1), u.expand(*batch, -1)
+        given = u if prefix is None else prefix.expand(*batch, -1)
         batch_ones = (1,) * (u.dim() - 1)
-        prefix = u.unsqueeze(0) * self.prefix_mask.view(d, *batch_ones, d)  # [d, *B, d]
+        prefix = given.unsqueeze(0) * self.prefix_mask.view(d, *batch_ones, d)  # [d, *B, d]
         code = self.dim_code.view(d, *batch_ones, d)
         logits = self._logits(obs.expand(d, *obs.shape), prefix, code)  # [d, *B, num_bins]
         index = self.bin_index(u).movedim(-1, 0).unsqueeze(-1)  # [d, *B, 1]

@@ -1,0 +1,35 @@
+# @package _global_
+# The regression check of the multimodal heads on unimodal tasks: DAgger with every
+# head, 10 rounds of 1000 expert labels, 300 gradient steps per round (warm start),
+# 3 seeds, on cartpole_swingup (250-step episodes); run the reacher with
+# `env=reacher_hard algo.episode_steps=50 hydra.sweep.dir=multirun/multimodal_unimodal/reacher_hard`.
+#
+#   python scripts/train.py -m +experiment=multimodal_unimodal
+#   python scripts/train.py -m +experiment=multimodal_unimodal env=reacher_hard algo.episode_steps=50 \
+#     hydra.sweep.dir=multirun/multimodal_unimodal/reacher_hard
+#   python scripts/multimodal.py unimodal multirun/multimodal_unimodal --doc docs/results.md
+defaults:
+  - override /algo: dagger
+  - override /hydra/launcher: joblib
+
+algo:
+  rounds: 10
+  labels_per_round: 1000
+  episode_steps: 250
+  steps_per_round: 300
+  warm_start: true
+
+train:
+  progress: false
+  threads: 1
+
+hydra:
+  launcher:
+    n_jobs: 2
+  sweep:
+    dir: multirun/multimodal_unimodal/${env.name}
+    subdir: ${policy.name}_s${seed}
+  sweeper:
+    params:
+      policy: gaussian,mog,cvae,realnvp,svgd,autoregressive
+      seed: 0,1,2
