@@ -1,0 +1,87 @@
+"""The multimodal study: its tables from results, and the script on tiny real runs."""
+
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+from hydra import compose, initialize
+from omegaconf import OmegaConf
+
+from torchrl_il.analysis.multimodal import obstacle_rows, side_split, unimodal_rows
+from torchrl_il.config import register_configs
+from torchrl_il.experiment import run
+
+ROOT = Path(__file__).resolve().parents[2]
+register_configs()
+
+
+def _outcomes(success, side):
+    return {"success": success, "side": side, "touched": [not s for s in success], "reached": success}
+
+
+def _result(policy, seed, det, sample, task="point_mass_obstacle", normalized=0.9):
+    return {"task": task, "policy": policy, "seed": seed,
+            "eval": {"success_rate": sum(det[0]) / len(det[0]), "outcomes": _outcomes(*det),
+                     "episodes": len(det[0]), "normalized_return": normalized},
+            "eval_sample": {"success_rate": sum(sample[0]) / len(sample[0]), "outcomes": _outcomes(*sample)}}
+
+
+def test_side_split_counts_successful_episodes_only():
+    assert side_split([_outcomes([True, True, False, True], [1, -1, 1, 1])]) == (2, 1)
+    assert side_split([_outcomes([False], [0]), _outcomes([True], [-1])]) == (0, 1)
+
+
+def test_obstacle_rows_pool_sides_and_average_success_over_seeds():
+    results = [
+        _result("mog", 0, ([True, True], [1, 1]), ([True, True], [1, -1])),
+        _result("mog", 1, ([True, False], [-1, 0]), ([True, True], [-1, -1])),
+        _result("gaussian", 0, ([False, False], [0, 0]), ([True, False], [1, 0])),
+    ]
+    rows = obstacle_rows(results)
+    assert [r.policy for r in rows] == ["gaussian", "mog"]  # the baseline first
+    mog = rows[1]
+    assert mog.seeds == 2
+    assert mog.success["deterministic"][0] == pytest.approx(0.75)
+    assert mog.success["sample"][0] == pytest.approx(1.0)
+    assert mog.sides["deterministic"] == (2, 1) and mog.sides["sample"] == (1, 3)
+    assert mog.per_seed_sides["sample"] == [(1, 1), (0, 2)]
+    assert mog.left_share("sample") == pytest.approx(0.25)
+    assert rows[0].left_share("deterministic") is None
+
+
+def test_unimodal_rows_give_the_ratio_to_the_gaussian():
+    results = [_result(p, s, ([True], [1]), ([True], [1]), task="cartpole_swingup", normalized=v)
+               for p, s, v in [("gaussian", 0, 0.8), ("gaussian", 1, 1.0), ("mog", 0, 0.9), ("mog", 1, 0.9)]]
+    rows = unimodal_rows(results)
+    assert [r["policy"] for r in rows] == ["gaussian", "mog"]
+    assert rows[0]["ratio"] == pytest.approx(1.0) and rows[1]["ratio"] == pytest.approx(1.0)
+    assert rows[1]["mean"] == pytest.approx(0.9) and rows[1]["seeds"] == 2
+
+
+def test_obstacle_study_on_tiny_runs(tmp_path):
+    overrides = ["env=point_mass_obstacle", "data.num_demos=2", "data.val_episodes=1", "train.steps=20",
+                 "train.val_every=0", "eval.episodes=2", "logger=none", "train.progress=false",
+                 "policy.num_cells=[32]"]
+    for policy in ("gaussian", "mog", "cvae"):
+        with initialize(version_base=None, config_path="../../conf"):
+            cfg = compose("config", overrides=[*overrides, f"policy={policy}"])
+        out = tmp_path / "runs" / policy
+        run(cfg, out)
+        (out / ".hydra").mkdir()
+        OmegaConf.save(cfg, out / ".hydra" / "config.yaml")
+    doc = tmp_path / "page.md"
+    proc = subprocess.run([sys.executable, str(ROOT / "scripts" / "multimodal.py"), "obstacle",
+                           str(tmp_path / "runs"), "--doc", str(doc), "--png", str(tmp_path / "m.png"),
+                           "--figure-episodes", "2", "--samples", "50"],
+                          capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    text = doc.read_text()
+    assert "<!-- multimodal-obstacle -->" in text
+    for policy in ("gaussian", "mog", "cvae"):
+        assert f"| {policy} | 1 |" in text
+    assert "The expert on the same seeds" in text
+    assert (tmp_path / "m.png").stat().st_size > 10_000
+    bad = subprocess.run([sys.executable, str(ROOT / "scripts" / "multimodal.py"), "sideways", str(tmp_path)],
+                         capture_output=True, text=True, timeout=60)
+    assert bad.returncode == 2 and "invalid choice: 'sideways'" in bad.stderr
