@@ -4,7 +4,7 @@ VENV ?= .venv
 PY := $(VENV)/bin/python
 PYTEST_ARGS ?= -n 2 --durations=15
 
-.PHONY: setup demo test bench bench-docs results interactive-results compounding-results experts-doc clean
+.PHONY: setup demo test bench bench-docs results interactive-results compounding-results multimodal-results experts-doc clean
 
 $(VENV)/.installed: pyproject.toml constraints.txt
 	python3 -m venv $(VENV)
@@ -68,6 +68,16 @@ interactive-results: setup
 	  --section interactive-short --png docs/interactive_short.png \
 	  --title "Interactive imitation on reacher_hard with 50-step episodes" \
 	  --command "OMP_NUM_THREADS=1 python scripts/train.py -m +experiment=interactive_short"
+
+# docs/results.md, the multimodal sections: every head on the bimodal obstacle task (30
+# BC runs), then DAgger with every head on cartpole swing-up and reacher hard.
+multimodal-results: setup
+	rm -rf multirun/multimodal multirun/multimodal_unimodal
+	OMP_NUM_THREADS=1 $(PY) scripts/train.py -m +experiment=multimodal
+	$(PY) scripts/multimodal.py obstacle multirun/multimodal --doc docs/results.md --png docs/multimodal.png
+	OMP_NUM_THREADS=1 $(PY) scripts/train.py -m +experiment=multimodal_unimodal
+	OMP_NUM_THREADS=1 $(PY) scripts/train.py -m +experiment=multimodal_unimodal env=reacher_hard algo.episode_steps=50
+	$(PY) scripts/multimodal.py unimodal multirun/multimodal_unimodal --doc docs/results.md
 
 # docs/results.md, the compounding-error sections: the chain MDP check, then BC and
 # DAgger on dm-control at matched eps (a 30-run multirun, about 12 minutes on 2 cores).
