@@ -13,7 +13,8 @@ How it acts depends on the interaction type (``tensordict.nn.set_interaction_typ
   distribution, or decoding z = 0, lands between the modes, which is the failure
   these heads exist to fix. Each head chooses its rule (:meth:`_act_unit`): the
   most probable component's mean, the best of N samples by log-likelihood, or a
-  latent drawn once per episode and held until the environment resets.
+  latent drawn once per episode (:meth:`MultimodalPolicy.initial_latent`) and held
+  until the environment resets.
 * random: plain sampling, a fresh draw every step (for latent heads, a fresh
   latent every step, which averages the modes out through the dynamics).
 
@@ -77,6 +78,10 @@ class MultimodalPolicy(TensorDictModuleBase):
     latent_dim: int = 0
     #: Seed of the fixed noise that the best-of-N acting rule draws from.
     act_seed: int = 0
+    #: Latent heads: prior draws that :meth:`initial_latent` chooses among, and the
+    #: prior draws of its marginal-likelihood estimate.
+    num_latent_candidates: int = 16
+    num_marginal_samples: int = 64
 
     def __init__(
         self,
@@ -133,6 +138,34 @@ class MultimodalPolicy(TensorDictModuleBase):
         """A latent per batch element, ``[*batch, latent_dim]`` (latent heads only)."""
         return torch.randn(*batch, self.latent_dim)
 
+    def _decoder_log_prob(self, obs: torch.Tensor, latent: torch.Tensor, u: torch.Tensor) -> torch.Tensor:
+        """``log p(u | o, z)`` (latent heads only), broadcasting over leading dimensions."""
+        raise NotImplementedError
+
+    @torch.no_grad()
+    def initial_latent(self, obs: torch.Tensor) -> torch.Tensor:
+        """The latent an episode holds, drawn at its first step; ``[*B, latent_dim]``.
+
+        The best of ``num_latent_candidates`` prior draws: the one whose decoded
+        action at the episode's first observation is the most probable under the
+        policy's own marginal ``p(a | o) = E_{z ~ N(0, I)} p(a | o, z)`` (estimated
+        with ``num_marginal_samples`` prior draws). A continuous decoder maps the
+        region of the prior between two modes' latents to actions between the
+        modes; those actions have little marginal density, so the rule commits to
+        a mode. With one candidate it is a plain prior draw.
+        """
+        batch = obs.shape[:-1]
+        n = self.num_latent_candidates
+        if n <= 1:
+            return self._sample_latent(batch)
+        candidates = torch.randn(n, *batch, self.latent_dim)
+        actions = self._decode_unit(obs, candidates)  # [N, *B, d]
+        prior = torch.randn(self.num_marginal_samples, 1, *batch, self.latent_dim)
+        log_p = self._decoder_log_prob(obs, prior, actions.unsqueeze(0))  # [M, N, *B]
+        best = log_p.logsumexp(0).argmax(0)  # [*B]
+        index = best.unsqueeze(0).unsqueeze(-1).expand(1, *batch, self.latent_dim)
+        return candidates.gather(0, index).squeeze(0)
+
     def _decode_unit(self, obs: torch.Tensor, latent: torch.Tensor) -> torch.Tensor:
         """The action the decoder gives with the latent held fixed (latent heads only)."""
         raise NotImplementedError
@@ -168,9 +201,10 @@ class MultimodalPolicy(TensorDictModuleBase):
         global random stream is left untouched.
         """
         if self.latent_dim:
+            obs = self.normalizer(observation)
             if latent is None:
-                latent = self._sample_latent(observation.shape[:-1])
-            return self.from_unit(self._act_unit(self.normalizer(observation), latent))
+                latent = self.initial_latent(obs)
+            return self.from_unit(self._act_unit(obs, latent))
         with torch.random.fork_rng(devices=[]):
             torch.manual_seed(self.act_seed)
             return self.from_unit(self._act_unit(self.normalizer(observation), None))
@@ -183,22 +217,22 @@ class MultimodalPolicy(TensorDictModuleBase):
         spec = Composite({POLICY_STATE: Composite({"latent": Unbounded(shape=(self.latent_dim,))})})
         return TensorDictPrimer(spec, expand_specs=True)
 
-    def _held_latent(self, tensordict: TensorDictBase, batch: torch.Size) -> torch.Tensor:
-        fresh = self._sample_latent(batch)
+    def _held_latent(self, tensordict: TensorDictBase, obs: torch.Tensor) -> torch.Tensor:
+        batch = obs.shape[:-1]
         latent = tensordict.get(LATENT, None)
         if latent is None:
-            return fresh
+            return self.initial_latent(obs)
         is_init = tensordict.get(keys.IS_INIT, None)
-        if is_init is None:
+        if is_init is None or not bool(is_init.any()):
             return latent
-        return torch.where(is_init.reshape(*batch, 1), fresh, latent)
+        return torch.where(is_init.reshape(*batch, 1), self.initial_latent(obs), latent)
 
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
         observation = tensordict.get(self.observation_key)
         batch = observation.shape[:-1]
         deterministic = interaction_type() in _DETERMINISTIC
         if self.latent_dim:
-            latent = self._held_latent(tensordict, batch)
+            latent = self._held_latent(tensordict, self.normalizer(observation))
             tensordict.set((keys.NEXT, *LATENT), latent)
         if deterministic:
             action = self.act(observation, latent if self.latent_dim else None)

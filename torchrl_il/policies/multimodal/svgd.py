@@ -125,6 +125,9 @@ class SVGDPolicy(MultimodalPolicy):
     def _decode_unit(self, obs: torch.Tensor, latent: torch.Tensor) -> torch.Tensor:
         return self.decoder.loc(obs, latent)
 
+    def _decoder_log_prob(self, obs: torch.Tensor, latent: torch.Tensor, u: torch.Tensor) -> torch.Tensor:
+        return self.decoder.log_prob(obs, latent, u)
+
     def _sample_unit(self, obs: torch.Tensor, num_samples: int) -> torch.Tensor:
         z = torch.randn(num_samples, *obs.shape[:-1], self.latent_dim, device=obs.device)
         return self.decoder.sample(obs, z)
