@@ -168,7 +168,8 @@ def obstacle(args) -> str:
         "with its deterministic rule "
         "and by sampling. Deterministic rules: the Gaussian's mode; the most probable mixture component's "
         "mean (`mog`); the best of 32 samples by log-likelihood, from fixed noise (`realnvp`, "
-        "`autoregressive`); a latent drawn at the episode's start and held (`cvae`, `svgd`). Success: the "
+        "`autoregressive`); a latent drawn at the episode's start, the best of 16 prior draws by the "
+        "marginal likelihood of its decoded action, and held (`cvae`, `svgd`). Success: the "
         "goal reached without touching the obstacle. Success rates are mean ± 95% CI over seeds; sides "
         "are the successful episodes pooled over seeds.",
         "",
