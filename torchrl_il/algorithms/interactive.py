@@ -181,86 +181,86 @@ def run_interactive(ctx: RunContext, collector: RoundCollector) -> dict:
         raise ConfigError(f"algo.rounds must be at least 1 for algo={algo.name}, got {algo.rounds}")
     run = InteractiveRun(ctx, collector)
     root = ctx.output_dir / "interactive"
-    store = RoundStore(root, metadata={"task": run.task, "expert": cfg.expert.kind,
-                                       "algo": algo.name, "specs": spec_summary(ctx.env)})
-    # HG-DAgger may overshoot a round's labels by at most one batch of episodes.
-    capacity = algo.rounds * (algo.labels_per_round + run.episodes_per_round * run.episode_steps)
-    trainer_kwargs = dict(batch_size=cfg.train.batch_size, lr=cfg.train.lr, logger=ctx.logger,
-                          compile=cfg.train.compile, matmul_precision=cfg.train.matmul_precision,
-                          progress=cfg.train.progress, capacity=capacity, storage_dir=root / "buffer")
-    records: list[dict] = []
-    totals = {"expert_labels": 0, "expert_queries": 0, "env_steps": 0, "episodes": 0,
-              "takeovers": 0, "demo_episodes": 0}
-    collect_s = train_s = 0.0
-    trainer: BCTrainer | None = None
-    start = 0
-    state = store.load_state()
-    if state is not None:
-        start = int(state["round"])
-        records = list(state["records"])
-        totals = dict(state["totals"])
-        collect_s, train_s = float(state["collect_s"]), float(state["train_s"])
-        if not algo.warm_start:
-            run.policy, run.loss = run.build_learner(start - 1)
-        trainer = BCTrainer(run.loss, store.aggregate(start), **trainer_kwargs)
-        trainer.load_state_dict(state["trainer"])
-        collector.load_state_dict(state["collector"])
-        log.info("resuming %s from round %d of %d (%d expert labels so far)", algo.name, start,
-                 algo.rounds, totals["expert_labels"])
-    for r in range(start, algo.rounds):
-        t0 = time.perf_counter()
-        data = collector.collect(run, r)
-        transitions = _tag(data.transitions, r, totals["episodes"])
-        store.write_round(r, transitions)
-        collect_s += time.perf_counter() - t0
-        t1 = time.perf_counter()
-        if trainer is not None and algo.warm_start:
-            if transitions.shape[0]:
-                trainer.extend(transitions)
-        else:
-            if trainer is not None:
-                run.policy, run.loss = run.build_learner(r)
-            trainer = BCTrainer(run.loss, store.aggregate(r + 1), **trainer_kwargs)
-        trainer.generator = torch.Generator().manual_seed(run.seed(r) + 3)
-        trainer.train(algo.steps_per_round)
-        collector.after_training(run, r, data)
-        train_s += time.perf_counter() - t1
-        # Each round's learner, for analyses across rounds (a plain state dict).
-        atomic_torch_save(run.policy.state_dict(), root / "policies" / f"round_{r:03d}.pt")
-        evaluation = ctx.evaluate(run.policy)
-        sources = transitions.get(keys.SOURCE)
-        totals["expert_labels"] += data.labels
-        totals["expert_queries"] += data.expert_queries
-        totals["env_steps"] += data.env_steps
-        totals["episodes"] += data.episodes
-        totals["takeovers"] += data.takeovers
-        demo = transitions.get(keys.EPISODE)[sources == DEMONSTRATION]
-        totals["demo_episodes"] += int(demo.unique().numel())
-        record = {
-            "round": r,
-            "eval": evaluation,
-            "data": {**totals, "round_labels": data.labels,
-                     "sources": {SOURCE_NAMES[int(s)]: int((sources == s).sum()) for s in sources.unique()}},
-            **{k: float(v) for k, v in data.info.items()},
-            "gradient_steps": trainer.step,
+    with RoundStore(root, metadata={"task": run.task, "expert": cfg.expert.kind,
+                                    "algo": algo.name, "specs": spec_summary(ctx.env)}) as store:
+        # HG-DAgger may overshoot a round's labels by at most one batch of episodes.
+        capacity = algo.rounds * (algo.labels_per_round + run.episodes_per_round * run.episode_steps)
+        trainer_kwargs = dict(batch_size=cfg.train.batch_size, lr=cfg.train.lr, logger=ctx.logger,
+                              compile=cfg.train.compile, matmul_precision=cfg.train.matmul_precision,
+                              progress=cfg.train.progress, capacity=capacity, storage_dir=root / "buffer")
+        records: list[dict] = []
+        totals = {"expert_labels": 0, "expert_queries": 0, "env_steps": 0, "episodes": 0,
+                  "takeovers": 0, "demo_episodes": 0}
+        collect_s = train_s = 0.0
+        trainer: BCTrainer | None = None
+        start = 0
+        state = store.load_state()
+        if state is not None:
+            start = int(state["round"])
+            records = list(state["records"])
+            totals = dict(state["totals"])
+            collect_s, train_s = float(state["collect_s"]), float(state["train_s"])
+            if not algo.warm_start:
+                run.policy, run.loss = run.build_learner(start - 1)
+            trainer = BCTrainer(run.loss, store.aggregate(start), **trainer_kwargs)
+            trainer.load_state_dict(state["trainer"])
+            collector.load_state_dict(state["collector"])
+            log.info("resuming %s from round %d of %d (%d expert labels so far)", algo.name, start,
+                     algo.rounds, totals["expert_labels"])
+        for r in range(start, algo.rounds):
+            t0 = time.perf_counter()
+            data = collector.collect(run, r)
+            transitions = _tag(data.transitions, r, totals["episodes"])
+            store.write_round(r, transitions)
+            collect_s += time.perf_counter() - t0
+            t1 = time.perf_counter()
+            if trainer is not None and algo.warm_start:
+                if transitions.shape[0]:
+                    trainer.extend(transitions)
+            else:
+                if trainer is not None:
+                    run.policy, run.loss = run.build_learner(r)
+                trainer = BCTrainer(run.loss, store.aggregate(r + 1), **trainer_kwargs)
+            trainer.generator = torch.Generator().manual_seed(run.seed(r) + 3)
+            trainer.train(algo.steps_per_round)
+            collector.after_training(run, r, data)
+            train_s += time.perf_counter() - t1
+            # Each round's learner, for analyses across rounds (a plain state dict).
+            atomic_torch_save(run.policy.state_dict(), root / "policies" / f"round_{r:03d}.pt")
+            evaluation = ctx.evaluate(run.policy)
+            sources = transitions.get(keys.SOURCE)
+            totals["expert_labels"] += data.labels
+            totals["expert_queries"] += data.expert_queries
+            totals["env_steps"] += data.env_steps
+            totals["episodes"] += data.episodes
+            totals["takeovers"] += data.takeovers
+            demo = transitions.get(keys.EPISODE)[sources == DEMONSTRATION]
+            totals["demo_episodes"] += int(demo.unique().numel())
+            record = {
+                "round": r,
+                "eval": evaluation,
+                "data": {**totals, "round_labels": data.labels,
+                         "sources": {SOURCE_NAMES[int(s)]: int((sources == s).sum()) for s in sources.unique()}},
+                **{k: float(v) for k, v in data.info.items()},
+                "gradient_steps": trainer.step,
+            }
+            records.append(record)
+            ctx.logger.log({f"eval/{k}": v for k, v in evaluation.items() if isinstance(v, (int, float))},
+                           step=totals["expert_labels"])
+            ctx.logger.log({f"data/{k}": v for k, v in totals.items()} | {"data/round": r}, step=r)
+            log.info("%s round %d/%d: %d labels (%d total), normalized return %.3f", algo.name, r + 1,
+                     algo.rounds, data.labels, totals["expert_labels"], evaluation["normalized_return"])
+            store.commit({"round": r + 1, "records": records, "totals": totals, "trainer": trainer.state_dict(),
+                          "collector": collector.state_dict(), "collect_s": collect_s, "train_s": train_s})
+        trainer.save(ctx.output_dir / "checkpoint.pt")
+        return {
+            "eval": dict(records[-1]["eval"]),
+            "data": {"demo_episodes": totals["demo_episodes"], "expert_labels": totals["expert_labels"],
+                     "expert_queries": totals["expert_queries"], "env_steps": totals["env_steps"],
+                     "takeovers": totals["takeovers"], "transitions": len(trainer.buffer)},
+            "rounds": records,
+            "policy": run.policy,
+            "train_s": train_s,
+            "collect_s": collect_s,
+            "step": trainer.step,
         }
-        records.append(record)
-        ctx.logger.log({f"eval/{k}": v for k, v in evaluation.items() if isinstance(v, (int, float))},
-                       step=totals["expert_labels"])
-        ctx.logger.log({f"data/{k}": v for k, v in totals.items()} | {"data/round": r}, step=r)
-        log.info("%s round %d/%d: %d labels (%d total), normalized return %.3f", algo.name, r + 1,
-                 algo.rounds, data.labels, totals["expert_labels"], evaluation["normalized_return"])
-        store.commit({"round": r + 1, "records": records, "totals": totals, "trainer": trainer.state_dict(),
-                      "collector": collector.state_dict(), "collect_s": collect_s, "train_s": train_s})
-    trainer.save(ctx.output_dir / "checkpoint.pt")
-    return {
-        "eval": dict(records[-1]["eval"]),
-        "data": {"demo_episodes": totals["demo_episodes"], "expert_labels": totals["expert_labels"],
-                 "expert_queries": totals["expert_queries"], "env_steps": totals["env_steps"],
-                 "takeovers": totals["takeovers"], "transitions": len(trainer.buffer)},
-        "rounds": records,
-        "policy": run.policy,
-        "train_s": train_s,
-        "collect_s": collect_s,
-        "step": trainer.step,
-    }

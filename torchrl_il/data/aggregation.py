@@ -17,6 +17,7 @@ Layout of ``root``::
 
 from __future__ import annotations
 
+import fcntl
 import json
 import os
 import shutil
@@ -32,6 +33,7 @@ from torchrl_il.io import atomic_torch_save
 __all__ = ["RoundStore"]
 
 STATE_FILE = "state.pt"
+LOCK_FILE = "lock"
 ROUNDS_DIR = "rounds"
 
 
@@ -52,6 +54,28 @@ class RoundStore:
         self.root = Path(root)
         self.root.mkdir(parents=True, exist_ok=True)
         self.metadata = dict(metadata or {})
+        # One writer at a time: a second run on the same folder (a restarted sweep
+        # while an orphaned worker of the old one still runs) would interleave its
+        # rounds with the first's. The lock is the kernel's, so a killed run
+        # releases it and can be resumed.
+        self._lock = open(self.root / LOCK_FILE, "a")  # noqa: SIM115 - held for the store's life
+        try:
+            fcntl.flock(self._lock, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            self._lock.close()
+            raise RuntimeError(f"another run is writing {self.root}; stop it or use another run directory") from None
+
+    def close(self) -> None:
+        """Releases the folder for another run."""
+        if not self._lock.closed:
+            fcntl.flock(self._lock, fcntl.LOCK_UN)
+            self._lock.close()
+
+    def __enter__(self) -> RoundStore:
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
 
     def round_path(self, index: int) -> Path:
         return self.root / ROUNDS_DIR / f"round_{index:03d}"
