@@ -235,29 +235,33 @@ def unimodal(args) -> str:
         "OMP_NUM_THREADS=1 python scripts/train.py -m +experiment=multimodal_unimodal",
         "OMP_NUM_THREADS=1 python scripts/train.py -m +experiment=multimodal_unimodal env=reacher_hard "
         "algo.episode_steps=50",
+        "OMP_NUM_THREADS=1 python scripts/train.py -m +experiment=multimodal_unimodal algo=bc_corrective "
+        "hydra.sweep.dir=multirun/multimodal_unimodal/cartpole_swingup_bc_corrective",
         f"python scripts/multimodal.py unimodal {args.multirun_dir} --doc {args.doc}",
         "```",
         "",
-        "DAgger with each head: 10 rounds of 1000 expert labels, 300 gradient steps per round (warm "
-        "start), 250-step collection episodes on cartpole_swingup and 50-step ones on reacher_hard; "
-        "the final normalized return with the deterministic rule (mean ± 95% CI over seeds) and its "
-        "ratio to the Gaussian head's.",
+        "Each head inside DAgger (and, on cartpole_swingup, corrective BC): 10 rounds of 1000 expert "
+        "labels, 300 gradient steps per round (warm start), 250-step collection episodes on "
+        "cartpole_swingup and 50-step ones on reacher_hard; the final normalized return with the "
+        "deterministic rule (mean ± 95% CI over seeds) and its ratio to the Gaussian head's with the "
+        "same algorithm.",
         "",
-        "| task | policy | seeds | normalized return | / gaussian |",
-        "|---|---|---|---|---|",
+        "| task | algo | policy | seeds | normalized return | / gaussian |",
+        "|---|---|---|---|---|---|",
     ]
     for row in rows:
         ratio = "-" if row["ratio"] is None else f"{row['ratio']:.2f}"
         half = "" if row["half_width"] != row["half_width"] else f" ± {row['half_width']:.3f}"
-        lines.append(f"| {row['task']} | {row['policy']} | {row['seeds']} | {row['mean']:.3f}{half} | {ratio} |")
+        lines.append(f"| {row['task']} | {row['algo']} | {row['policy']} | {row['seeds']} | "
+                     f"{row['mean']:.3f}{half} | {ratio} |")
     lines.append("")
-    for task in sorted({r["task"] for r in rows}):
-        task_rows = [r for r in rows if r["task"] == task]
-        gauss = next((r for r in task_rows if r["policy"] == "gaussian"), None)
+    for task, algo in sorted({(r["task"], r["algo"]) for r in rows}):
+        group = [r for r in rows if (r["task"], r["algo"]) == (task, algo)]
+        gauss = next((r for r in group if r["policy"] == "gaussian"), None)
         if gauss is None:
             continue
-        low = [r["policy"] for r in task_rows if r["policy"] != "gaussian" and r["ratio"] < 0.95]
-        lines.append(f"- {task}: gaussian {gauss['mean']:.3f} (at least 0.8: "
+        low = [r["policy"] for r in group if r["policy"] != "gaussian" and r["ratio"] < 0.95]
+        lines.append(f"- {task}, {algo}: gaussian {gauss['mean']:.3f} (at least 0.8: "
                      f"{'yes' if gauss['mean'] >= 0.8 else 'no'}); heads under 95% of it: "
                      f"{', '.join(low) if low else 'none'}.")
     return "\n".join(lines)

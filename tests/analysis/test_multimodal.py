@@ -21,7 +21,7 @@ def _outcomes(success, side):
 
 
 def _result(policy, seed, det, sample, task="point_mass_obstacle", normalized=0.9):
-    return {"task": task, "policy": policy, "seed": seed,
+    return {"task": task, "algo": "bc", "policy": policy, "seed": seed,
             "eval": {"success_rate": sum(det[0]) / len(det[0]), "outcomes": _outcomes(*det),
                      "episodes": len(det[0]), "normalized_return": normalized},
             "eval_sample": {"success_rate": sum(sample[0]) / len(sample[0]), "outcomes": _outcomes(*sample)}}

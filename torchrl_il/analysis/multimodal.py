@@ -98,19 +98,20 @@ def obstacle_rows(results: list[dict]) -> list[HeadRow]:
 
 
 def unimodal_rows(results: list[dict]) -> list[dict]:
-    """Per task and head: final normalized return (mean, CI), seeds, and the ratio to the Gaussian's."""
-    groups: dict[tuple[str, str], list[float]] = {}
+    """Per task, algorithm and head: final normalized return (mean, CI), seeds, and the
+    ratio to the Gaussian head's on the same task and algorithm."""
+    groups: dict[tuple[str, str, str], list[float]] = {}
     for res in results:
-        groups.setdefault((res["task"], res["policy"]), []).append(res["eval"]["normalized_return"])
+        groups.setdefault((res["task"], res["algo"], res["policy"]), []).append(res["eval"]["normalized_return"])
     rows = []
-    for task in sorted({t for t, _ in groups}):
-        base = groups.get((task, "gaussian"))
+    for task, algo in sorted({(t, a) for t, a, _ in groups}):
+        base = groups.get((task, algo, "gaussian"))
         base_mean = confidence_interval(base)[0] if base else None
-        for policy in sorted((p for t, p in groups if t == task), key=_order):
-            mean, half = confidence_interval(groups[(task, policy)])
-            rows.append({"task": task, "policy": policy, "mean": mean, "half_width": half,
-                         "seeds": len(groups[(task, policy)]),
-                         "ratio": mean / base_mean if base_mean else None})
+        for policy in sorted((p for t, a, p in groups if (t, a) == (task, algo)), key=_order):
+            values = groups[(task, algo, policy)]
+            mean, half = confidence_interval(values)
+            rows.append({"task": task, "algo": algo, "policy": policy, "mean": mean, "half_width": half,
+                         "seeds": len(values), "ratio": mean / base_mean if base_mean else None})
     return rows
 
 
