@@ -7,6 +7,8 @@
 #   python scripts/train.py -m +experiment=multimodal_unimodal
 #   python scripts/train.py -m +experiment=multimodal_unimodal env=reacher_hard algo.episode_steps=50 \
 #     hydra.sweep.dir=multirun/multimodal_unimodal/reacher_hard
+#   python scripts/train.py -m +experiment=multimodal_unimodal algo=bc_corrective \
+#     hydra.sweep.dir=multirun/multimodal_unimodal/cartpole_swingup_bc_corrective
 #   python scripts/multimodal.py unimodal multirun/multimodal_unimodal --doc docs/results.md
 defaults:
   - override /algo: dagger
