@@ -229,7 +229,6 @@ class MultimodalPolicy(TensorDictModuleBase):
 
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
         observation = tensordict.get(self.observation_key)
-        batch = observation.shape[:-1]
         deterministic = interaction_type() in _DETERMINISTIC
         if self.latent_dim:
             latent = self._held_latent(tensordict, self.normalizer(observation))
