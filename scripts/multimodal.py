@@ -234,7 +234,7 @@ def unimodal(args) -> str:
         "```bash",
         "OMP_NUM_THREADS=1 python scripts/train.py -m +experiment=multimodal_unimodal",
         "OMP_NUM_THREADS=1 python scripts/train.py -m +experiment=multimodal_unimodal env=reacher_hard "
-        "algo.episode_steps=50",
+        "algo.episode_steps=50 seed=0,1,2,3,4",
         "OMP_NUM_THREADS=1 python scripts/train.py -m +experiment=multimodal_unimodal algo=bc_corrective "
         "hydra.sweep.dir=multirun/multimodal_unimodal/cartpole_swingup_bc_corrective",
         f"python scripts/multimodal.py unimodal {args.multirun_dir} --doc {args.doc}",

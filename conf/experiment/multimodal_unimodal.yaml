@@ -1,12 +1,12 @@
 # @package _global_
 # The regression check of the multimodal heads on unimodal tasks: DAgger with every
 # head, 10 rounds of 1000 expert labels, 300 gradient steps per round (warm start),
-# 3 seeds, on cartpole_swingup (250-step episodes); run the reacher with
-# `env=reacher_hard algo.episode_steps=50 hydra.sweep.dir=multirun/multimodal_unimodal/reacher_hard`.
+# 3 seeds, on cartpole_swingup (250-step episodes); the reacher runs with 50-step
+# episodes and 5 seeds, and corrective BC on cartpole_swingup, as below.
 #
 #   python scripts/train.py -m +experiment=multimodal_unimodal
 #   python scripts/train.py -m +experiment=multimodal_unimodal env=reacher_hard algo.episode_steps=50 \
-#     hydra.sweep.dir=multirun/multimodal_unimodal/reacher_hard
+#     seed=0,1,2,3,4
 #   python scripts/train.py -m +experiment=multimodal_unimodal algo=bc_corrective \
 #     hydra.sweep.dir=multirun/multimodal_unimodal/cartpole_swingup_bc_corrective
 #   python scripts/multimodal.py unimodal multirun/multimodal_unimodal --doc docs/results.md
