@@ -12,7 +12,7 @@ from torchrl.data import TensorSpec
 from torchrl.modules import MLP
 
 from torchrl_il import keys
-from torchrl_il.policies.multimodal.base import MultimodalPolicy
+from torchrl_il.policies.multimodal.base import MultimodalPolicy, best_of
 from torchrl_il.policies.networks import ACTIVATIONS
 
 __all__ = ["AutoregressivePolicy", "make_autoregressive_policy"]
@@ -154,10 +154,7 @@ class AutoregressivePolicy(MultimodalPolicy):
         deterministic rule draws from fixed noise). The sequences are drawn each
         dimension conditioned on the centres of the earlier ones, the values acted on.
         """
-        u, log_pi = self._draw(obs, self.num_action_samples, midpoints=True)  # [N, *B, d], [N, *B]
-        best = log_pi.argmax(0)
-        index = best.unsqueeze(0).unsqueeze(-1).expand(1, *u.shape[1:])
-        return u.gather(0, index).squeeze(0)
+        return best_of(*self._draw(obs, self.num_action_samples, midpoints=True))
 
     def extra_repr(self) -> str:
         return f"{super().extra_repr()}, num_bins={self.num_bins}"

@@ -46,13 +46,27 @@ from torchrl_il import keys
 from torchrl_il.envs.registry import action_bounds
 from torchrl_il.policies.networks import InputNormalizer
 
-__all__ = ["LATENT", "POLICY_STATE", "MultimodalPolicy", "check_options"]
+__all__ = ["LATENT", "POLICY_STATE", "MultimodalPolicy", "best_of", "check_options"]
 
 POLICY_STATE = "policy_state"
 #: Where a latent head keeps the latent it acts with during an episode.
 LATENT = (POLICY_STATE, "latent")
 
 _DETERMINISTIC = (None, InteractionType.DETERMINISTIC, InteractionType.MODE, InteractionType.MEAN)
+
+
+def best_of(candidates: torch.Tensor, scores: torch.Tensor) -> torch.Tensor:
+    """The candidate with the highest score, per batch element.
+
+    Args:
+        candidates: ``[N, *B, k]``.
+        scores: ``[N, *B]``.
+
+    Returns:
+        ``[*B, k]``.
+    """
+    index = scores.argmax(0)[None, ..., None].expand(1, *candidates.shape[1:])
+    return candidates.gather(0, index).squeeze(0)
 
 
 class MultimodalPolicy(TensorDictModuleBase):
@@ -129,10 +143,7 @@ class MultimodalPolicy(TensorDictModuleBase):
         if self.latent_dim:
             return self._decode_unit(obs, latent)
         samples = self._sample_unit(obs, self.num_action_samples)  # [N, *B, d]
-        scores = self._log_prob_unit(obs.expand(samples.shape[0], *obs.shape), samples)  # [N, *B]
-        best = scores.argmax(0)  # [*B]
-        index = best.unsqueeze(0).unsqueeze(-1).expand(1, *samples.shape[1:])
-        return samples.gather(0, index).squeeze(0)
+        return best_of(samples, self._log_prob_unit(obs.expand(samples.shape[0], *obs.shape), samples))
 
     def _sample_latent(self, batch: torch.Size) -> torch.Tensor:
         """A latent per batch element, ``[*batch, latent_dim]`` (latent heads only)."""
@@ -162,9 +173,7 @@ class MultimodalPolicy(TensorDictModuleBase):
         actions = self._decode_unit(obs, candidates)  # [N, *B, d]
         prior = torch.randn(self.num_marginal_samples, 1, *batch, self.latent_dim)
         log_p = self._decoder_log_prob(obs, prior, actions.unsqueeze(0))  # [M, N, *B]
-        best = log_p.logsumexp(0).argmax(0)  # [*B]
-        index = best.unsqueeze(0).unsqueeze(-1).expand(1, *batch, self.latent_dim)
-        return candidates.gather(0, index).squeeze(0)
+        return best_of(candidates, log_p.logsumexp(0))
 
     def _decode_unit(self, obs: torch.Tensor, latent: torch.Tensor) -> torch.Tensor:
         """The action the decoder gives with the latent held fixed (latent heads only)."""
@@ -200,14 +209,18 @@ class MultimodalPolicy(TensorDictModuleBase):
         gives the same action, as for every other policy of the library, and the
         global random stream is left untouched.
         """
+        obs = self.normalizer(observation)
+        if self.latent_dim and latent is None:
+            latent = self.initial_latent(obs)
+        return self._act(obs, latent)
+
+    def _act(self, obs: torch.Tensor, latent: torch.Tensor | None) -> torch.Tensor:
+        """:meth:`act` on a normalized observation, in the task's units."""
         if self.latent_dim:
-            obs = self.normalizer(observation)
-            if latent is None:
-                latent = self.initial_latent(obs)
             return self.from_unit(self._act_unit(obs, latent))
         with torch.random.fork_rng(devices=[]):
             torch.manual_seed(self.act_seed)
-            return self.from_unit(self._act_unit(self.normalizer(observation), None))
+            return self.from_unit(self._act_unit(obs, None))
 
     # -- TensorDict interface ---------------------------------------------------------
     def make_primer(self) -> TensorDictPrimer | None:
@@ -229,14 +242,15 @@ class MultimodalPolicy(TensorDictModuleBase):
 
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
         observation = tensordict.get(self.observation_key)
-        deterministic = interaction_type() in _DETERMINISTIC
+        obs = self.normalizer(observation)
+        latent = None
         if self.latent_dim:
-            latent = self._held_latent(tensordict, self.normalizer(observation))
+            latent = self._held_latent(tensordict, obs)
             tensordict.set((keys.NEXT, *LATENT), latent)
-        if deterministic:
-            action = self.act(observation, latent if self.latent_dim else None)
+        if interaction_type() in _DETERMINISTIC:
+            action = self._act(obs, latent)
         else:
-            action = self.sample(observation)
+            action = self.from_unit(self._sample_unit(obs, 1).squeeze(0))
         tensordict.set(self.action_key, torch.clamp(action, self.center - self.half_width,
                                                     self.center + self.half_width))
         return tensordict

@@ -13,7 +13,7 @@ from torchrl.data import TensorSpec
 from torchrl.modules import MLP
 
 from torchrl_il import keys
-from torchrl_il.policies.multimodal.base import MultimodalPolicy
+from torchrl_il.policies.multimodal.base import MultimodalPolicy, best_of
 from torchrl_il.policies.networks import ACTIVATIONS
 
 __all__ = ["RealNVPPolicy", "make_realnvp_policy"]
@@ -169,9 +169,7 @@ class RealNVPPolicy(MultimodalPolicy):
     def _act_unit(self, obs: torch.Tensor, latent: torch.Tensor | None) -> torch.Tensor:
         z = torch.randn(self.num_action_samples, *obs.shape[:-1], self.act_dim, device=obs.device)
         u, log_det = self.flow_forward(obs, z)
-        best = (self._base_log_prob(z) - log_det).argmax(0)  # [*B]
-        index = best[None, ..., None].expand(1, *u.shape[1:])
-        return u.gather(0, index).squeeze(0)
+        return best_of(u, self._base_log_prob(z) - log_det)
 
     def extra_repr(self) -> str:
         return f"{super().extra_repr()}, num_couplings={len(self.couplings)}"
