@@ -26,9 +26,10 @@ from torchrl_il.analysis.multimodal import (
     obstacle_rows,
     read_results,
     rollout_positions,
+    side_split,
     unimodal_rows,
 )
-from torchrl_il.envs import make_env, obstacle_outcome
+from torchrl_il.envs import make_env
 from torchrl_il.envs.point_mass_obstacle import (
     EPISODE_STEPS,
     GOAL,
@@ -37,7 +38,7 @@ from torchrl_il.envs.point_mass_obstacle import (
     OBSTACLE,
     OBSTACLE_RADIUS,
 )
-from torchrl_il.evaluation.evaluate import rollout
+from torchrl_il.evaluation import evaluate
 from torchrl_il.experts import make_expert
 from torchrl_il.io import write_doc_section
 
@@ -57,15 +58,11 @@ def _share(left: int, right: int) -> str:
 
 def expert_outcome(episodes: int, seed: int, expert_seed: int) -> tuple[float, int, int]:
     """The expert's success rate and (left, right) on the evaluation seeds."""
-    env = make_env(TASK, seed=seed, num_envs=episodes)
+    env = make_env(TASK)
     expert = make_expert(TASK, action_spec=env.action_spec, action_key="action", seed=expert_seed)
-    env = env.append_transform(expert.make_primer())
-    data = rollout(env, expert, max_steps=EPISODE_STEPS)
     env.close()
-    out = obstacle_outcome(data["next", "observation"])
-    success = out["success"]
-    return (success.float().mean().item(), int(((out["side"] > 0) & success).sum()),
-            int(((out["side"] < 0) & success).sum()))
+    result = evaluate(expert, TASK, episodes=episodes, seed=seed, max_steps=EPISODE_STEPS)
+    return (result.success_rate, *side_split([result.outcomes]))
 
 
 def _arena(ax) -> None:
