@@ -4,6 +4,7 @@ defaults:
   - env: cartpole_swingup
   - expert: scripted
   - policy: gaussian
+  - backbone: mlp
   - algo: bc
   - logger: wandb
   - _self_

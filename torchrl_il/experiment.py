@@ -59,13 +59,15 @@ def run(cfg: DictConfig, output_dir: str | Path, *, group: str | None = None) ->
     expert = make_expert(task, cfg.expert.kind, action_spec=env.action_spec,
                          **expert_options(cfg.expert, seed=cfg.seed))
     resolved = OmegaConf.to_container(cfg, resolve=True)
+    backbone_name = OmegaConf.select(cfg, "backbone.name", default="mlp")
+    backbone_tag = "" if backbone_name == "mlp" else f"-{backbone_name}"
     logger = make_logger(
         cfg.logger.kind,
         log_dir=output_dir,
-        exp_name=f"{task}-{cfg.algo.name}-{cfg.policy.name}-s{cfg.seed}",
+        exp_name=f"{task}-{cfg.algo.name}-{cfg.policy.name}{backbone_tag}-s{cfg.seed}",
         project=cfg.logger.project,
         group=group,
-        tags=(task, cfg.algo.name, cfg.policy.name),
+        tags=(task, cfg.algo.name, cfg.policy.name, *([backbone_name] if backbone_tag else [])),
         config=resolved,
         mode=cfg.logger.mode,
     )
@@ -103,6 +105,7 @@ def run(cfg: DictConfig, output_dir: str | Path, *, group: str | None = None) ->
             "task": task,
             "algo": cfg.algo.name,
             "policy": cfg.policy.name,
+            "backbone": OmegaConf.to_container(cfg.backbone, resolve=True) if "backbone" in cfg else {"name": "mlp"},
             "seed": int(cfg.seed),
             "expert": {
                 "return_mean": expert_eval.return_mean,

@@ -26,6 +26,8 @@ SOURCE = "source"
 ROUND = "round"
 # An ensemble policy's spread: the largest std of its members' actions over the range.
 ACTION_SPREAD = "action_spread"
+# Causal confusion: the action executed at the previous step, a nuisance the learner may see.
+PREV_ACTION = "prev_action"
 
 __all__ = [
     "OBSERVATION",
@@ -48,4 +50,5 @@ __all__ = [
     "SOURCE",
     "ROUND",
     "ACTION_SPREAD",
+    "PREV_ACTION",
 ]

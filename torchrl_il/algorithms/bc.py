@@ -13,7 +13,7 @@ from typing import Literal
 
 import torch
 from tensordict import TensorDict, TensorDictBase
-from torchrl.data import LazyMemmapStorage, LazyTensorStorage, TensorDictReplayBuffer
+from torchrl.data import LazyMemmapStorage, LazyTensorStorage, SliceSampler, TensorDictReplayBuffer
 from torchrl.objectives import LossModule
 from tqdm.auto import tqdm
 
@@ -109,13 +109,38 @@ class BCTrainer:
             if storage_dir is not None
             else LazyTensorStorage(capacity)
         )
-        self.buffer = TensorDictReplayBuffer(storage=storage, batch_size=batch_size)
+        # A loss may add entries its policy reads (a backbone's history window, the
+        # previous action) and train on sequences (a recurrent backbone).
+        self._prepare = getattr(loss_module, "prepare", None)
+        self.sequence_length = getattr(loss_module, "sequence_length", None)
+        self.slice_from = getattr(loss_module, "slice_from", None)
+        train_data = self._prepared(train_data)
+        self.num_slices = None
+        sampler = None
+        if self.sequence_length is not None:
+            self.num_slices = max(1, batch_size // self.sequence_length)
+            if self.slice_from == "random":
+                sampler = SliceSampler(slice_len=self.sequence_length, traj_key=keys.EPISODE, strict_length=True)
+        self.buffer = TensorDictReplayBuffer(
+            storage=storage,
+            batch_size=batch_size if self.num_slices is None else self.num_slices * self.sequence_length,
+            **({"sampler": sampler} if sampler is not None else {}),
+        )
         self.capacity = capacity
         in_keys = list(loss_module.in_keys)
         self._in_keys = in_keys
         self.buffer.extend(train_data.select(*in_keys, strict=False))
+        self._episode_starts: torch.Tensor | None = None
+        if self.sequence_length is not None:
+            self._check_sequences()
         # The policy's input statistics come from the data it is trained on.
-        fit_input_normalizers(loss_module.actor_network, train_data.get(keys.OBSERVATION))
+        fit = getattr(loss_module, "fit_normalizers", None)
+        if fit is not None:
+            fit(train_data)
+        else:
+            fit_input_normalizers(loss_module.actor_network, train_data.get(keys.OBSERVATION))
+        if val_data is not None:
+            val_data = self._prepared(val_data)
         self.val_data = val_data.select(*in_keys, strict=False) if val_data is not None else None
         self.optimizer = torch.optim.Adam(loss_module.parameters(), lr=lr, fused=True)
         self.val_every = val_every
@@ -144,7 +169,37 @@ class BCTrainer:
                 f"the buffer holds {len(self.buffer)} of {self.capacity} transitions; "
                 f"{data.shape[0]} more do not fit (raise the capacity)"
             )
-        self.buffer.extend(data.select(*self._in_keys, strict=False))
+        self.buffer.extend(self._prepared(data).select(*self._in_keys, strict=False))
+        if self.sequence_length is not None:
+            self._check_sequences()
+
+    def _prepared(self, data: TensorDictBase) -> TensorDictBase:
+        return self._prepare(data) if self._prepare is not None else data
+
+    def _check_sequences(self) -> None:
+        """Finds the episodes long enough for a slice; refuses data with none."""
+        episode = self.buffer.storage._storage.get(keys.EPISODE)[: len(self.buffer)]
+        start = torch.ones(episode.shape[0], dtype=torch.bool)
+        start[1:] = episode[1:] != episode[:-1]
+        starts = start.nonzero().squeeze(-1)
+        lengths = torch.diff(starts, append=torch.tensor([episode.shape[0]]))
+        long_enough = lengths >= self.sequence_length
+        if not bool(long_enough.any()):
+            raise ValueError(
+                f"no episode has backbone.sequence_length={self.sequence_length} steps "
+                f"(the longest has {int(lengths.max())}); lower backbone.sequence_length"
+            )
+        self._episode_starts = starts[long_enough]
+
+    def _sample_sequences(self) -> TensorDictBase:
+        """``[num_slices, sequence_length]`` slices, each inside one episode."""
+        length = self.sequence_length
+        if self.slice_from == "random":
+            return self.buffer.sample().reshape(self.num_slices, length)
+        # Each slice is the first ``length`` steps of an episode drawn uniformly.
+        pick = torch.randint(self._episode_starts.shape[0], (self.num_slices,), generator=self.generator)
+        index = self._episode_starts[pick, None] + torch.arange(length)
+        return self.buffer.storage[index.reshape(-1)].reshape(self.num_slices, length)
 
     def _loss_terms(
         self, index: torch.Tensor, *columns: torch.Tensor
@@ -188,9 +243,13 @@ class BCTrainer:
             matmul.fp32_precision = previous
 
     def _update(self) -> dict[str, torch.Tensor]:
-        index = torch.randint(len(self.buffer), (self.batch_size,), generator=self.generator)
         with self._precision():
-            loss, out = self._compute_loss(index)
+            if self.sequence_length is not None:
+                out = self.loss_module(self._sample_sequences())
+                loss = sum(v for k, v in out.items() if k.startswith("loss_"))
+            else:
+                index = torch.randint(len(self.buffer), (self.batch_size,), generator=self.generator)
+                loss, out = self._compute_loss(index)
             # What zero_grad(set_to_none=True) does, without its profiling wrapper,
             # which costs more than the rest of it at this step size.
             for group in self.optimizer.param_groups:
@@ -205,10 +264,28 @@ class BCTrainer:
         """Mean of the summed ``loss_*`` terms over the validation transitions."""
         if self.val_data is None or self.val_data.shape[0] == 0:
             return math.nan
+        training = self.loss_module.training
+        self.loss_module.eval()  # no training-only noise (input dropout) in validation
+        try:
+            if self.sequence_length is not None:
+                return self._sequence_validation_loss()
+            total, count = 0.0, 0
+            for start in range(0, self.val_data.shape[0], chunk):
+                part = self.val_data[start : start + chunk]
+                out = self.loss_module(part)
+                total += sum(v for k, v in out.items() if k.startswith("loss_")).item() * part.shape[0]
+                count += part.shape[0]
+            return total / count
+        finally:
+            self.loss_module.train(training)
+
+    def _sequence_validation_loss(self) -> float:
+        """The validation loss of a recurrent policy: each held-out episode as one sequence."""
+        episode = self.val_data.get(keys.EPISODE)
+        _, counts = torch.unique_consecutive(episode, return_counts=True)
         total, count = 0.0, 0
-        for start in range(0, self.val_data.shape[0], chunk):
-            part = self.val_data[start : start + chunk]
-            out = self.loss_module(part)
+        for part in self.val_data.split(counts.tolist()):
+            out = self.loss_module(part.unsqueeze(0))
             total += sum(v for k, v in out.items() if k.startswith("loss_")).item() * part.shape[0]
             count += part.shape[0]
         return total / count

@@ -4,10 +4,12 @@ from __future__ import annotations
 
 import time
 
+from omegaconf import OmegaConf
+
 from torchrl_il import keys
 from torchrl_il.algorithms.bc import BCTrainer
 from torchrl_il.algorithms.context import RunContext
-from torchrl_il.config import instantiate
+from torchrl_il.policies.backbones import policy_from_config
 from torchrl_il.data import collect_demonstrations, load_demonstrations, split_by_episode
 from torchrl_il.data.demonstrations import DemoDataset
 from torchrl_il.objectives import make_loss
@@ -60,9 +62,9 @@ def run_bc(ctx: RunContext) -> dict:
     dataset = get_demonstrations(ctx)
     train_data, val_data = split_by_episode(dataset, cfg.data.val_episodes)
     collect_s = time.perf_counter() - start
-    policy = instantiate(cfg.policy, observation_spec=ctx.env.observation_spec[keys.OBSERVATION],
-                         action_spec=ctx.env.action_spec)
-    loss = make_loss(policy, label_margin=cfg.algo.label_margin)
+    policy = policy_from_config(cfg, ctx.env.observation_spec[keys.OBSERVATION], ctx.env.action_spec)
+    loss = make_loss(policy, label_margin=cfg.algo.label_margin,
+                     action_dropout=OmegaConf.select(cfg, "backbone.action_dropout", default=0.0))
     trainer = BCTrainer(
         loss,
         train_data,

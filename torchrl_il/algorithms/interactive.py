@@ -25,6 +25,7 @@ import time
 from dataclasses import dataclass, field
 
 import torch
+from omegaconf import OmegaConf
 from tensordict import TensorDictBase
 
 from torchrl_il import keys
@@ -37,6 +38,7 @@ from torchrl_il.data.sources import DEMONSTRATION, SOURCE_NAMES
 from torchrl_il.io import atomic_torch_save
 from torchrl_il.objectives import make_loss
 from torchrl_il.policies import EnsemblePolicy
+from torchrl_il.policies.backbones import policy_from_config
 
 __all__ = ["InteractiveRun", "RoundCollector", "RoundData", "run_interactive"]
 
@@ -123,9 +125,10 @@ class InteractiveRun:
         if self.collector.ensemble_size > 1:
             members = [instantiate(self.cfg.policy, **specs) for _ in range(self.collector.ensemble_size)]
             policy = EnsemblePolicy(members, action_spec=self.action_spec)
-        else:
-            policy = instantiate(self.cfg.policy, **specs)
-        return policy, make_loss(policy, label_margin=margin)
+            return policy, make_loss(policy, label_margin=margin)
+        policy = policy_from_config(self.cfg, specs["observation_spec"], specs["action_spec"])
+        dropout = OmegaConf.select(self.cfg, "backbone.action_dropout", default=0.0)
+        return policy, make_loss(policy, label_margin=margin, action_dropout=dropout)
 
     @property
     def episode_steps(self) -> int:

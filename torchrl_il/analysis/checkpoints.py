@@ -22,7 +22,7 @@ from tensordict import TensorDictBase
 from tensordict.nn import InteractionType, set_interaction_type
 
 from torchrl_il import keys
-from torchrl_il.config import instantiate
+from torchrl_il.policies.backbones import policy_from_config
 from torchrl_il.envs import action_bounds, make_env
 from torchrl_il.evaluation import disagreement
 
@@ -46,8 +46,7 @@ class Checkpoint:
     def policy(self):
         cfg = OmegaConf.create(self.cfg)
         env = make_env(self.task)
-        policy = instantiate(cfg.policy, observation_spec=env.observation_spec[keys.OBSERVATION],
-                             action_spec=env.action_spec)
+        policy = policy_from_config(cfg, env.observation_spec[keys.OBSERVATION], env.action_spec)
         policy.load_state_dict(torch.load(self.path, weights_only=True))
         return policy.eval()
 

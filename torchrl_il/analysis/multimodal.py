@@ -18,7 +18,7 @@ import torch
 from omegaconf import OmegaConf
 
 from torchrl_il import keys
-from torchrl_il.config import instantiate
+from torchrl_il.policies.backbones import policy_from_config
 from torchrl_il.envs import make_env
 from torchrl_il.evaluation.aggregate import confidence_interval
 from torchrl_il.evaluation.evaluate import labelled_rollout
@@ -120,8 +120,7 @@ def load_policy(run_dir: str | Path):
     run_dir = Path(run_dir)
     cfg = OmegaConf.load(run_dir / ".hydra" / "config.yaml")
     env = make_env(cfg.env.name)
-    policy = instantiate(cfg.policy, observation_spec=env.observation_spec[keys.OBSERVATION],
-                         action_spec=env.action_spec)
+    policy = policy_from_config(cfg, env.observation_spec[keys.OBSERVATION], env.action_spec)
     state = torch.load(run_dir / "checkpoint.pt", weights_only=True)
     policy.load_state_dict(state["policy"])
     env.close()

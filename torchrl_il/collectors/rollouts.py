@@ -37,6 +37,7 @@ TRANSITION_KEYS = (
     keys.IS_INIT,
     keys.STEP_COUNT,
     keys.EPISODE,
+    keys.PREV_ACTION,
     (keys.NEXT, keys.OBSERVATION),
     (keys.NEXT, keys.REWARD),
     (keys.NEXT, keys.DONE),

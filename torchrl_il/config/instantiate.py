@@ -34,6 +34,10 @@ _MINIMA = {
     "algo.hold": 0,
     "algo.ensemble_size": 1,
     "algo.max_steps_factor": 1,
+    "backbone.length": 1,
+    "backbone.hidden_size": 1,
+    "backbone.num_layers": 1,
+    "backbone.sequence_length": 1,
     "algo.noise_std": 0,
     "algo.noise_gain": 0,
     "algo.position_scale": 0,
@@ -46,6 +50,8 @@ _ALGO_CHOICES = {
     "algo.mix_mode": ("step", "episode"),
     "algo.noise_fit": ("learner_error", "fixed"),
     "algo.gate": ("expert", "ensemble"),
+    "backbone.observation": ("full", "no_velocity"),
+    "backbone.slice_from": ("random", "episode_start"),
 }
 
 
@@ -56,6 +62,7 @@ def validate(cfg: DictConfig) -> None:
     from torchrl_il.experts import EXPERT_KINDS
     from torchrl_il.loggers import LOGGER_KINDS
     from torchrl_il.policies import POLICIES
+    from torchrl_il.policies.backbones import BACKBONES
 
     for key, lowest in _MINIMA.items():
         value = OmegaConf.select(cfg, key)
@@ -78,6 +85,20 @@ def validate(cfg: DictConfig) -> None:
         value = OmegaConf.select(cfg, key)
         if value is not None and value not in valid:
             raise ConfigError(f"unknown {key} {value!r}; valid choices: {', '.join(valid)}")
+    dropout = OmegaConf.select(cfg, "backbone.action_dropout")
+    if dropout is not None and not 0 <= dropout < 1:
+        raise ConfigError(f"backbone.action_dropout must be in [0, 1), got {dropout}")
+    if dropout and not cfg.backbone.previous_action:
+        raise ConfigError("backbone.action_dropout needs backbone.previous_action=true")
+    backbone = OmegaConf.select(cfg, "backbone.name")
+    if backbone not in (None, "mlp") and OmegaConf.select(cfg, "algo.gate") == "ensemble":
+        raise ConfigError(f"backbone={backbone} is not available with algo.gate=ensemble; use backbone=mlp")
+    temporal = backbone in ("history", "lstm", "gru") or bool(OmegaConf.select(cfg, "backbone.previous_action"))
+    if temporal and cfg.algo.name in ("hg_dagger", "hg_dagger_ensemble", "bc_corrective"):
+        raise ConfigError(
+            f"backbone={backbone} (history, recurrence or the previous action) needs whole episodes in the "
+            f"dataset, and algo={cfg.algo.name} stores single labelled steps; use algo=bc, dagger or dart"
+        )
     for key in ("algo.beta0", "algo.p", "algo.corrective_fraction"):
         value = OmegaConf.select(cfg, key)
         if value is not None and not 0 <= value <= 1:
@@ -92,6 +113,7 @@ def validate(cfg: DictConfig) -> None:
         ("env.name", cfg.env.name, list_tasks()),
         ("expert.kind", cfg.expert.kind, EXPERT_KINDS),
         ("policy.name", cfg.policy.name, list(POLICIES)),
+        *([("backbone.name", backbone, BACKBONES)] if backbone is not None else []),
         ("algo.name", cfg.algo.name, list(ALGORITHMS)),
         ("logger.kind", cfg.logger.kind, LOGGER_KINDS),
         ("logger.mode", cfg.logger.mode, ("offline", "online", "disabled")),

@@ -14,6 +14,7 @@ from omegaconf import MISSING
 
 __all__ = [
     "AlgoConfig",
+    "BackboneConfig",
     "CorrectiveConfig",
     "DAggerConfig",
     "DARTConfig",
@@ -128,6 +129,32 @@ class AutoregressivePolicyConfig(PolicyConfig):
     name: str = "autoregressive"
     num_bins: int = 32
     num_action_samples: int = 32
+
+
+@dataclass
+class BackboneConfig:
+    """What sits between the observation and the policy head (the ``backbone`` group).
+
+    ``mlp`` feeds the head the current inputs, ``history`` a window of the last
+    ``length`` steps (zero-padded before an episode's start), ``lstm`` / ``gru`` the
+    output of a recurrent cell of ``hidden_size`` trained on slices of
+    ``sequence_length`` steps (``train.batch_size // sequence_length`` slices per
+    step) drawn anywhere inside episodes (``slice_from: random``) or at their
+    starts (``episode_start``). What the learner sees: ``observation: full`` or
+    ``no_velocity`` (the task's velocity entries hidden), with the previous
+    executed action appended (``previous_action``); ``action_dropout`` zeroes that
+    action in a fraction of the training examples.
+    """
+
+    name: str = "mlp"
+    observation: str = "full"
+    previous_action: bool = False
+    action_dropout: float = 0.0
+    length: int = 1
+    hidden_size: int = 128
+    num_layers: int = 1
+    sequence_length: int = 32
+    slice_from: str = "random"
 
 
 @dataclass
@@ -280,6 +307,7 @@ class Config:
     env: EnvConfig = MISSING
     expert: ExpertConfig = MISSING
     policy: PolicyConfig = MISSING
+    backbone: BackboneConfig = MISSING
     algo: AlgoConfig = MISSING
     logger: LoggerConfig = MISSING
     data: DataConfig = field(default_factory=DataConfig)
@@ -299,6 +327,7 @@ def register_configs() -> None:
     for name, node in (("mog", MoGPolicyConfig), ("cvae", CVAEPolicyConfig), ("realnvp", RealNVPPolicyConfig),
                        ("svgd", SVGDPolicyConfig), ("autoregressive", AutoregressivePolicyConfig)):
         cs.store(group="policy", name=f"base_{name}", node=node)
+    cs.store(group="backbone", name="base_backbone", node=BackboneConfig)
     cs.store(group="algo", name="base_algo", node=AlgoConfig)
     cs.store(group="algo", name="base_corrective", node=CorrectiveConfig)
     cs.store(group="algo", name="base_dagger", node=DAggerConfig)

@@ -8,19 +8,25 @@ from torchrl_il.envs.registry import (
     action_bounds,
     get_task,
     list_tasks,
+    observation_layout,
     register_task,
     suite_builder,
+    velocity_dims,
 )
+from torchrl_il.envs.transforms import PreviousAction
 from torchrl_il.envs import tasks as _builtin_tasks  # noqa: F401  (registers the built-in tasks)
 
 __all__ = [
     "BatchedDMControlEnv",
+    "PreviousAction",
     "TaskSpec",
     "action_bounds",
     "get_task",
     "list_tasks",
     "make_env",
+    "observation_layout",
     "obstacle_outcome",
     "register_task",
     "suite_builder",
+    "velocity_dims",
 ]

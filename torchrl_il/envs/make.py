@@ -18,12 +18,18 @@ from torchrl.envs import (
 from torchrl_il import keys
 from torchrl_il.envs.batched import BatchedDMControlEnv
 from torchrl_il.envs.registry import get_task
+from torchrl_il.envs.transforms import PreviousAction
 
 __all__ = ["make_env"]
 
 
 def make_env(
-    task: str, *, seed: int = 0, num_envs: int | None = None, max_episode_steps: int | None = None
+    task: str,
+    *,
+    seed: int = 0,
+    num_envs: int | None = None,
+    max_episode_steps: int | None = None,
+    previous_action: bool = False,
 ) -> EnvBase:
     """Builds the environment of a registered task.
 
@@ -39,6 +45,10 @@ def make_env(
             environments stepped in one process (the fast path used for collection).
         max_episode_steps: with ``num_envs``, cut episodes short (truncated) after this
             many steps; ``None`` keeps the task's own limit.
+        previous_action: also expose ``"prev_action"``, the action executed at the
+            previous step (zeros at each episode start), through
+            :class:`~torchrl_il.envs.transforms.PreviousAction`; the batched form is
+            then wrapped in a ``TransformedEnv``. ``"observation"`` is unchanged.
 
     Returns:
         A TorchRL environment.
@@ -52,9 +62,12 @@ def make_env(
     if num_envs is not None:
         if num_envs < 1:
             raise ValueError(f"num_envs must be at least 1, got {num_envs}")
-        return BatchedDMControlEnv(
+        env = BatchedDMControlEnv(
             spec.builder, num_envs, seed=seed, max_episode_steps=max_episode_steps
         )
+        if previous_action:
+            env = TransformedEnv(env, PreviousAction())
+        return env
     if max_episode_steps is not None:
         raise ValueError("max_episode_steps needs num_envs (the batched env)")
     if spec.domain is not None:
@@ -64,14 +77,14 @@ def make_env(
     else:
         base = DMControlWrapper(spec.builder(seed))
     obs_keys = list(base.observation_spec.keys())
-    env = TransformedEnv(
-        base,
-        Compose(
-            CatTensors(in_keys=obs_keys, out_key=keys.OBSERVATION, del_keys=True),
-            DoubleToFloat(),
-            StepCounter(),
-            RewardSum(),
-            InitTracker(),
-        ),
-    )
+    transforms = [
+        CatTensors(in_keys=obs_keys, out_key=keys.OBSERVATION, del_keys=True),
+        DoubleToFloat(),
+        StepCounter(),
+        RewardSum(),
+        InitTracker(),
+    ]
+    if previous_action:
+        transforms.append(PreviousAction())
+    env = TransformedEnv(base, Compose(*transforms))
     return env

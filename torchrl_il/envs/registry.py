@@ -8,12 +8,23 @@ judged. Registering a task is one call to :func:`register_task`.
 from __future__ import annotations
 
 import dataclasses
+import functools
+import math
 from collections.abc import Callable
 from typing import Literal
 
 import torch
 
-__all__ = ["TaskSpec", "action_bounds", "register_task", "get_task", "list_tasks", "suite_builder"]
+__all__ = [
+    "TaskSpec",
+    "action_bounds",
+    "register_task",
+    "get_task",
+    "list_tasks",
+    "observation_layout",
+    "suite_builder",
+    "velocity_dims",
+]
 
 
 def action_bounds(action_spec) -> tuple[torch.Tensor, torch.Tensor]:
@@ -101,3 +112,61 @@ def get_task(name: str) -> TaskSpec:
 def list_tasks() -> list[str]:
     """The registered task names, sorted."""
     return sorted(_TASKS)
+
+
+@functools.cache
+def _observation_layout(name: str) -> tuple[tuple[str, int, int], ...]:
+    # (entry, start, stop) of each observation entry; a task's name is registered
+    # once, so its layout never changes.
+    spec = get_task(name)
+    layout = []
+    start = 0
+    for key, array_spec in spec.builder(0).observation_spec().items():
+        # A scalar entry (shape ()) counts one dimension.
+        size = math.prod(array_spec.shape)
+        layout.append((key, start, start + size))
+        start += size
+    return tuple(layout)
+
+
+def observation_layout(task: str) -> dict[str, slice]:
+    """Where each dm-control observation entry lies in the task's flat ``"observation"``.
+
+    The entries come in the order of the dm-control ``observation_spec()``, the
+    order in which :func:`~torchrl_il.envs.make_env` concatenates them, each raveled
+    (a scalar entry takes one dimension). Computed once per task.
+
+    Args:
+        task: a registered task name.
+
+    Returns:
+        ``{entry: slice}``, in concatenation order; the slices tile the observation.
+
+    Raises:
+        ValueError: for an unknown task.
+
+    Example:
+        >>> observation_layout("cartpole_swingup")
+        {'position': slice(0, 3, None), 'velocity': slice(3, 5, None)}
+    """
+    return {key: slice(start, stop) for key, start, stop in _observation_layout(task)}
+
+
+def velocity_dims(task: str) -> list[int]:
+    """The indices of the flat ``"observation"`` that hold the ``velocity`` entry.
+
+    Args:
+        task: a registered task name.
+
+    Returns:
+        The indices in increasing order; empty when the task has no ``velocity`` entry.
+
+    Raises:
+        ValueError: for an unknown task.
+
+    Example:
+        >>> velocity_dims("cartpole_swingup")
+        [3, 4]
+    """
+    columns = observation_layout(task).get("velocity")
+    return [] if columns is None else list(range(columns.start, columns.stop))

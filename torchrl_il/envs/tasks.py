@@ -1,9 +1,10 @@
-"""The built-in tasks: six dm-control suite tasks and one custom task, with their scripted experts."""
+"""The built-in tasks: six dm-control suite tasks and two custom tasks, with their scripted experts."""
 
 from __future__ import annotations
 
 import torch
 
+from torchrl_il.envs.point_mass_cue import build_point_mass_cue, cue_outcome, cue_success
 from torchrl_il.envs.point_mass_obstacle import build_point_mass_obstacle, obstacle_outcome, obstacle_success
 from torchrl_il.envs.registry import TaskSpec, register_task, suite_builder
 from torchrl_il.experts.scripted import (
@@ -11,6 +12,7 @@ from torchrl_il.experts.scripted import (
     CartpoleSwingupController,
     PendulumSwingupController,
     PointMassController,
+    PointMassCueExpert,
     PointMassObstacleExpert,
     ReacherController,
 )
@@ -42,6 +44,8 @@ BUILTIN_TASKS = (
              success=settled_in_target, domain="reacher", task="hard"),
     TaskSpec("point_mass_obstacle", build_point_mass_obstacle, PointMassObstacleExpert,
              success=obstacle_success, success_from="observations", outcomes=obstacle_outcome),
+    TaskSpec("point_mass_cue", build_point_mass_cue, PointMassCueExpert,
+             success=cue_success, outcomes=cue_outcome),
 )
 
 for _spec in BUILTIN_TASKS:

@@ -140,8 +140,9 @@ def labelled_rollout(
         modules.append(expert)
     for module in modules:
         primer = getattr(module, "make_primer", lambda: None)()
-        if primer is not None:
-            env = env.append_transform(primer)
+        for transform in primer if isinstance(primer, (list, tuple)) else [primer]:
+            if transform is not None:
+                env = env.append_transform(transform)
     # The policy acts; the expert, after it, only labels the same states.
     data = rollout(env, TensorDictSequential(*modules), max_steps=max_steps, interaction=interaction)
     env.close()

@@ -117,12 +117,14 @@ def _head_loss_class(policy: MultimodalPolicy) -> type[HeadLoss]:
     )
 
 
-def make_loss(policy: TensorDictModuleBase, *, label_margin: float = 1e-3) -> LossModule:
+def make_loss(policy: TensorDictModuleBase, *, label_margin: float = 1e-3, action_dropout: float = 0.0) -> LossModule:
     """The loss that trains ``policy``: its head's loss module, or BC's likelihood / regression.
 
     A multimodal head's loss gets the head's ``loss_options`` (its KL weight, its
     number of particles, ...); an :class:`~torchrl_il.policies.EnsemblePolicy` gets
-    one loss per member.
+    one loss per member; a :class:`~torchrl_il.policies.backbones.BackbonePolicy`
+    gets its head's loss on the backbone's features (with ``action_dropout``, see
+    :class:`~torchrl_il.objectives.backbone.BackboneLoss`).
 
     Example:
         >>> from torchrl.data import Bounded, Unbounded
@@ -131,9 +133,15 @@ def make_loss(policy: TensorDictModuleBase, *, label_margin: float = 1e-3) -> Lo
         >>> type(make_loss(policy)).__name__
         'BehaviorCloningLoss'
     """
+    from torchrl_il.objectives.backbone import BackboneLoss
     from torchrl_il.objectives.ensemble import EnsembleBCLoss
+    from torchrl_il.policies.backbones import BackbonePolicy
     from torchrl_il.policies.ensemble import EnsemblePolicy
 
+    if isinstance(policy, BackbonePolicy):
+        return BackboneLoss(policy, label_margin=label_margin, action_dropout=action_dropout)
+    if action_dropout:
+        raise ValueError("action_dropout needs a backbone that reads the previous action")
     if isinstance(policy, EnsemblePolicy):
         return EnsembleBCLoss(policy, label_margin=label_margin)
     if isinstance(policy, MultimodalPolicy):

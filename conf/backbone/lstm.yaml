@@ -1,0 +1,7 @@
+# TorchRL's LSTMModule in front of the head, trained on slices of `sequence_length` steps.
+defaults:
+  - base_backbone
+
+name: lstm
+hidden_size: 128
+sequence_length: 32

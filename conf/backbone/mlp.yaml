@@ -1,0 +1,5 @@
+# The head's own MLP on the current observation (the default).
+defaults:
+  - base_backbone
+
+name: mlp

@@ -1,0 +1,128 @@
+"""What the learner sees, built the same way from an environment step and from a dataset.
+
+The expert always reads the full ``"observation"``. The learner may see less (the
+velocities hidden, to make the state partly observed) and more (the previous
+executed action, ``"prev_action"``, a nuisance that correlates with the expert's
+next action and invites copycat behaviour). :class:`LearnerInputs` builds that
+input vector from a TensorDict; :func:`shift_in_episode` builds the past of any
+entry from a flat dataset ordered by episode and time, which is how history windows
+and previous actions are made for training.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import torch
+from tensordict import TensorDictBase
+
+from torchrl_il import keys
+
+__all__ = ["LearnerInputs", "add_previous_action", "episode_positions", "shift_in_episode"]
+
+
+def episode_positions(data: TensorDictBase) -> torch.Tensor:
+    """The step of each transition within its episode, ``[N]``, for data ordered by episode.
+
+    Transitions of one episode must be contiguous and in time order (what the
+    collectors and the aggregated datasets store); where the data holds a
+    ``"step_count"``, it is checked against the positions, so data in another
+    order is refused rather than silently mixed.
+    """
+    episode = data.get(keys.EPISODE).reshape(-1)
+    n = episode.shape[0]
+    index = torch.arange(n)
+    start = torch.ones(n, dtype=torch.bool)
+    start[1:] = episode[1:] != episode[:-1]
+    first = torch.where(start, index, torch.zeros_like(index)).cummax(0).values
+    position = index - first
+    step = data.get(keys.STEP_COUNT, None)
+    if step is not None and not torch.equal(step.reshape(-1).long(), position):
+        raise ValueError("transitions must be ordered by episode and by time within each episode "
+                         "(their step_count disagrees with their position in the episode)")
+    return position
+
+
+def shift_in_episode(x: torch.Tensor, position: torch.Tensor, lag: int) -> torch.Tensor:
+    """``x`` from ``lag`` steps earlier in the same episode; zeros before the episode starts."""
+    if lag == 0:
+        return x
+    shifted = torch.zeros_like(x)
+    shifted[lag:] = x[:-lag]
+    valid = (position >= lag).reshape(-1, *([1] * (x.ndim - 1)))
+    return torch.where(valid, shifted, torch.zeros((), dtype=x.dtype))
+
+
+def add_previous_action(data: TensorDictBase, position: torch.Tensor | None = None) -> TensorDictBase:
+    """Sets ``"prev_action"``: the action executed one step earlier, zero at episode starts.
+
+    The same entry as :class:`~torchrl_il.envs.PreviousAction` writes during a rollout.
+    """
+    if keys.PREV_ACTION in data.keys():
+        return data
+    position = episode_positions(data) if position is None else position
+    data.set(keys.PREV_ACTION, shift_in_episode(data.get(keys.ACTION).float(), position, 1))
+    return data
+
+
+class LearnerInputs:
+    """The learner's input vector: chosen observation dims, then the previous action.
+
+    Args:
+        obs_dim: size of the full observation.
+        act_dim: size of the action.
+
+    Keyword Args:
+        observation_dims: the observation dims the learner sees (``None``: all).
+        previous_action: append ``"prev_action"``.
+    """
+
+    def __init__(
+        self,
+        obs_dim: int,
+        act_dim: int,
+        *,
+        observation_dims: Sequence[int] | None = None,
+        previous_action: bool = False,
+    ) -> None:
+        dims = list(range(obs_dim)) if observation_dims is None else [int(d) for d in observation_dims]
+        if not dims:
+            raise ValueError("the learner must see at least one observation dim")
+        if any(not 0 <= d < obs_dim for d in dims):
+            raise ValueError(f"observation dims {dims} out of range for an observation of size {obs_dim}")
+        self.obs_dim = obs_dim
+        self.act_dim = act_dim
+        self.observation_dims = dims
+        self.previous_action = previous_action
+        self._select = None if dims == list(range(obs_dim)) else torch.tensor(dims)
+
+    @property
+    def is_identity(self) -> bool:
+        """Whether the learner sees exactly the observation."""
+        return self._select is None and not self.previous_action
+
+    @property
+    def dim(self) -> int:
+        return len(self.observation_dims) + (self.act_dim if self.previous_action else 0)
+
+    @property
+    def in_keys(self) -> list[str]:
+        return [keys.OBSERVATION] + ([keys.PREV_ACTION] if self.previous_action else [])
+
+    def action_mask(self) -> torch.Tensor:
+        """``[dim]``: True on the entries that hold the previous action."""
+        mask = torch.zeros(self.dim, dtype=torch.bool)
+        if self.previous_action:
+            mask[len(self.observation_dims):] = True
+        return mask
+
+    def __call__(self, tensordict: TensorDictBase) -> torch.Tensor:
+        x = tensordict.get(keys.OBSERVATION)
+        if self._select is not None:
+            x = x.index_select(-1, self._select)
+        if self.previous_action:
+            x = torch.cat([x, tensordict.get(keys.PREV_ACTION).to(x.dtype)], -1)
+        return x
+
+    def describe(self) -> dict:
+        return {"observation_dims": self.observation_dims, "previous_action": self.previous_action}
