@@ -25,12 +25,14 @@ from torchrl_il.data import (
 from torchrl_il.envs import list_tasks, make_env, register_task
 from torchrl_il.evaluation import evaluate, normalized_return
 from torchrl_il.experts import make_expert
-from torchrl_il.objectives import BehaviorCloningLoss
+from torchrl_il.objectives import BehaviorCloningLoss, make_loss
 from torchrl_il.policies import make_policy
+from torchrl_il.policies.backbones import build_policy
 
 __all__ = [
     "BCTrainer",
     "BehaviorCloningLoss",
+    "build_policy",
     "MixturePolicy",
     "RoundStore",
     "collect_corrective",
@@ -42,6 +44,7 @@ __all__ = [
     "make_beta_schedule",
     "make_env",
     "make_expert",
+    "make_loss",
     "make_policy",
     "normalized_return",
     "register_task",

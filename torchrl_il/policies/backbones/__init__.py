@@ -13,7 +13,14 @@ from torchrl_il.policies.backbones.inputs import (
     episode_positions,
     shift_in_episode,
 )
-from torchrl_il.policies.backbones.policy import BACKBONES, OBSERVATIONS, BackbonePolicy, build_policy, make_backbone, policy_from_config
+from torchrl_il.policies.backbones.policy import (
+    BACKBONES,
+    OBSERVATIONS,
+    BackbonePolicy,
+    build_policy,
+    make_backbone,
+    policy_from_config,
+)
 from torchrl_il.policies.backbones.recurrent import RecurrentBackbone
 from torchrl_il.policies.backbones.window import FEATURES, HISTORY, WindowBackbone
 

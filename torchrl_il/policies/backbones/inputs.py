@@ -116,13 +116,16 @@ class LearnerInputs:
             mask[len(self.observation_dims):] = True
         return mask
 
-    def __call__(self, tensordict: TensorDictBase) -> torch.Tensor:
-        x = tensordict.get(keys.OBSERVATION)
-        if self._select is not None:
-            x = x.index_select(-1, self._select)
+    def combine(self, observation: torch.Tensor, prev_action: torch.Tensor | None = None) -> torch.Tensor:
+        """The input vector from the full observation (and the previous action)."""
+        x = observation if self._select is None else observation.index_select(-1, self._select)
         if self.previous_action:
-            x = torch.cat([x, tensordict.get(keys.PREV_ACTION).to(x.dtype)], -1)
+            x = torch.cat([x, prev_action.to(x.dtype)], -1)
         return x
+
+    def __call__(self, tensordict: TensorDictBase) -> torch.Tensor:
+        prev = tensordict.get(keys.PREV_ACTION) if self.previous_action else None
+        return self.combine(tensordict.get(keys.OBSERVATION), prev)
 
     def describe(self) -> dict:
         return {"observation_dims": self.observation_dims, "previous_action": self.previous_action}

@@ -9,7 +9,6 @@ from tensordict import TensorDictBase
 from tensordict.nn import TensorDictModuleBase, TensorDictSequential
 from torchrl.data import TensorSpec, Unbounded
 
-from torchrl_il import keys
 from torchrl_il.policies.backbones.inputs import LearnerInputs
 from torchrl_il.policies.backbones.recurrent import RecurrentBackbone
 from torchrl_il.policies.backbones.window import FEATURES, WindowBackbone

@@ -20,7 +20,11 @@ from tensordict.nn import TensorDictModule, TensorDictModuleBase, TensorDictSequ
 from torchrl.modules import GRUModule, LSTMModule
 
 from torchrl_il import keys
-from torchrl_il.policies.backbones.inputs import LearnerInputs, add_previous_action, episode_positions
+from torchrl_il.policies.backbones.inputs import (
+    LearnerInputs,
+    add_previous_action,
+    episode_positions,
+)
 from torchrl_il.policies.backbones.window import FEATURES
 from torchrl_il.policies.networks import InputNormalizer
 
@@ -36,13 +40,8 @@ class _Inputs(torch.nn.Module):
         self.inputs = inputs
         self.normalizer = InputNormalizer(inputs.dim)
 
-    def forward(self, *tensors: torch.Tensor) -> torch.Tensor:
-        x = tensors[0]
-        if self.inputs._select is not None:
-            x = x.index_select(-1, self.inputs._select)
-        if self.inputs.previous_action:
-            x = torch.cat([x, tensors[1].to(x.dtype)], -1)
-        return self.normalizer(x)
+    def forward(self, observation: torch.Tensor, prev_action: torch.Tensor | None = None) -> torch.Tensor:
+        return self.normalizer(self.inputs.combine(observation, prev_action))
 
 
 class RecurrentBackbone(TensorDictModuleBase):

@@ -18,7 +18,12 @@ from torchrl.data import Composite, Unbounded
 from torchrl.envs import TensorDictPrimer
 
 from torchrl_il import keys
-from torchrl_il.policies.backbones.inputs import LearnerInputs, add_previous_action, episode_positions, shift_in_episode
+from torchrl_il.policies.backbones.inputs import (
+    LearnerInputs,
+    add_previous_action,
+    episode_positions,
+    shift_in_episode,
+)
 
 __all__ = ["FEATURES", "HISTORY", "WindowBackbone"]
 

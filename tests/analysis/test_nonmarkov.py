@@ -1,0 +1,82 @@
+"""The non-Markovian study's tables: grouping, significant drops, recovery, and the script."""
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+import yaml
+
+from torchrl_il.analysis.nonmarkov import (
+    backbone_label,
+    copycat_rows,
+    load_runs,
+    significant_drop,
+)
+
+ROOT = Path(__file__).resolve().parents[2]
+
+
+def write_run(root: Path, name: str, *, task="cartpole_balance", algo="bc", backbone=None, value=1.0,
+              success=None, expert="scripted", seed=0, val_loss=-1.0) -> None:
+    run = root / name
+    (run / ".hydra").mkdir(parents=True)
+    backbone = backbone or {"name": "mlp"}
+    result = {"task": task, "algo": algo, "policy": "gaussian", "backbone": backbone, "seed": seed,
+              "eval": {"normalized_return": value, "success_rate": success, "val_loss": val_loss, "episodes": 10},
+              "data": {"demo_episodes": 10, "expert_labels": 10000}}
+    (run / "results.json").write_text(json.dumps(result))
+    cfg = {"expert": {"kind": expert}, "algo": {"name": algo, "mix_mode": "episode"}, "backbone": backbone,
+           "train": {"steps": 100, "batch_size": 64}}
+    (run / ".hydra" / "config.yaml").write_text(yaml.safe_dump(cfg))
+
+
+def test_significant_drop_needs_separate_intervals():
+    assert significant_drop([1.0, 0.98, 0.99], [0.5, 0.52, 0.49])
+    assert not significant_drop([1.0, 0.5, 0.9], [0.8, 0.6, 0.95])
+    assert not significant_drop([0.5, 0.52, 0.49], [1.0, 0.98, 0.99])  # a rise is no drop
+
+
+def test_backbone_label():
+    assert backbone_label({"name": "history", "length": 8}) == "history k=8"
+    assert backbone_label({"name": "lstm", "length": 8}) == "lstm"
+
+
+def test_copycat_rows_find_the_drop_and_the_recovery(tmp_path):
+    for seed, (clean, copy, drop, dagger) in enumerate([(1.0, 0.3, 0.95, 0.6), (0.98, 0.35, 0.97, 0.7),
+                                                         (0.99, 0.25, 0.9, 0.65)]):
+        write_run(tmp_path, f"clean{seed}", value=clean, seed=seed)
+        write_run(tmp_path, f"copy{seed}", value=copy, seed=seed, backbone={"name": "mlp", "previous_action": True})
+        write_run(tmp_path, f"drop{seed}", value=drop, seed=seed,
+                  backbone={"name": "mlp", "previous_action": True, "action_dropout": 0.5})
+        write_run(tmp_path, f"dagger{seed}", value=dagger, seed=seed, algo="dagger",
+                  backbone={"name": "mlp", "previous_action": True})
+    (row,) = copycat_rows(load_runs(tmp_path))
+    assert row["drop"]
+    assert row["recovery"]["action dropout 0.5"] == pytest.approx((0.95 + 0.97 + 0.9) / (1.0 + 0.98 + 0.99))
+    assert row["recovery"]["dagger (mix per episode)"] < 0.9
+
+
+def run_script(*args):
+    return subprocess.run([sys.executable, str(ROOT / "scripts" / "nonmarkov.py"), *map(str, args)],
+                          capture_output=True, text=True, timeout=120)
+
+
+def test_script_writes_its_sections(tmp_path):
+    runs = tmp_path / "runs"
+    for seed in range(3):
+        write_run(runs, f"mlp{seed}", task="point_mass_cue", value=0.3, success=0.5, seed=seed)
+        write_run(runs, f"lstm{seed}", task="point_mass_cue", value=1.0, success=1.0, seed=seed,
+                  backbone={"name": "lstm"})
+    doc = tmp_path / "results.md"
+    doc.write_text("# Results\n")
+    proc = run_script("memory", runs, "--doc", doc, "--png", tmp_path / "m.png")
+    assert proc.returncode == 0, proc.stderr
+    text = doc.read_text()
+    assert "<!-- nonmarkov-memory -->" in text and "lstm: success 100%, at least 90%: yes." in text
+    assert "mlp (Markov): success 50%, at most 60%: yes." in text
+    assert (tmp_path / "m.png").stat().st_size > 0
+    bad = run_script("memory", tmp_path / "nowhere")
+    assert bad.returncode == 2
+    assert bad.stderr.strip().splitlines()[-1].startswith("error: ") and "not a directory" in bad.stderr
