@@ -4,7 +4,7 @@ VENV ?= .venv
 PY := $(VENV)/bin/python
 PYTEST_ARGS ?= -n 2 --durations=15
 
-.PHONY: setup demo test bench bench-docs results interactive-results compounding-results multimodal-results experts-doc clean
+.PHONY: setup demo test bench bench-docs results interactive-results compounding-results multimodal-results nonmarkov-results experts-doc clean
 
 $(VENV)/.installed: pyproject.toml constraints.txt
 	python3 -m venv $(VENV)
@@ -80,6 +80,20 @@ multimodal-results: setup
 	OMP_NUM_THREADS=1 $(PY) scripts/train.py -m +experiment=multimodal_unimodal algo=bc_corrective \
 	  hydra.sweep.dir=multirun/multimodal_unimodal/cartpole_swingup_bc_corrective
 	$(PY) scripts/multimodal.py unimodal multirun/multimodal_unimodal --doc docs/results.md
+
+# The non-Markovian study: memory, history length and recurrence, copycat behaviour.
+nonmarkov-results: setup
+	rm -rf multirun/memory multirun/nonmarkov multirun/copycat
+	OMP_NUM_THREADS=1 $(PY) scripts/train.py -m +experiment=memory
+	$(PY) scripts/nonmarkov.py memory multirun/memory --doc docs/results.md --png docs/memory.png
+	OMP_NUM_THREADS=1 $(PY) scripts/train.py -m +experiment=nonmarkov
+	OMP_NUM_THREADS=1 $(PY) scripts/train.py -m +experiment=nonmarkov_recurrent
+	$(PY) scripts/nonmarkov.py history multirun/nonmarkov --doc docs/results.md --png docs/history.png
+	OMP_NUM_THREADS=1 $(PY) scripts/train.py -m +experiment=copycat
+	OMP_NUM_THREADS=1 $(PY) scripts/train.py -m +experiment=copycat backbone.previous_action=true backbone.action_dropout=0.5
+	OMP_NUM_THREADS=1 $(PY) scripts/train.py -m +experiment=copycat_mitigation
+	$(PY) scripts/nonmarkov.py copycat multirun/copycat --doc docs/results.md --png docs/copycat.png
+
 
 # docs/results.md, the compounding-error sections: the chain MDP check, then BC and
 # DAgger on dm-control at matched eps (a 30-run multirun, about 12 minutes on 2 cores).

@@ -220,8 +220,35 @@ def _obstacle_verdicts(rows) -> list[str]:
     return out
 
 
+def reevaluate(runs: list, episodes: int) -> list[dict]:
+    """Each run's final policy evaluated again on ``episodes`` episodes (seeds from its
+    ``eval.seed``), normalized by the expert and the random policy on the same seeds."""
+    from torchrl_il.evaluation import normalized_return
+    from torchrl_il.experts import expert_options
+    from torchrl_il.policies import UniformRandomPolicy
+
+    out, experts = [], {}
+    for run_dir, res in runs:
+        cfg = OmegaConf.load(run_dir / ".hydra" / "config.yaml")
+        task, first = cfg.env.name, cfg.eval.seed
+        env = make_env(task)
+        if (task, cfg.expert.kind) not in experts:
+            expert = make_expert(task, cfg.expert.kind, action_spec=env.action_spec, action_key="action",
+                                 **expert_options(cfg.expert, seed=cfg.seed))
+            experts[task, cfg.expert.kind] = evaluate(expert, task, episodes=episodes, seed=first).return_mean
+        random = evaluate(UniformRandomPolicy(env.action_spec, seed=cfg.seed), task, episodes=episodes,
+                          seed=first).return_mean
+        env.close()
+        learner = evaluate(load_policy(run_dir), task, episodes=episodes, seed=first).return_mean
+        res = {**res, "eval": {**res["eval"], "episodes": episodes,
+                               "normalized_return": normalized_return(learner, experts[task, cfg.expert.kind], random)}}
+        out.append(res)
+    return out
+
+
 def unimodal(args) -> str:
-    results = [res for _, res in read_results(args.multirun_dir)]
+    runs = read_results(args.multirun_dir)
+    results = reevaluate(runs, args.episodes) if args.episodes else [res for _, res in runs]
     rows = unimodal_rows(results)
     lines = [
         "## Multimodal heads on unimodal tasks",
@@ -234,14 +261,19 @@ def unimodal(args) -> str:
         "algo.episode_steps=50 seed=0,1,2,3,4",
         "OMP_NUM_THREADS=1 python scripts/train.py -m +experiment=multimodal_unimodal algo=bc_corrective "
         "hydra.sweep.dir=multirun/multimodal_unimodal/cartpole_swingup_bc_corrective",
-        f"python scripts/multimodal.py unimodal {args.multirun_dir} --doc {args.doc}",
+        f"python scripts/multimodal.py unimodal {args.multirun_dir} --doc {args.doc}"
+        + (f" --episodes {args.episodes}" if args.episodes else ""),
         "```",
         "",
         "Each head inside DAgger (and, on cartpole_swingup, corrective BC): 10 rounds of 1000 expert "
         "labels, 300 gradient steps per round (warm start), 250-step collection episodes on "
         "cartpole_swingup and 50-step ones on reacher_hard; the final normalized return with the "
         "deterministic rule (mean ± 95% CI over seeds) and its ratio to the Gaussian head's with the "
-        "same algorithm.",
+        "same algorithm."
+        + (f" Each run's final policy is evaluated again on {args.episodes} episodes (task seeds "
+           f"0-{args.episodes - 1}; the runs themselves evaluated 10), normalized by the expert and the "
+           "random policy on the same episodes: the 10-episode figure of one run moves by 0.1 with "
+           "a single episode." if args.episodes else ""),
         "",
         "| task | algo | policy | seeds | normalized return | / gaussian |",
         "|---|---|---|---|---|---|",
@@ -273,6 +305,8 @@ def main(argv=None) -> int:
     parser.add_argument("--figure-seed", type=int, default=0, help="obstacle: the run seed drawn in the figure")
     parser.add_argument("--figure-episodes", type=int, default=20)
     parser.add_argument("--samples", type=int, default=500)
+    parser.add_argument("--episodes", type=int, default=0,
+                        help="unimodal: evaluate each run's final policy again on this many episodes")
     args = parser.parse_args(argv)
     if not args.multirun_dir.is_dir():
         print(f"error: {args.multirun_dir} is not a directory", file=sys.stderr)

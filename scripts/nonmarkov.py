@@ -113,7 +113,8 @@ def history(args) -> str:
     runs = load_runs(args.multirun_dir)
     expert_of = lambda r: r.cfg.get("expert", {}).get("kind", "scripted")  # noqa: E731
     groups = group_runs(runs, lambda r: (r.result["task"], expert_of(r), backbone_label(r.backbone)),
-                        {"val_loss": "eval.val_loss", "return": "eval.normalized_return"})
+                        {"val_loss": "eval.val_loss", "val_error": "eval.val_action_error",
+                         "return": "eval.normalized_return"})
     cfg = runs[0].cfg
     lines = [
         "## Non-Markovian experts: history length and recurrence",
@@ -129,16 +130,18 @@ def history(args) -> str:
         "The delayed expert acts on the observation of 4 steps earlier; the smoothed one outputs a moving "
         "average of its actions (weight 0.8 on the previous). Neither is a function of the current "
         f"observation. BC from {runs[0].result['data']['demo_episodes']} demonstrations, "
-        f"{cfg['train']['steps']} gradient steps, each backbone under the Gaussian head; the validation "
-        "loss is the negative log-likelihood per transition on 2 held-out demonstrations (lower is better), "
-        "mean ± 95% CI over seeds.",
+        f"{cfg['train']['steps']} gradient steps, each backbone under the Gaussian head. On 2 held-out "
+        "demonstrations: the validation loss (negative log-likelihood per transition; a sharp Gaussian makes "
+        "it dominated by a few held-out transitions) and the validation action error (mean absolute error "
+        "of the deterministic action against the label, the figure the conclusions below use); lower is "
+        "better. Mean ± 95% CI over seeds.",
         "",
-        "| task | expert | backbone | seeds | validation loss | normalized return |",
-        "|---|---|---|---|---|---|",
+        "| task | expert | backbone | seeds | validation loss | validation action error | normalized return |",
+        "|---|---|---|---|---|---|---|",
     ]
     for g in groups:
         lines.append(f"| {g.key[0]} | {g.key[1]} | {g.key[2]} | {g.seeds} | {_fmt(*g.stat('val_loss'), 2)} | "
-                     f"{_fmt(*g.stat('return'))} |")
+                     f"{_fmt(*g.stat('val_error'), 4)} | {_fmt(*g.stat('return'))} |")
     lines.append("")
     panels = sorted({(g.key[0], g.key[1]) for g in groups})
     for task, expert in panels:
@@ -146,21 +149,27 @@ def history(args) -> str:
         if not hist:
             continue
         ks = [int(g.key[2].split("=")[1]) for g in hist]
-        losses = [g.stat("val_loss") for g in hist]
+        losses = [g.stat("val_error") for g in hist]
+        if any(math.isnan(m) for m, _ in losses):
+            lines.append(f"- {task}, {expert} expert: runs without a validation action error; rerun them.")
+            continue
         best = min(range(len(hist)), key=lambda i: losses[i][0])
         bound = losses[best][0] + (0 if math.isnan(losses[best][1]) else losses[best][1])
         enough = min(k for k, (m, _) in zip(ks, losses) if m <= bound)
         returns = [g.stat("return")[0] for g in hist]
         k1 = dict(zip(ks, hist)).get(1)
         rec = {g.key[2]: g for g in groups if g.key[:2] == (task, expert) and g.key[2] in ("lstm", "gru")}
-        text = (f"- {task}, {expert} expert: the validation loss is lowest at k={ks[best]} "
-                f"({losses[best][0]:.2f}); it stops improving from k={enough} on (the first k within the best "
+        text = (f"- {task}, {expert} expert: the validation action error is lowest at k={ks[best]} "
+                f"({losses[best][0]:.4f}, k=1: {losses[ks.index(1)][0]:.4f})" if 1 in ks else
+                f"- {task}, {expert} expert: the validation action error is lowest at k={ks[best]} "
+                f"({losses[best][0]:.4f})")
+        text += (f"; it stops improving from k={enough} on (the first k within the best "
                 f"one's interval). Best return at k={ks[max(range(len(hist)), key=lambda i: returns[i])]} "
                 f"({max(returns):.3f})")
         if k1 is not None:
             text += f", k=1 (Markov) {k1.stat('return')[0]:.3f}"
         for name, g in rec.items():
-            text += f"; {name}: loss {g.stat('val_loss')[0]:.2f}, return {g.stat('return')[0]:.3f}"
+            text += f"; {name}: action error {g.stat('val_error')[0]:.4f}, return {g.stat('return')[0]:.3f}"
         lines.append(text + ".")
     if args.png:
         plt = _plt()
@@ -168,7 +177,7 @@ def history(args) -> str:
         for row, (task, expert) in enumerate(panels):
             hist = [g for g in groups if g.key[:2] == (task, expert) and g.key[2].startswith("history")]
             ks = [int(g.key[2].split("=")[1]) for g in hist]
-            for col, metric, name in ((0, "val_loss", "validation loss (NLL)"), (1, "return", "normalized return")):
+            for col, metric, name in ((0, "val_error", "validation action error"), (1, "return", "normalized return")):
                 ax = axes[row, col]
                 stats = [g.stat(metric) for g in hist]
                 ax.errorbar(ks, [m for m, _ in stats], yerr=[0 if math.isnan(h) else h for _, h in stats],
@@ -185,8 +194,6 @@ def history(args) -> str:
                 ax.set_xlabel("history length k")
                 ax.set_ylabel(name)
                 ax.set_title(f"{task}, {expert} expert")
-                if metric == "val_loss" and stats and max(m for m, _ in stats) > 10 * (abs(min(m for m, _ in stats)) + 1):
-                    ax.set_yscale("symlog")
                 ax.legend(fontsize=7)
         fig.tight_layout()
         fig.savefig(args.png, dpi=110)
@@ -220,8 +227,8 @@ def copycat(args) -> str:
         "learner driving whole episodes. Normalized return, mean ± 95% CI over seeds; in brackets, the "
         "share of the `without` return that a mitigation recovers.",
         "",
-        "| task | observation | backbone | without | with | significant drop | "
-        + " | ".join(mitigations) + (" |" if mitigations else "|"),
+        "| " + " | ".join(["task", "observation", "backbone", "without", "with", "significant drop",
+                           *mitigations]) + " |",
         "|---|---|---|---|---|---|" + "---|" * len(mitigations),
     ]
     for row in rows:
@@ -233,8 +240,8 @@ def copycat(args) -> str:
                 mit.append(f"{_fmt(*confidence_interval(cols[name]))} ({100 * row['recovery'][name]:.0f}%)")
             else:
                 mit.append("")
-        lines.append(f"| {row['task']} | {row['observation']} | {row['backbone']} | {cells[0]} | {cells[1]} | "
-                     f"{'yes' if row['drop'] else 'no'} | " + " | ".join(mit) + (" |" if mit else "|"))
+        lines.append("| " + " | ".join([row["task"], row["observation"], row["backbone"], *cells,
+                                        "yes" if row["drop"] else "no", *mit]) + " |")
     lines.append("")
     dropped = [r for r in rows if r["drop"]]
     tasks = sorted({r["task"] for r in rows})

@@ -1,6 +1,7 @@
 # @package _global_
 # Non-Markovian experts: the delayed expert (acts on the observation of 4 steps ago)
-# and the smoothed one (a moving average of its actions) on point_mass_easy. BC from
+# and the smoothed one (a moving average of its actions) on point_mass_easy and
+# cartpole_swingup. BC from
 # 10 demonstrations with history windows of k = 1..32 and with recurrent backbones,
 # 3 seeds: does seeing the past lower the validation loss and raise the return?
 #
@@ -26,10 +27,11 @@ hydra:
   launcher:
     n_jobs: 2
   sweep:
-    dir: multirun/nonmarkov/history
+    dir: multirun/nonmarkov/history/${env.name}
     subdir: ${expert.kind}_${backbone.name}${backbone.length}_s${seed}
   sweeper:
     params:
+      env: point_mass_easy,cartpole_swingup
       expert: delayed,smoothed
       backbone.length: 1,2,4,8,16,32
       seed: 0,1,2

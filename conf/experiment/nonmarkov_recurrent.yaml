@@ -9,10 +9,11 @@ defaults:
 
 hydra:
   sweep:
-    dir: multirun/nonmarkov/recurrent
+    dir: multirun/nonmarkov/recurrent/${env.name}
     subdir: ${expert.kind}_${backbone.name}_s${seed}
   sweeper:
     params:
+      env: point_mass_easy,cartpole_swingup
       expert: delayed,smoothed
       backbone: lstm,gru
       backbone.length: 1  # (not read by recurrent backbones)

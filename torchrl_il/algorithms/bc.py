@@ -150,6 +150,10 @@ class BCTrainer:
         self.checkpoint_path = Path(checkpoint_path) if checkpoint_path is not None else None
         self.progress = progress
         self.step = 0
+        #: Mean absolute error of the deterministic action on the validation data, at the
+        #: last :meth:`validation_loss` (robust where a sharp likelihood makes the loss
+        #: itself dominated by a few held-out transitions).
+        self.val_action_error = math.nan
         self.batch_size = batch_size
         self.matmul_precision = matmul_precision
         self.generator = generator
@@ -269,13 +273,8 @@ class BCTrainer:
         try:
             if self.sequence_length is not None:
                 return self._sequence_validation_loss()
-            total, count = 0.0, 0
-            for start in range(0, self.val_data.shape[0], chunk):
-                part = self.val_data[start : start + chunk]
-                out = self.loss_module(part)
-                total += sum(v for k, v in out.items() if k.startswith("loss_")).item() * part.shape[0]
-                count += part.shape[0]
-            return total / count
+            parts = [self.val_data[start : start + chunk] for start in range(0, self.val_data.shape[0], chunk)]
+            return self._mean_over(parts, lambda part: part)
         finally:
             self.loss_module.train(training)
 
@@ -283,11 +282,19 @@ class BCTrainer:
         """The validation loss of a recurrent policy: each held-out episode as one sequence."""
         episode = self.val_data.get(keys.EPISODE)
         _, counts = torch.unique_consecutive(episode, return_counts=True)
-        total, count = 0.0, 0
-        for part in self.val_data.split(counts.tolist()):
-            out = self.loss_module(part.unsqueeze(0))
+        return self._mean_over(self.val_data.split(counts.tolist()), lambda part: part.unsqueeze(0))
+
+    def _mean_over(self, parts, shape) -> float:
+        """The summed ``loss_*`` terms averaged over the transitions of ``parts``; the mean
+        ``action_error`` goes to :attr:`val_action_error`."""
+        total = error = 0.0
+        count = 0
+        for part in parts:
+            out = self.loss_module(shape(part))
             total += sum(v for k, v in out.items() if k.startswith("loss_")).item() * part.shape[0]
+            error += out["action_error"].item() * part.shape[0]
             count += part.shape[0]
+        self.val_action_error = error / count
         return total / count
 
     def train(self, steps: int) -> dict[str, float]:
@@ -318,7 +325,8 @@ class BCTrainer:
                 self._log(self.eval_fn())
         bar.close()
         metrics["train/val_loss"] = self.validation_loss()
-        self._log({"train/val_loss": metrics["train/val_loss"]})
+        metrics["train/val_action_error"] = self.val_action_error
+        self._log({"train/val_loss": metrics["train/val_loss"], "train/val_action_error": self.val_action_error})
         if self.checkpoint_path is not None:
             self.save(self.checkpoint_path)
         return metrics

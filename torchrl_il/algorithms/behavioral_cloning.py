@@ -87,6 +87,7 @@ def run_bc(ctx: RunContext) -> dict:
     train_s = time.perf_counter() - train_start
     final = ctx.evaluate(policy)
     final["val_loss"] = metrics["train/val_loss"]
+    final["val_action_error"] = metrics["train/val_action_error"]
     return {
         "eval": final,
         "data": {"demo_episodes": cfg.data.num_demos, "expert_labels": int(train_data.shape[0])},

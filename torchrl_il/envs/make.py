@@ -78,7 +78,9 @@ def make_env(
         base = DMControlWrapper(spec.builder(seed))
     obs_keys = list(base.observation_spec.keys())
     transforms = [
-        CatTensors(in_keys=obs_keys, out_key=keys.OBSERVATION, del_keys=True),
+        # dm-control's order, as the batched env concatenates (CatTensors sorts by name
+        # unless told not to, which would reorder a task whose entries are not sorted).
+        CatTensors(in_keys=obs_keys, out_key=keys.OBSERVATION, del_keys=True, sort=False),
         DoubleToFloat(),
         StepCounter(),
         RewardSum(),
