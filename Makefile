@@ -91,7 +91,15 @@ nonmarkov-results: setup
 	$(PY) scripts/nonmarkov.py history multirun/nonmarkov --doc docs/results.md --png docs/history.png
 	OMP_NUM_THREADS=1 $(PY) scripts/train.py -m +experiment=copycat
 	OMP_NUM_THREADS=1 $(PY) scripts/train.py -m +experiment=copycat backbone.previous_action=true backbone.action_dropout=0.5
-	OMP_NUM_THREADS=1 $(PY) scripts/train.py -m +experiment=copycat_mitigation
+	OMP_NUM_THREADS=1 $(PY) scripts/train.py -m +experiment=copycat env=point_mass_easy backbone.previous_action=true \
+	  backbone.action_dropout=0.9
+	OMP_NUM_THREADS=1 $(PY) scripts/train.py -m +experiment=copycat_mitigation env=point_mass_easy
+	OMP_NUM_THREADS=1 $(PY) scripts/train.py -m +experiment=copycat_mitigation env=cartpole_balance \
+	  backbone=history backbone.observation=no_velocity
+	OMP_NUM_THREADS=1 $(PY) scripts/train.py -m +experiment=copycat_mitigation env=point_mass_easy backbone=mlp \
+	  algo.rounds=10 hydra.sweep.dir=multirun/copycat/point_mass_easy_dagger20k
+	OMP_NUM_THREADS=1 $(PY) scripts/train.py -m +experiment=copycat_mitigation env=point_mass_easy backbone=history \
+	  backbone.observation=no_velocity algo.rounds=10 hydra.sweep.dir=multirun/copycat/point_mass_easy_dagger20k
 	$(PY) scripts/nonmarkov.py copycat multirun/copycat --doc docs/results.md --png docs/copycat.png
 
 

@@ -202,6 +202,25 @@ def history(args) -> str:
     return "\n".join(lines) + "\n"
 
 
+#: The runs of the copycat study: the grid, then the mitigations where the nuisance costs
+#: return (the Makefile's ``nonmarkov-results`` runs the same).
+COPYCAT_COMMANDS = (
+    "OMP_NUM_THREADS=1 python scripts/train.py -m +experiment=copycat",
+    "OMP_NUM_THREADS=1 python scripts/train.py -m +experiment=copycat backbone.previous_action=true "
+    "backbone.action_dropout=0.5",
+    "OMP_NUM_THREADS=1 python scripts/train.py -m +experiment=copycat env=point_mass_easy "
+    "backbone.previous_action=true backbone.action_dropout=0.9",
+    "OMP_NUM_THREADS=1 python scripts/train.py -m +experiment=copycat_mitigation env=point_mass_easy",
+    "OMP_NUM_THREADS=1 python scripts/train.py -m +experiment=copycat_mitigation env=cartpole_balance "
+    "backbone=history backbone.observation=no_velocity",
+    "OMP_NUM_THREADS=1 python scripts/train.py -m +experiment=copycat_mitigation env=point_mass_easy "
+    "backbone=mlp algo.rounds=10 hydra.sweep.dir=multirun/copycat/point_mass_easy_dagger20k",
+    "OMP_NUM_THREADS=1 python scripts/train.py -m +experiment=copycat_mitigation env=point_mass_easy "
+    "backbone=history backbone.observation=no_velocity algo.rounds=10 "
+    "hydra.sweep.dir=multirun/copycat/point_mass_easy_dagger20k",
+)
+
+
 def copycat(args) -> str:
     runs = load_runs(args.multirun_dir)
     rows = copycat_rows(runs)
@@ -213,8 +232,7 @@ def copycat(args) -> str:
         "Produced by:",
         "",
         "```bash",
-        "OMP_NUM_THREADS=1 python scripts/train.py -m +experiment=copycat",
-        "OMP_NUM_THREADS=1 python scripts/train.py -m +experiment=copycat_mitigation",
+        *COPYCAT_COMMANDS,
         f"python scripts/nonmarkov.py copycat {args.multirun_dir} --doc {args.doc or 'docs/results.md'} --png {args.png or 'docs/' + args.study + '.png'}",
         "```",
         "",
@@ -223,8 +241,10 @@ def copycat(args) -> str:
         "`with`: the previous executed action appended to the inputs (zero at an episode's start). A drop is "
         "significant when the 95% intervals of `without` and `with` do not overlap. Mitigations, with the "
         "nuisance present: `action dropout p` zeroes the previous action in a fraction p of the training "
-        "examples; `dagger (mix per episode)` runs DAgger on the same label budget, the expert or the "
-        "learner driving whole episodes. Normalized return, mean ± 95% CI over seeds; in brackets, the "
+        "examples (BC, same data and steps); `dagger (mix per episode, N labels)` runs DAgger, the expert "
+        "driving the first round's episodes and the learner every later one (whole episodes: per-step "
+        "mixing would make action histories that never occur when the learner drives alone), 2000 labels "
+        "and 600 gradient steps per round: 10k labels is BC's budget, 20k twice it. Normalized return, mean ± 95% CI over seeds; in brackets, the "
         "share of the `without` return that a mitigation recovers.",
         "",
         "| " + " | ".join(["task", "observation", "backbone", "without", "with", "significant drop",
@@ -263,7 +283,7 @@ def copycat(args) -> str:
     if args.png:
         plt = _plt()
         columns = ["without", "with", *mitigations]
-        fig, ax = plt.subplots(figsize=(max(8, 1.1 * len(rows)), 4))
+        fig, ax = plt.subplots(figsize=(max(8, 1.1 * len(rows)) + 3, 4))
         width = 0.8 / len(columns)
         for j, name in enumerate(columns):
             xs, ys, errs = [], [], []
@@ -277,7 +297,7 @@ def copycat(args) -> str:
         ax.set_xticks(range(len(rows)), [f"{r['task']}\n{r['observation']}\n{r['backbone']}" for r in rows],
                       fontsize=7)
         ax.set_ylabel("normalized return")
-        ax.legend(fontsize=7)
+        ax.legend(fontsize=7, loc="upper left", bbox_to_anchor=(1.0, 1.0))
         ax.set_title("BC with and without the previous action among the inputs")
         fig.tight_layout()
         fig.savefig(args.png, dpi=110)

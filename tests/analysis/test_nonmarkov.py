@@ -55,7 +55,7 @@ def test_copycat_rows_find_the_drop_and_the_recovery(tmp_path):
     (row,) = copycat_rows(load_runs(tmp_path))
     assert row["drop"]
     assert row["recovery"]["action dropout 0.5"] == pytest.approx((0.95 + 0.97 + 0.9) / (1.0 + 0.98 + 0.99))
-    assert row["recovery"]["dagger (mix per episode)"] < 0.9
+    assert row["recovery"]["dagger (mix per episode, 10k labels)"] < 0.9
 
 
 def run_script(*args):

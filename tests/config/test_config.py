@@ -48,7 +48,7 @@ def test_default_config_composes_and_validates():
     assert cfg.logger.mode == "offline"
 
 
-@pytest.mark.parametrize("group", ["env", "policy", "algo", "logger", "expert"])
+@pytest.mark.parametrize("group", ["env", "policy", "backbone", "algo", "logger", "expert"])
 def test_unknown_choice_names_valid_ones(group):
     with pytest.raises(ConfigCompositionException) as err:
         _compose(f"{group}=nope")
@@ -120,3 +120,26 @@ def test_gate_options_are_checked():
         validate(_compose("algo=hg_dagger", "algo.gate=human"))
     with pytest.raises(ConfigError, match="ensemble_size of at least 2"):
         validate(_compose("algo=hg_dagger_ensemble", "algo.ensemble_size=1"))
+
+
+@pytest.mark.parametrize("overrides,message", [
+    (("backbone=history", "algo=hg_dagger"), "needs whole episodes in the dataset"),
+    (("backbone=mlp", "backbone.previous_action=true", "algo=bc_corrective"), "needs whole episodes"),
+    (("backbone.action_dropout=0.5",), "backbone.action_dropout needs backbone.previous_action=true"),
+    (("backbone.previous_action=true", "backbone.action_dropout=1.0"), "backbone.action_dropout must be in [0, 1)"),
+    (("backbone=history", "backbone.length=0"), "backbone.length must be at least 1, got 0"),
+    (("backbone=lstm", "backbone.slice_from=middle"), "valid choices: random, episode_start"),
+    (("backbone.observation=pixels",), "valid choices: full, no_velocity"),
+    (("backbone=gru", "algo=hg_dagger_ensemble"), "not available with algo.gate=ensemble"),
+])
+def test_backbone_options_are_checked(overrides, message):
+    with pytest.raises(ConfigError, match=re.escape(message)):
+        validate(_compose(*overrides))
+
+
+@pytest.mark.parametrize("experiment", ["memory", "nonmarkov", "nonmarkov_recurrent", "copycat", "copycat_mitigation"])
+def test_nonmarkov_presets_compose_and_validate(experiment):
+    with initialize(version_base=None, config_path="../../conf"):
+        cfg = compose("config", overrides=[f"+experiment={experiment}"], return_hydra_config=True)
+    validate(cfg)
+    assert cfg.train.threads == 1 and cfg.hydra.sweeper.params.seed

@@ -105,7 +105,10 @@ def significant_drop(base: list[float], other: list[float]) -> bool:
 
 def _mitigation(run: Run) -> str:
     if run.result["algo"] == "dagger":
-        return f"dagger (mix per {run.cfg.get('algo', {}).get('mix_mode', 'step')})"
+        algo = run.cfg.get("algo", {})
+        labels = run.result.get("data", {}).get("expert_labels")
+        budget = f", {labels / 1000:g}k labels" if labels else ""
+        return f"dagger (mix per {algo.get('mix_mode', 'step')}{budget})"
     dropout = run.backbone.get("action_dropout", 0.0) or 0.0
     return f"action dropout {dropout:g}" if dropout else "none"
 
