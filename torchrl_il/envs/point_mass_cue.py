@@ -21,15 +21,16 @@ same, so the scene does not show the goal either. Episodes have a fixed length
 from __future__ import annotations
 
 import collections
-import functools
 import math
 
 import numpy as np
 import torch
 from dm_control import mujoco
 from dm_control.rl import control
-from dm_control.suite import base, common
+from dm_control.suite import base
 from dm_control.utils import rewards
+
+from torchrl_il.envs.point_mass_arena import arena_mjcf, build_arena_environment
 
 __all__ = [
     "CONTROL_TIMESTEP",
@@ -82,48 +83,18 @@ GEAR = 0.2
 _OBS_DIM = 6
 _GOALS = np.array([[GOAL_DISTANCE, 0.0], [-GOAL_DISTANCE, 0.0]])
 
-_MODEL = f"""
-<mujoco model="point mass cue">
-  <include file="./common/skybox.xml"/>
-  <include file="./common/visual.xml"/>
-  <include file="./common/materials.xml"/>
-
-  <option timestep="{CONTROL_TIMESTEP}">
-    <flag contact="disable"/>
-  </option>
-
-  <default>
-    <joint type="slide" limited="true" range="-.29 .29" damping=".5"/>
-    <motor gear="{GEAR}" ctrlrange="-1 1" ctrllimited="true"/>
-  </default>
-
-  <worldbody>
-    <light name="light" pos="0 0 1"/>
-    <camera name="fixed" pos="0 0 .75" quat="1 0 0 0"/>
-    <geom name="ground" type="plane" pos="0 0 0" size=".3 .3 .1" material="grid"/>
-    <geom name="wall_x" type="plane" pos="-.3 0 .02" zaxis="1 0 0" size=".02 .3 .02" material="decoration"/>
-    <geom name="wall_y" type="plane" pos="0 -.3 .02" zaxis="0 1 0" size=".3 .02 .02" material="decoration"/>
-    <geom name="wall_neg_x" type="plane" pos=".3 0 .02" zaxis="-1 0 0" size=".02 .3 .02" material="decoration"/>
-    <geom name="wall_neg_y" type="plane" pos="0 .3 .02" zaxis="0 -1 0" size=".3 .02 .02" material="decoration"/>
-
+_MODEL = arena_mjcf(
+    "point mass cue",
+    f"""\
     <geom name="goal_pos" type="sphere" pos="{GOAL_DISTANCE} 0 .01" size="{GOAL_RADIUS}"
           material="target"/>
     <geom name="goal_neg" type="sphere" pos="{-GOAL_DISTANCE} 0 .01" size="{GOAL_RADIUS}"
           material="target"/>
-
-    <body name="pointmass" pos="0 0 .01">
-      <joint name="root_x" axis="1 0 0"/>
-      <joint name="root_y" axis="0 1 0"/>
-      <geom name="pointmass" type="sphere" size="{MASS_RADIUS}" material="self" mass=".1"/>
-    </body>
-  </worldbody>
-
-  <actuator>
-    <motor name="x" joint="root_x"/>
-    <motor name="y" joint="root_y"/>
-  </actuator>
-</mujoco>
-"""
+""",
+    gear=GEAR,
+    mass_radius=MASS_RADIUS,
+    timestep=CONTROL_TIMESTEP,
+)
 
 
 def _elapsed_steps(physics: mujoco.Physics) -> int:
@@ -189,13 +160,6 @@ class PointMassCue(base.Task):
         )
 
 
-@functools.cache
-def _compiled_physics() -> mujoco.Physics:
-    # Compiling the MJCF costs several times more than copying the result, and a
-    # batch of environments builds many; the template itself is never stepped.
-    return mujoco.Physics.from_xml_string(_MODEL, common.ASSETS)
-
-
 def build_point_mass_cue(seed: int | None = None) -> control.Environment:
     """Builds the ``point_mass_cue`` dm-control environment.
 
@@ -210,11 +174,8 @@ def build_point_mass_cue(seed: int | None = None) -> control.Environment:
         >>> list(env.reset().observation)
         ['position', 'velocity', 'visible_cue']
     """
-    physics = _compiled_physics().copy(share_model=False)
-    task = PointMassCue(random=seed)
-    return control.Environment(
-        physics, task, time_limit=EPISODE_STEPS * CONTROL_TIMESTEP, control_timestep=CONTROL_TIMESTEP
-    )
+    return build_arena_environment(_MODEL, PointMassCue(random=seed), episode_steps=EPISODE_STEPS,
+                                   control_timestep=CONTROL_TIMESTEP)
 
 
 def cue_success(rewards: torch.Tensor) -> torch.Tensor:

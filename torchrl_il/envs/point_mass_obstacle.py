@@ -18,15 +18,16 @@ length (``EPISODE_STEPS``) and never terminate early.
 from __future__ import annotations
 
 import collections
-import functools
 import math
 
 import numpy as np
 import torch
 from dm_control import mujoco
 from dm_control.rl import control
-from dm_control.suite import base, common
+from dm_control.suite import base
 from dm_control.utils import rewards
+
+from torchrl_il.envs.point_mass_arena import arena_mjcf, build_arena_environment
 
 __all__ = [
     "EPISODE_STEPS",
@@ -75,48 +76,18 @@ _TOUCH_DISTANCE = OBSTACLE_RADIUS + MASS_RADIUS
 # Reward shaping: 0.1 of the goal reward at 0.2 m from the goal's edge.
 _REWARD_MARGIN = 0.2
 
-_MODEL = f"""
-<mujoco model="point mass obstacle">
-  <include file="./common/skybox.xml"/>
-  <include file="./common/visual.xml"/>
-  <include file="./common/materials.xml"/>
-
-  <option timestep="{CONTROL_TIMESTEP}">
-    <flag contact="disable"/>
-  </option>
-
-  <default>
-    <joint type="slide" limited="true" range="-.29 .29" damping=".5"/>
-    <motor gear="{GEAR}" ctrlrange="-1 1" ctrllimited="true"/>
-  </default>
-
-  <worldbody>
-    <light name="light" pos="0 0 1"/>
-    <camera name="fixed" pos="0 0 .75" quat="1 0 0 0"/>
-    <geom name="ground" type="plane" pos="0 0 0" size=".3 .3 .1" material="grid"/>
-    <geom name="wall_x" type="plane" pos="-.3 0 .02" zaxis="1 0 0" size=".02 .3 .02" material="decoration"/>
-    <geom name="wall_y" type="plane" pos="0 -.3 .02" zaxis="0 1 0" size=".3 .02 .02" material="decoration"/>
-    <geom name="wall_neg_x" type="plane" pos=".3 0 .02" zaxis="-1 0 0" size=".02 .3 .02" material="decoration"/>
-    <geom name="wall_neg_y" type="plane" pos="0 .3 .02" zaxis="0 -1 0" size=".3 .02 .02" material="decoration"/>
-
+_MODEL = arena_mjcf(
+    "point mass obstacle",
+    f"""\
     <geom name="obstacle" type="cylinder" pos="{OBSTACLE[0]} {OBSTACLE[1]} .02"
           size="{OBSTACLE_RADIUS} .02" material="decoration"/>
     <geom name="goal" type="sphere" pos="{GOAL[0]} {GOAL[1]} .01" size="{GOAL_RADIUS}"
           material="target"/>
-
-    <body name="pointmass" pos="0 0 .01">
-      <joint name="root_x" axis="1 0 0"/>
-      <joint name="root_y" axis="0 1 0"/>
-      <geom name="pointmass" type="sphere" size="{MASS_RADIUS}" material="self" mass=".1"/>
-    </body>
-  </worldbody>
-
-  <actuator>
-    <motor name="x" joint="root_x"/>
-    <motor name="y" joint="root_y"/>
-  </actuator>
-</mujoco>
-"""
+""",
+    gear=GEAR,
+    mass_radius=MASS_RADIUS,
+    timestep=CONTROL_TIMESTEP,
+)
 
 
 class PointMassObstacle(base.Task):
@@ -168,13 +139,6 @@ class PointMassObstacle(base.Task):
         )
 
 
-@functools.cache
-def _compiled_physics() -> mujoco.Physics:
-    # Compiling the MJCF costs several times more than copying the result, and a
-    # batch of environments builds many; the template itself is never stepped.
-    return mujoco.Physics.from_xml_string(_MODEL, common.ASSETS)
-
-
 def build_point_mass_obstacle(seed: int | None = None) -> control.Environment:
     """Builds the ``point_mass_obstacle`` dm-control environment.
 
@@ -189,11 +153,8 @@ def build_point_mass_obstacle(seed: int | None = None) -> control.Environment:
         >>> list(env.reset().observation)
         ['position', 'to_goal', 'velocity']
     """
-    physics = _compiled_physics().copy(share_model=False)
-    task = PointMassObstacle(random=seed)
-    return control.Environment(
-        physics, task, time_limit=EPISODE_STEPS * CONTROL_TIMESTEP, control_timestep=CONTROL_TIMESTEP
-    )
+    return build_arena_environment(_MODEL, PointMassObstacle(random=seed), episode_steps=EPISODE_STEPS,
+                                   control_timestep=CONTROL_TIMESTEP)
 
 
 def obstacle_outcome(observations: torch.Tensor) -> dict[str, torch.Tensor]:
