@@ -159,10 +159,9 @@ def history(args) -> str:
         returns = [g.stat("return")[0] for g in hist]
         k1 = dict(zip(ks, hist)).get(1)
         rec = {g.key[2]: g for g in groups if g.key[:2] == (task, expert) and g.key[2] in ("lstm", "gru")}
+        markov = f", k=1: {losses[ks.index(1)][0]:.4f}" if 1 in ks else ""
         text = (f"- {task}, {expert} expert: the validation action error is lowest at k={ks[best]} "
-                f"({losses[best][0]:.4f}, k=1: {losses[ks.index(1)][0]:.4f})" if 1 in ks else
-                f"- {task}, {expert} expert: the validation action error is lowest at k={ks[best]} "
-                f"({losses[best][0]:.4f})")
+                f"({losses[best][0]:.4f}{markov})")
         text += (f"; it stops improving from k={enough} on (the first k within the best "
                 f"one's interval). Best return at k={ks[max(range(len(hist)), key=lambda i: returns[i])]} "
                 f"({max(returns):.3f})")

@@ -183,10 +183,8 @@ class BCTrainer:
     def _check_sequences(self) -> None:
         """Finds the episodes long enough for a slice; refuses data with none."""
         episode = self.buffer.storage._storage.get(keys.EPISODE)[: len(self.buffer)]
-        start = torch.ones(episode.shape[0], dtype=torch.bool)
-        start[1:] = episode[1:] != episode[:-1]
-        starts = start.nonzero().squeeze(-1)
-        lengths = torch.diff(starts, append=torch.tensor([episode.shape[0]]))
+        _, lengths = torch.unique_consecutive(episode, return_counts=True)
+        starts = lengths.cumsum(0) - lengths
         long_enough = lengths >= self.sequence_length
         if not bool(long_enough.any()):
             raise ValueError(

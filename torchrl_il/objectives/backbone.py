@@ -83,7 +83,7 @@ class BackboneLoss(LossModule):
         return torch.rand(batch) < self.action_dropout
 
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
-        td = tensordict.copy()
+        td = tensordict.copy()  # shallow: the loss writes features or dropped inputs
         if not self.recurrent:
             if self.action_dropout and self.training:
                 features = td.get(FEATURES)

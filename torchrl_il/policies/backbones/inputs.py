@@ -127,5 +127,13 @@ class LearnerInputs:
         prev = tensordict.get(keys.PREV_ACTION) if self.previous_action else None
         return self.combine(tensordict.get(keys.OBSERVATION), prev)
 
+    def env_transforms(self) -> list:
+        """The environment transforms these inputs read (the previous-action recorder)."""
+        if not self.previous_action:
+            return []
+        from torchrl_il.envs.transforms import PreviousAction
+
+        return [PreviousAction()]
+
     def describe(self) -> dict:
         return {"observation_dims": self.observation_dims, "previous_action": self.previous_action}

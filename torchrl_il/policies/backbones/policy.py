@@ -83,13 +83,8 @@ def make_backbone(
     num_layers: int = 1,
     sequence_length: int = 32,
     slice_from: str = "random",
-    action_dropout: float = 0.0,
 ) -> TensorDictModuleBase | None:
-    """The backbone a ``backbone`` choice names; ``None`` for a plain ``mlp`` on the observation.
-
-    ``action_dropout`` is a training option, read by the loss; it is accepted here so
-    that one config node describes the backbone.
-    """
+    """The backbone a ``backbone`` choice names; ``None`` for a plain ``mlp`` on the observation."""
     if name not in BACKBONES:
         raise ValueError(f"unknown backbone {name!r}; valid backbones: {', '.join(BACKBONES)}")
     obs_dim, act_dim = int(observation_spec.shape[-1]), int(action_spec.shape[-1])
@@ -141,7 +136,7 @@ def build_policy(
         head = OmegaConf.create(dict(head))
     options = dict(backbone or {"name": "mlp"})
     name = options.pop("name", "mlp")
-    options.pop("action_dropout", None)
+    options.pop("action_dropout", None)  # a training option, read by the loss
     module = make_backbone(name, observation_spec, action_spec, task=task, **options)
     if module is None:
         return instantiate(head, observation_spec=observation_spec, action_spec=action_spec)

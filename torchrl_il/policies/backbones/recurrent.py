@@ -112,13 +112,7 @@ class RecurrentBackbone(TensorDictModuleBase):
         return [k for k in self.rnn.in_keys if k not in (RECURRENT_INPUT, keys.IS_INIT)]
 
     def make_primer(self) -> list:
-        primers = []
-        if self.inputs.previous_action:
-            from torchrl_il.envs.transforms import PreviousAction
-
-            primers.append(PreviousAction())
-        primers.append(self.rnn.make_tensordict_primer())
-        return primers
+        return [*self.inputs.env_transforms(), self.rnn.make_tensordict_primer()]
 
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
         return self.module(tensordict)

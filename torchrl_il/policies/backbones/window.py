@@ -72,11 +72,7 @@ class WindowBackbone(TensorDictModuleBase):
         return self.inputs.action_mask().repeat(self.length)
 
     def make_primer(self) -> list:
-        primers = []
-        if self.inputs.previous_action:
-            from torchrl_il.envs.transforms import PreviousAction
-
-            primers.append(PreviousAction())
+        primers = self.inputs.env_transforms()
         if self.length > 1:
             spec = Composite({HISTORY[0]: Composite({HISTORY[1]: Unbounded(shape=(self.length, self.inputs.dim))})})
             primers.append(TensorDictPrimer(spec, expand_specs=True))
