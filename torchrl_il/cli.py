@@ -12,7 +12,7 @@ from omegaconf import DictConfig
 
 from torchrl_il.config import register_configs
 
-__all__ = ["collect_entry", "fail", "hydra_entry", "register_configs"]
+__all__ = ["collect_entry", "fail", "hydra_entry", "register_configs", "train_expert_entry"]
 
 log = logging.getLogger("torchrl_il")
 
@@ -74,3 +74,14 @@ def collect_entry(cfg: DictConfig) -> None:
         "wrote %s: %d episodes, %d transitions, expert return %.1f",
         path, dataset.num_episodes, len(dataset), dataset.metadata["return_mean"],
     )
+
+
+def train_expert_entry(cfg: DictConfig) -> None:
+    """Trains and exports a SAC expert in ``cfg.run_dir`` (Hydra's run directory by default)."""
+    from torchrl_il.experts.training import train_expert
+
+    logging.getLogger("torchrl").setLevel(logging.WARNING)
+    try:
+        train_expert(cfg, cfg.run_dir)
+    except (ValueError, FileNotFoundError, FileExistsError) as err:
+        fail(str(err))

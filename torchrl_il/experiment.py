@@ -125,6 +125,8 @@ def run(cfg: DictConfig, output_dir: str | Path, *, group: str | None = None) ->
         }
         if "rounds" in outcome:
             results["rounds"] = outcome["rounds"]
+        if "evaluations" in outcome:  # evaluations along the run (algo=gail: against environment steps)
+            results["evaluations"] = outcome["evaluations"]
         atomic_write_json(results, output_dir / RESULTS_FILE)
     env.close()
     log.info(

@@ -15,6 +15,9 @@ from torchrl_il.config.schemas import (
     PolicyConfig,
     TrainConfig,
     register_collect_config,
+    register_train_expert_config,
+    SACConfig,
+    TrainExpertConfig,
     register_configs,
 )
 
@@ -34,6 +37,9 @@ __all__ = [
     "instantiate",
     "CollectConfig",
     "register_collect_config",
+    "register_train_expert_config",
+    "SACConfig",
+    "TrainExpertConfig",
     "register_configs",
     "validate",
 ]

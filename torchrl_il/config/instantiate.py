@@ -103,7 +103,17 @@ def validate(cfg: DictConfig) -> None:
         value = OmegaConf.select(cfg, key)
         if value is not None and not 0 <= value <= 1:
             raise ConfigError(f"{key} must be in [0, 1], got {value}")
-    if cfg.algo.name != "bc" and cfg.algo.rounds < 1:
+    if cfg.algo.name == "gail":
+        for key in ("algo.env_steps", "algo.frames_per_batch", "algo.disc_every", "algo.eval_every"):
+            if OmegaConf.select(cfg, key) < 1:
+                raise ConfigError(f"{key} must be at least 1, got {OmegaConf.select(cfg, key)}")
+        for key in ("algo.init_random_steps", "algo.bc_steps", "algo.grad_penalty", "algo.checkpoint_every"):
+            if OmegaConf.select(cfg, key) < 0:
+                raise ConfigError(f"{key} must be at least 0, got {OmegaConf.select(cfg, key)}")
+        if cfg.algo.frames_per_batch % cfg.env.num_envs:
+            raise ConfigError(f"algo.frames_per_batch ({cfg.algo.frames_per_batch}) must be a multiple of "
+                              f"env.num_envs ({cfg.env.num_envs})")
+    elif cfg.algo.name != "bc" and cfg.algo.rounds < 1:
         raise ConfigError(f"algo.rounds must be at least 1 for algo={cfg.algo.name}, got {cfg.algo.rounds}")
     if cfg.algo.name == "hg_dagger_ensemble" and cfg.algo.gate != "ensemble":
         raise ConfigError("algo=hg_dagger_ensemble needs algo.gate=ensemble")

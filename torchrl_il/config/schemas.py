@@ -19,6 +19,7 @@ __all__ = [
     "DAggerConfig",
     "DARTConfig",
     "HGDAggerConfig",
+    "GAILConfig",
     "Config",
     "DataConfig",
     "DeterministicPolicyConfig",
@@ -30,7 +31,10 @@ __all__ = [
     "PolicyConfig",
     "TrainConfig",
     "CollectConfig",
+    "SACConfig",
+    "TrainExpertConfig",
     "register_collect_config",
+    "register_train_expert_config",
     "register_configs",
 ]
 
@@ -60,6 +64,8 @@ class ExpertConfig:
     delay: int = 4
     noise_std: float = 0.2
     smoothing: float = 0.8
+    #: ``learned`` only: an exported expert's ``.pt`` file; ``None`` uses the one shipped for the task.
+    path: str | None = None
 
 
 @dataclass
@@ -255,6 +261,39 @@ class HGDAggerConfig(AlgoConfig):
 
 
 @dataclass
+class GAILConfig(AlgoConfig):
+    """``gail``: a discriminator between expert and learner transitions, SAC on its log-odds.
+
+    The learner runs ``env_steps`` environment steps (summed over ``env.num_envs``
+    environments), the first ``init_random_steps`` with uniform random actions, with
+    ``updates_per_frame`` SAC updates per step after them, and one discriminator update
+    (``GAILLoss``, gradient penalty weight ``grad_penalty``) every ``disc_every`` steps.
+    ``bc_steps > 0`` first trains the actor by BC on the same demonstrations. The actor is
+    the ``policy`` (``gaussian``); the critics are ``critic_num_cells`` MLPs.
+    """
+
+    name: str = "gail"
+    env_steps: int = 100_000
+    init_random_steps: int = 5_000
+    frames_per_batch: int = 128
+    updates_per_frame: float = 1.0
+    buffer_size: int = 1_000_000
+    critic_num_cells: list[int] = field(default_factory=lambda: [256, 256])
+    sac_lr: float = 3e-4
+    gamma: float = 0.99
+    tau: float = 0.005
+    alpha_init: float = 0.1
+    disc_num_cells: list[int] = field(default_factory=lambda: [256, 256])
+    disc_lr: float = 3e-4
+    disc_every: int = 8
+    grad_penalty: float = 1.0
+    reward_clip: float = 10.0
+    bc_steps: int = 0
+    eval_every: int = 10_000
+    checkpoint_every: int = 10_000
+
+
+@dataclass
 class LoggerConfig:
     """``wandb`` (offline unless ``mode=online``), ``csv`` or ``none``."""
 
@@ -333,6 +372,7 @@ def register_configs() -> None:
     cs.store(group="algo", name="base_dagger", node=DAggerConfig)
     cs.store(group="algo", name="base_dart", node=DARTConfig)
     cs.store(group="algo", name="base_hg_dagger", node=HGDAggerConfig)
+    cs.store(group="algo", name="base_gail", node=GAILConfig)
     cs.store(group="logger", name="base_logger", node=LoggerConfig)
 
 
@@ -350,3 +390,58 @@ class CollectConfig:
 def register_collect_config() -> None:
     register_configs()
     ConfigStore.instance().store(name="base_collect", node=CollectConfig)
+
+
+@dataclass
+class SACConfig:
+    """SAC (``scripts/train_expert.py``); the fields of :class:`torchrl_il.algorithms.sac.SACSettings`.
+
+    Steps are agent steps summed over the ``num_envs`` environments.
+    """
+
+    total_steps: int = 300_000
+    init_random_steps: int = 5_000
+    num_envs: int = 4
+    frames_per_batch: int = 128
+    updates_per_frame: float = 1.0
+    batch_size: int = 256
+    buffer_size: int = 1_000_000
+    num_cells: list[int] = field(default_factory=lambda: [256, 256])
+    lr: float = 3e-4
+    gamma: float = 0.99
+    tau: float = 0.005
+    alpha_init: float = 0.1
+    eval_every: int = 10_000
+    eval_episodes: int = 5
+    #: evaluation seeds during training start here, away from the final evaluation's 0-9
+    eval_seed: int = 1000
+    checkpoint_every: int = 25_000
+    progress: bool = True
+
+
+@dataclass
+class TrainExpertConfig:
+    """``scripts/train_expert.py``: train a SAC expert on ``env`` and export it to ``out``.
+
+    ``resume=true`` continues from the checkpoint in the run directory ``run_dir``.
+    ``out`` defaults to ``<run_dir>/expert/<task>.pt``.
+    """
+
+    env: EnvConfig = MISSING
+    logger: LoggerConfig = MISSING
+    sac: SACConfig = field(default_factory=SACConfig)
+    seed: int = 0
+    threads: int = 1
+    run_dir: str = MISSING
+    resume: bool = False
+    out: str | None = None
+    #: final evaluation of the exported actor: episodes on seeds 0 .. final_episodes - 1
+    final_episodes: int = 10
+    #: short episodes replayed by the tests: their length and how many (seeds 0 ..)
+    check_steps: int = 100
+    check_episodes: int = 3
+
+
+def register_train_expert_config() -> None:
+    register_configs()
+    ConfigStore.instance().store(name="base_train_expert", node=TrainExpertConfig)

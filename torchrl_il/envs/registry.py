@@ -46,7 +46,8 @@ class TaskSpec:
         expert: a zero-argument factory for the scripted controller, a callable mapping a
             batch of flat observations to actions; or, for an expert with memory, an
             :class:`~torchrl_il.experts.Expert` subclass, built as
-            ``expert(action_spec, action_key=..., seed=...)``.
+            ``expert(action_spec, action_key=..., seed=...)``; ``None`` for a task whose
+            expert is learned (``expert=learned``, weights shipped in the package).
         success: optional ``success(x) -> bool tensor`` of each episode, ``None`` when
             the task defines no success; ``x`` is what ``success_from`` names.
         domain: the dm-control domain, ``None`` for a custom task.
@@ -63,12 +64,13 @@ class TaskSpec:
 
     name: str
     builder: Callable[[int], object]
-    expert: Callable[..., object]
+    expert: Callable[..., object] | None
     success: Callable[[torch.Tensor], torch.Tensor] | None = None
     domain: str | None = None
     task: str | None = None
     success_from: Literal["rewards", "observations"] = "rewards"
     outcomes: Callable[[torch.Tensor], dict[str, torch.Tensor]] | None = None
+    action_repeat: int = 1
 
     def __post_init__(self) -> None:
         if self.success_from not in ("rewards", "observations"):

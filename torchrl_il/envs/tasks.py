@@ -1,9 +1,15 @@
-"""The built-in tasks: six dm-control suite tasks and two custom tasks, with their scripted experts."""
+"""The built-in tasks: eight dm-control suite tasks and two custom tasks, with their experts.
+
+The locomotion tasks (``cheetah_run``, ``walker_walk``) have no scripted controller: their
+experts are SAC actors trained by ``scripts/train_expert.py`` and shipped in the package
+(``expert=learned``). They repeat each action (cheetah 4, walker 2 control steps) for every algorithm.
+"""
 
 from __future__ import annotations
 
 import torch
 
+from torchrl_il.envs.action_repeat import repeated_suite_builder
 from torchrl_il.envs.point_mass_cue import build_point_mass_cue, cue_outcome, cue_success
 from torchrl_il.envs.point_mass_obstacle import build_point_mass_obstacle, obstacle_outcome, obstacle_success
 from torchrl_il.envs.registry import TaskSpec, register_task, suite_builder
@@ -21,6 +27,10 @@ from torchrl_il.experts.scripted import (
 # on average over the last 100 steps of the episode.
 _SUCCESS_WINDOW = 100
 _SUCCESS_LEVEL = 0.8
+# Control steps per agent step on the locomotion tasks, as is usual for them: cheetah 4
+# (250 agent steps per episode), walker 2 (500).
+CHEETAH_ACTION_REPEAT = 4
+WALKER_ACTION_REPEAT = 2
 
 
 def settled_in_target(rewards: torch.Tensor) -> torch.Tensor:
@@ -46,6 +56,10 @@ BUILTIN_TASKS = (
              success=obstacle_success, success_from="observations", outcomes=obstacle_outcome),
     TaskSpec("point_mass_cue", build_point_mass_cue, PointMassCueExpert,
              success=cue_success, outcomes=cue_outcome),
+    TaskSpec("cheetah_run", repeated_suite_builder("cheetah", "run", CHEETAH_ACTION_REPEAT), None,
+             action_repeat=CHEETAH_ACTION_REPEAT),
+    TaskSpec("walker_walk", repeated_suite_builder("walker", "walk", WALKER_ACTION_REPEAT), None,
+             action_repeat=WALKER_ACTION_REPEAT),
 )
 
 for _spec in BUILTIN_TASKS:

@@ -10,14 +10,15 @@ from torchrl.data import TensorSpec
 from torchrl_il import keys
 from torchrl_il.envs.registry import get_task
 from torchrl_il.experts.base import Expert, ScriptedExpert
+from torchrl_il.experts.learned import LearnedExpert
 from torchrl_il.experts.imperfect import DelayedExpert, NoisyLabelExpert, SmoothedExpert
 
 __all__ = ["EXPERT_KINDS", "expert_options", "make_expert"]
 
-EXPERT_KINDS = ("scripted", "delayed", "noisy", "smoothed")
+EXPERT_KINDS = ("scripted", "learned", "delayed", "noisy", "smoothed")
 
 # The options of make_expert that an expert config node carries, one per field.
-_OPTION_NAMES = ("delay", "noise_std", "smoothing")
+_OPTION_NAMES = ("delay", "noise_std", "smoothing", "path")
 
 
 def make_expert(
@@ -29,17 +30,20 @@ def make_expert(
     delay: int = 4,
     noise_std: float = 0.2,
     smoothing: float = 0.8,
+    path: str | None = None,
     seed: int = 0,
 ) -> Expert:
     """Builds the expert of a registered task.
 
-    The imperfect kinds wrap the task's scripted expert; each reads only its own
-    option and ignores the others, so one set of options serves every kind.
+    The imperfect kinds wrap the task's own expert (its scripted controller, or the
+    learned one on a task that has no controller); each reads only its own option and
+    ignores the others, so one set of options serves every kind.
 
     Args:
         task: a registered task name.
-        kind: which expert: ``"scripted"`` (a hand-designed controller), or the
-            scripted expert made imperfect: ``"delayed"``
+        kind: which expert: ``"scripted"`` (a hand-designed controller), ``"learned"``
+            (a SAC actor, :class:`~torchrl_il.experts.learned.LearnedExpert`), or the
+            task's expert made imperfect: ``"delayed"``
             (:class:`~torchrl_il.experts.DelayedExpert`), ``"noisy"``
             (:class:`~torchrl_il.experts.NoisyLabelExpert`) or ``"smoothed"``
             (:class:`~torchrl_il.experts.SmoothedExpert`).
@@ -48,6 +52,8 @@ def make_expert(
         delay: steps of delay of ``"delayed"``.
         noise_std: noise std of ``"noisy"``, a fraction of half the action range.
         smoothing: weight of the previous output of ``"smoothed"``, in ``[0, 1)``.
+        path: ``"learned"`` only: an exported expert's ``.pt``; ``None`` is the one
+            shipped for the task.
         seed: seeds the noise of ``"noisy"``, and the coins of a task's expert that
             draws any (``point_mass_obstacle``).
 
@@ -63,7 +69,17 @@ def make_expert(
     if kind not in EXPERT_KINDS:
         raise ValueError(f"unknown expert kind {kind!r}; valid kinds: {', '.join(EXPERT_KINDS)}")
     spec = get_task(task)
-    if isinstance(spec.expert, type) and issubclass(spec.expert, Expert):
+    if kind == "learned" or spec.expert is None:
+        if kind == "scripted":
+            raise ValueError(
+                f"task {task!r} has no scripted expert; its expert is learned: use expert=learned"
+            )
+        if kind != "learned" and path is not None:
+            raise ValueError("expert.path is for expert=learned only")
+        scripted = LearnedExpert(action_spec, task=task, path=path, action_key=action_key)
+    elif path is not None:
+        raise ValueError("expert.path is for expert=learned only")
+    elif isinstance(spec.expert, type) and issubclass(spec.expert, Expert):
         scripted = spec.expert(action_spec, action_key=action_key, seed=seed)
     else:
         scripted = ScriptedExpert(spec.expert(), action_spec, action_key=action_key)

@@ -1,0 +1,401 @@
+"""Soft actor-critic from TorchRL's pieces: the trainer that learns the locomotion experts.
+
+The agent is TorchRL's: a ``ProbabilisticActor`` with a ``TanhNormal`` head, two Q
+networks in one ``ValueOperator`` (``SACLoss`` vmaps over its copies), ``SACLoss`` with a
+learned temperature, ``SoftUpdate`` target networks, a ``Collector`` over the task's
+batched environment (uniform random actions for the first ``init_random_steps``) and a
+``TensorDictReplayBuffer``. :class:`SACTrainer` adds what a long run needs: periodic
+evaluation with the deterministic actor, checkpoints that hold everything needed to
+resume (networks, optimizer, replay buffer, counters, random states), and the export of
+the deterministic actor as a plain state dict with its metadata
+(:func:`torchrl_il.experts.learned.save_learned_expert`).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import logging
+import shutil
+import time
+from collections.abc import Callable
+from pathlib import Path
+
+import torch
+from tensordict.nn import TensorDictModule
+from torch import nn
+from torchrl.collectors import Collector
+from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
+from torchrl.envs import ExplorationType, set_exploration_type
+from torchrl.modules import MLP, NormalParamExtractor, ProbabilisticActor, TanhNormal, ValueOperator
+from torchrl.objectives import SACLoss, SoftUpdate, ValueEstimators
+from tqdm.auto import tqdm
+
+from torchrl_il import keys
+from torchrl_il.envs import action_bounds, make_env
+from torchrl_il.io import atomic_torch_save
+from torchrl_il.loggers import MetricLogger
+
+__all__ = ["SACSettings", "SACTrainer", "make_sac_actor", "make_sac_qvalue"]
+
+log = logging.getLogger(__name__)
+
+CHECKPOINT_FILE = "checkpoint.pt"
+BUFFER_DIR = "replay_buffer"
+
+
+@dataclasses.dataclass
+class SACSettings:
+    """The knobs of a SAC run; the Hydra schema :class:`~torchrl_il.config.SACConfig` mirrors them.
+
+    Steps count agent steps summed over the batched environments (with an action
+    repeat, each is ``repeat`` control steps of the task).
+    """
+
+    total_steps: int = 500_000
+    init_random_steps: int = 5_000
+    num_envs: int = 4
+    frames_per_batch: int = 256
+    updates_per_frame: float = 1.0
+    batch_size: int = 256
+    buffer_size: int = 1_000_000
+    num_cells: tuple[int, ...] = (256, 256)
+    lr: float = 3e-4
+    gamma: float = 0.99
+    tau: float = 0.005
+    alpha_init: float = 1.0
+    eval_every: int = 20_000
+    eval_episodes: int = 5
+    checkpoint_every: int = 50_000
+    progress: bool = True
+
+    def __post_init__(self) -> None:
+        positive = ("total_steps", "num_envs", "frames_per_batch", "batch_size", "buffer_size",
+                    "eval_episodes")
+        for name in positive:
+            if getattr(self, name) < 1:
+                raise ValueError(f"sac.{name} must be at least 1, got {getattr(self, name)}")
+        if self.init_random_steps < 0:
+            raise ValueError(f"sac.init_random_steps must be at least 0, got {self.init_random_steps}")
+        if self.updates_per_frame <= 0:
+            raise ValueError(f"sac.updates_per_frame must be positive, got {self.updates_per_frame}")
+        if self.frames_per_batch % self.num_envs:
+            raise ValueError(
+                f"sac.frames_per_batch ({self.frames_per_batch}) must be a multiple of "
+                f"sac.num_envs ({self.num_envs})"
+            )
+        if not 0.0 < self.gamma <= 1.0 or not 0.0 < self.tau <= 1.0:
+            raise ValueError(f"sac.gamma and sac.tau must be in (0, 1], got {self.gamma}, {self.tau}")
+
+
+def make_sac_actor(obs_dim: int, action_spec, num_cells=(256, 256)) -> ProbabilisticActor:
+    """TorchRL's SAC actor: an MLP to ``(loc, scale)``, a ``TanhNormal`` bounded to the action range.
+
+    The MLP is ``actor.module[0].module[0]``; its deterministic action is the squashed
+    ``loc``, which is what :class:`~torchrl_il.experts.learned.LearnedExpert` computes
+    from the exported weights.
+    """
+    low, high = action_bounds(action_spec)
+    net = MLP(in_features=obs_dim, out_features=2 * low.numel(), num_cells=list(num_cells),
+              activation_class=nn.ReLU)
+    module = TensorDictModule(
+        nn.Sequential(net, NormalParamExtractor(scale_mapping="biased_softplus_1.0")),
+        in_keys=[keys.OBSERVATION], out_keys=["loc", "scale"],
+    )
+    return ProbabilisticActor(
+        module,
+        in_keys=["loc", "scale"],
+        out_keys=[keys.ACTION],
+        distribution_class=TanhNormal,
+        distribution_kwargs={"low": low, "high": high, "tanh_loc": False},
+        return_log_prob=False,
+        default_interaction_type=ExplorationType.RANDOM,
+    )
+
+
+def make_sac_qvalue(obs_dim: int, action_dim: int, num_cells=(256, 256)) -> ValueOperator:
+    """A Q network reading ``"observation"`` and ``"action"``; ``SACLoss`` makes the copies."""
+    net = MLP(in_features=obs_dim + action_dim, out_features=1, num_cells=list(num_cells),
+              activation_class=nn.ReLU)
+    return ValueOperator(net, in_keys=[keys.OBSERVATION, keys.ACTION], out_keys=["state_action_value"])
+
+
+class SACTrainer:
+    """Trains a SAC agent on a registered task, with checkpoints, resume and export.
+
+    Args:
+        task: a registered task name.
+        settings: the run's :class:`SACSettings`.
+        run_dir: where checkpoints (``checkpoint.pt`` and ``replay_buffer/``) go.
+        logger: the run's :class:`~torchrl_il.loggers.MetricLogger`.
+        seed: seeds torch and the environments (environment ``i`` gets ``seed + i``).
+        eval_seed: the evaluations during training run on task seeds ``eval_seed ..``, away
+            from the seeds a final evaluation uses.
+        evaluate: ``evaluate(actor) -> {"return_mean": ..., ...}`` with the deterministic
+            actor; defaults to :func:`torchrl_il.evaluation.evaluate` on ``eval_episodes``
+            episodes from ``eval_seed``. Every number it returns is kept in :attr:`history`.
+        actor: the actor to train, a ``ProbabilisticActor`` with a reparameterizable
+            distribution writing ``"action"``; defaults to :func:`make_sac_actor`.
+
+    Subclasses change what SAC learns from through two hooks: :meth:`relabel` (the
+    reward of a sampled batch; adversarial imitation puts the discriminator's there)
+    and :meth:`after_collect` (work on each collected batch), and checkpoint their own
+    state through :meth:`extra_state` and :meth:`load_extra_state`.
+
+    Example:
+        >>> import tempfile
+        >>> from torchrl_il.loggers import MetricLogger
+        >>> trainer = SACTrainer("pendulum_swingup", SACSettings(total_steps=64, init_random_steps=32,
+        ...     num_envs=2, frames_per_batch=32, batch_size=16, eval_every=0, checkpoint_every=0,
+        ...     eval_episodes=1, progress=False), tempfile.mkdtemp(), MetricLogger(None))
+        >>> trainer.train()["steps"]
+        64
+    """
+
+    def __init__(
+        self,
+        task: str,
+        settings: SACSettings,
+        run_dir: str | Path,
+        logger: MetricLogger,
+        *,
+        seed: int = 0,
+        eval_seed: int = 1000,
+        evaluate: Callable[[nn.Module], dict] | None = None,
+        actor: ProbabilisticActor | None = None,
+    ) -> None:
+        self.task = task
+        self.settings = settings
+        self.run_dir = Path(run_dir)
+        self.logger = logger
+        self.seed = seed
+        self.eval_seed = eval_seed
+        torch.manual_seed(seed)
+        probe = make_env(task, num_envs=1)
+        self.obs_dim = probe.observation_spec[keys.OBSERVATION].shape[-1]
+        self.action_spec = probe.action_spec[0]
+        probe.close()
+        s = settings
+        self.actor = actor if actor is not None else make_sac_actor(self.obs_dim, self.action_spec, s.num_cells)
+        qvalue = make_sac_qvalue(self.obs_dim, self.action_spec.shape[-1], s.num_cells)
+        self.loss = SACLoss(self.actor, qvalue, num_qvalue_nets=2, loss_function="l2",
+                            alpha_init=s.alpha_init, action_spec=self.action_spec)
+        self.loss.make_value_estimator(ValueEstimators.TD0, gamma=s.gamma)
+        self.target_updater = SoftUpdate(self.loss, tau=s.tau)
+        self.optimizer = torch.optim.Adam(
+            [
+                {"params": list(self.loss.actor_network_params.flatten_keys().values())},
+                {"params": list(self.loss.qvalue_network_params.flatten_keys().values())},
+                {"params": [self.loss.log_alpha]},
+            ],
+            lr=s.lr,
+        )
+        self.buffer = TensorDictReplayBuffer(
+            storage=LazyTensorStorage(s.buffer_size), batch_size=s.batch_size
+        )
+        self._evaluate = evaluate or self._default_evaluate
+        self.steps = 0
+        self.updates = 0
+        self.train_s = 0.0
+        self.history: list[dict] = []
+        #: the actor MLP's weights at its best evaluation so far, and that return
+        self.best_return = float("-inf")
+        self.best_actor_state: dict[str, torch.Tensor] | None = None
+
+    @property
+    def actor_net(self) -> nn.Module:
+        """The actor's MLP (observation to ``(loc, scale)`` parameters), what is exported."""
+        return self.actor.module[0].module[0]
+
+    # -- evaluation -------------------------------------------------------------------
+
+    def _default_evaluate(self, actor: nn.Module) -> dict:
+        from torchrl_il.evaluation import evaluate
+
+        result = evaluate(actor, task=self.task, episodes=self.settings.eval_episodes,
+                          seed=self.eval_seed, interaction="deterministic")
+        return result.summary()
+
+    def evaluate(self) -> dict:
+        """Evaluates the deterministic actor; logs and records the result."""
+        start = time.perf_counter()
+        with set_exploration_type(ExplorationType.DETERMINISTIC), torch.no_grad():
+            summary = self._evaluate(self.actor)
+        numbers = {k: float(v) for k, v in summary.items()
+                   if isinstance(v, (int, float)) and not isinstance(v, bool)}
+        summary = {"step": self.steps, "updates": self.updates, "train_s": self.train_s,
+                   **numbers, "return_mean": float(summary["return_mean"]),
+                   "return_std": float(summary.get("return_std", 0.0)),
+                   "eval_s": time.perf_counter() - start}
+        self.history.append(summary)
+        if summary["return_mean"] > self.best_return:
+            self.best_return = summary["return_mean"]
+            self.best_actor_state = {k: v.detach().clone() for k, v in self.actor_net.state_dict().items()}
+        self.logger.log({f"eval/{k}": v for k, v in numbers.items() if k not in ("step", "updates")}
+                        | {"eval/return_mean": summary["return_mean"], "time/train_s": self.train_s},
+                        step=self.steps)
+        log.info("step %d: return %.1f", self.steps, summary["return_mean"])
+        return summary
+
+    # -- checkpoints --------------------------------------------------------------------
+
+    def save(self, path: str | Path | None = None) -> Path:
+        """Writes a checkpoint from which :meth:`load` resumes: networks, optimizer, buffer, counters."""
+        path = Path(path) if path is not None else self.run_dir / CHECKPOINT_FILE
+        path.parent.mkdir(parents=True, exist_ok=True)
+        buffer_dir = path.parent / BUFFER_DIR
+        tmp_dir = path.parent / f".{BUFFER_DIR}.tmp"
+        shutil.rmtree(tmp_dir, ignore_errors=True)
+        self.buffer.dumps(tmp_dir)
+        shutil.rmtree(buffer_dir, ignore_errors=True)
+        tmp_dir.rename(buffer_dir)
+        atomic_torch_save(
+            {
+                "task": self.task,
+                "settings": dataclasses.asdict(self.settings),
+                "loss": self.loss.state_dict(),
+                "optimizer": self.optimizer.state_dict(),
+                "steps": self.steps,
+                "updates": self.updates,
+                "train_s": self.train_s,
+                "history": self.history,
+                "best_return": self.best_return,
+                "best_actor_state": self.best_actor_state,
+                "torch_rng": torch.get_rng_state(),
+                "extra": self.extra_state(),
+            },
+            path,
+        )
+        return path
+
+    def extra_state(self) -> dict:
+        """What a subclass adds to the checkpoint."""
+        return {}
+
+    def load_extra_state(self, state: dict) -> None:
+        """Restores what :meth:`extra_state` returned."""
+
+    def load(self, path: str | Path | None = None) -> None:
+        """Restores a checkpoint written by :meth:`save` for the same task and networks."""
+        path = Path(path) if path is not None else self.run_dir / CHECKPOINT_FILE
+        if not path.exists():
+            raise FileNotFoundError(f"no SAC checkpoint at {path}")
+        state = torch.load(path, weights_only=False)
+        if state["task"] != self.task:
+            raise ValueError(f"checkpoint {path} is for task {state['task']!r}, not {self.task!r}")
+        if tuple(state["settings"]["num_cells"]) != tuple(self.settings.num_cells):
+            raise ValueError(
+                f"checkpoint {path} has num_cells {state['settings']['num_cells']}, "
+                f"the run asks for {list(self.settings.num_cells)}"
+            )
+        self.loss.load_state_dict(state["loss"])
+        self.optimizer.load_state_dict(state["optimizer"])
+        self.buffer.loads(path.parent / BUFFER_DIR)
+        self.steps = state["steps"]
+        self.updates = state["updates"]
+        self.train_s = state["train_s"]
+        self.history = list(state["history"])
+        self.best_return = state["best_return"]
+        self.best_actor_state = state["best_actor_state"]
+        torch.set_rng_state(state["torch_rng"])
+        self.load_extra_state(state.get("extra", {}))
+
+    # -- training -----------------------------------------------------------------------
+
+    def relabel(self, batch):
+        """The batch SAC learns from: the environment's reward here; subclasses replace it."""
+        return batch
+
+    def after_collect(self, batch) -> None:
+        """Called with each collected batch once it is in the buffer."""
+
+    def _update(self) -> dict[str, torch.Tensor]:
+        batch = self.relabel(self.buffer.sample())
+        losses = self.loss(batch)
+        total = losses["loss_actor"] + losses["loss_qvalue"] + losses["loss_alpha"]
+        self.optimizer.zero_grad(set_to_none=True)
+        total.backward()
+        self.optimizer.step()
+        self.target_updater.step()
+        self.updates += 1
+        return losses
+
+    def train(self) -> dict:
+        """Trains until ``total_steps`` agent steps, from where a loaded checkpoint left off.
+
+        Returns:
+            ``{"steps", "updates", "train_s", "history"}``, ``history`` holding each evaluation.
+        """
+        s = self.settings
+        remaining = s.total_steps - self.steps
+        if remaining <= 0:
+            return self._summary()
+        env = make_env(self.task, seed=self.seed + self.steps, num_envs=s.num_envs)
+        # A resumed run has its buffer already: no fresh random phase.
+        random_steps = max(0, s.init_random_steps - self.steps)
+        collector = Collector(
+            env, self.actor, frames_per_batch=s.frames_per_batch,
+            total_frames=-(-remaining // s.frames_per_batch) * s.frames_per_batch,
+            init_random_frames=random_steps, exploration_type=ExplorationType.RANDOM,
+        )
+        next_eval = self._next_multiple(s.eval_every)
+        next_ckpt = self._next_multiple(s.checkpoint_every)
+        updates_owed = 0.0
+        bar = tqdm(total=s.total_steps, initial=self.steps, desc=f"sac {self.task}", unit="step",
+                   disable=not s.progress, mininterval=5.0)
+        start = last = time.perf_counter()
+        losses = None
+        try:
+            for batch in collector:
+                self.buffer.extend(batch.reshape(-1))
+                previous = self.steps
+                self.steps += batch.numel()
+                bar.update(batch.numel())
+                self.after_collect(batch)
+                # updates_per_frame updates for each frame collected after the random phase
+                learning_frames = self.steps - max(previous, s.init_random_steps)
+                if learning_frames > 0:
+                    updates_owed += learning_frames * s.updates_per_frame
+                    n = int(updates_owed)
+                    updates_owed -= n
+                    for _ in range(n):
+                        losses = self._update()
+                    collector.update_policy_weights_()
+                done = batch["next", keys.DONE].squeeze(-1)
+                if done.any() and keys.EPISODE_REWARD in batch["next"].keys():
+                    returns = batch["next", keys.EPISODE_REWARD].squeeze(-1)[done]
+                    self.logger.log({"train/episode_return": returns.mean().item()}, step=self.steps)
+                if losses is not None and self.updates % 1000 < s.frames_per_batch * s.updates_per_frame:
+                    self.logger.log(
+                        {"train/loss_actor": losses["loss_actor"].item(),
+                         "train/loss_qvalue": losses["loss_qvalue"].item(),
+                         "train/alpha": losses["alpha"].item(),
+                         "train/entropy": losses["entropy"].item()},
+                        step=self.steps,
+                    )
+                # Training time: collection and updates, not evaluation or checkpoints.
+                self.train_s += time.perf_counter() - last
+                if next_eval is not None and self.steps >= next_eval:
+                    summary = self.evaluate()
+                    bar.set_postfix(ret=f"{summary['return_mean']:.0f}")
+                    next_eval = self._next_multiple(s.eval_every)
+                if next_ckpt is not None and self.steps >= next_ckpt:
+                    self.save()
+                    next_ckpt = self._next_multiple(s.checkpoint_every)
+                last = time.perf_counter()
+                if self.steps >= s.total_steps:
+                    break
+        finally:
+            collector.shutdown()
+            bar.close()
+        log.info("trained %d steps (%d updates) in %.0f s", self.steps, self.updates,
+                 time.perf_counter() - start)
+        return self._summary()
+
+    def _next_multiple(self, every: int) -> int | None:
+        if not every:
+            return None
+        return (self.steps // every + 1) * every
+
+    def _summary(self) -> dict:
+        return {"steps": self.steps, "updates": self.updates, "train_s": self.train_s,
+                "history": list(self.history)}

@@ -1,0 +1,169 @@
+"""Learned experts: a SAC actor exported as a plain state dict, used as any other expert.
+
+An exported expert is two files side by side: ``<name>.pt``, the state dict of the
+actor's MLP (plain tensors, read with ``torch.load(weights_only=True)``), and
+``<name>.json``, its metadata: the task, the observation and action specs, the network
+sizes, how it was trained (steps, wall time) and how it scored (its evaluated return,
+and the returns of short episodes on fixed seeds, which a test replays). The experts
+shipped with the library live in ``torchrl_il/experts/weights/``.
+"""
+
+from __future__ import annotations
+
+import json
+from importlib import resources
+from pathlib import Path
+
+import torch
+from torch import nn
+from torchrl.data import TensorSpec
+from torchrl.modules import MLP
+
+from torchrl_il import keys
+from torchrl_il.experts.base import Expert
+from torchrl_il.io import atomic_torch_save, atomic_write_json
+
+__all__ = [
+    "LearnedExpert",
+    "learned_expert_path",
+    "load_learned_metadata",
+    "save_learned_expert",
+    "shipped_experts",
+]
+
+FORMAT_VERSION = 1
+
+
+def _weights_dir() -> Path:
+    return Path(str(resources.files("torchrl_il.experts") / "weights"))
+
+
+def shipped_experts() -> list[str]:
+    """The tasks with an expert shipped in the package, sorted."""
+    return sorted(p.stem for p in _weights_dir().glob("*.pt"))
+
+
+def learned_expert_path(task: str) -> Path:
+    """The ``.pt`` file of the expert shipped for ``task``; a one-line error if there is none."""
+    path = _weights_dir() / f"{task}.pt"
+    if not path.exists():
+        raise ValueError(
+            f"no learned expert is shipped for task {task!r}; tasks with one: "
+            f"{', '.join(shipped_experts()) or 'none'} (or pass expert.path=<file.pt>)"
+        )
+    return path
+
+
+def load_learned_metadata(path: str | Path) -> dict:
+    """Reads the metadata JSON beside an exported expert's ``.pt`` file."""
+    meta_path = Path(path).with_suffix(".json")
+    if not meta_path.exists():
+        raise FileNotFoundError(f"no metadata {meta_path} beside the expert weights {path}")
+    return json.loads(meta_path.read_text())
+
+
+def _actor_net(obs_dim: int, action_dim: int, num_cells) -> MLP:
+    return MLP(in_features=obs_dim, out_features=2 * action_dim, num_cells=list(num_cells),
+               activation_class=nn.ReLU)
+
+
+def save_learned_expert(net: nn.Module, path: str | Path, metadata: dict) -> Path:
+    """Exports a SAC actor's MLP (``(loc, scale)`` outputs) as ``path`` and ``path.json``.
+
+    Args:
+        net: the actor's MLP, as built by :func:`torchrl_il.algorithms.sac.make_sac_actor`.
+        path: the ``.pt`` file to write.
+        metadata: at least ``task``, ``obs_dim``, ``action_low``, ``action_high`` and
+            ``num_cells``; written as JSON next to the weights.
+
+    Returns:
+        The path of the weights.
+    """
+    path = Path(path)
+    required = ("task", "obs_dim", "action_low", "action_high", "num_cells")
+    missing = [k for k in required if k not in metadata]
+    if missing:
+        raise ValueError(f"expert metadata lacks {', '.join(missing)}")
+    state = {k: v.detach().clone().contiguous() for k, v in net.state_dict().items()}
+    atomic_torch_save(state, path)
+    atomic_write_json({"format_version": FORMAT_VERSION, **metadata}, path.with_suffix(".json"))
+    return path
+
+
+class LearnedExpert(Expert):
+    """A Markov expert acting with an exported SAC actor's deterministic action.
+
+    The action is ``low + (tanh(loc) + 1) / 2 * (high - low)``, the squashed mean of the
+    actor's ``TanhNormal``, batched over any leading dimensions.
+
+    Args:
+        action_spec: the task's action spec; it must match the exported one.
+        path: the exported ``.pt`` file; ``None`` loads the expert shipped for ``task``.
+        task: the task the expert is used on; the metadata must name the same task.
+
+    Raises:
+        ValueError: when the weights were exported for another task, or their
+            observation or action specs differ from the task's.
+
+    Example:
+        >>> from torchrl_il.envs import make_env
+        >>> env = make_env("cheetah_run")
+        >>> expert = LearnedExpert(env.action_spec, task="cheetah_run")
+        >>> expert(env.reset())["expert_action"].shape
+        torch.Size([6])
+    """
+
+    def __init__(
+        self,
+        action_spec: TensorSpec,
+        *,
+        task: str,
+        path: str | Path | None = None,
+        observation_dim: int | None = None,
+        **kwargs,
+    ) -> None:
+        super().__init__(action_spec, **kwargs)
+        path = Path(path) if path is not None else learned_expert_path(task)
+        if not path.exists():
+            raise FileNotFoundError(f"no expert weights at {path}")
+        meta = load_learned_metadata(path)
+        if meta.get("task") != task:
+            raise ValueError(f"expert {path} was trained on task {meta.get('task')!r}, not {task!r}")
+        low = torch.as_tensor(meta["action_low"], dtype=torch.float32)
+        high = torch.as_tensor(meta["action_high"], dtype=torch.float32)
+        act_dim = action_spec.shape[-1]
+        if low.numel() != act_dim or not (
+            torch.allclose(low, self.low.reshape(-1)[-act_dim:]) and torch.allclose(high, self.high.reshape(-1)[-act_dim:])
+        ):
+            raise ValueError(
+                f"expert {path} has action bounds {meta['action_low']}..{meta['action_high']}, "
+                f"the task's are {self.low.reshape(-1)[-act_dim:].tolist()}..{self.high.reshape(-1)[-act_dim:].tolist()}"
+            )
+        if observation_dim is not None and meta["obs_dim"] != observation_dim:
+            raise ValueError(
+                f"expert {path} reads {meta['obs_dim']}-dimensional observations, "
+                f"task {task!r} has {observation_dim}"
+            )
+        self.metadata = meta
+        self.path = path
+        self.net = _actor_net(meta["obs_dim"], act_dim, meta["num_cells"])
+        state = torch.load(path, weights_only=True)
+        try:
+            self.net.load_state_dict(state)
+        except RuntimeError as err:
+            first = str(err).strip().splitlines()[0]
+            raise ValueError(f"expert weights {path} do not match their metadata: {first}") from None
+        self.net.requires_grad_(False)
+        self.register_buffer("_mid", (high + low) / 2, persistent=False)
+        self.register_buffer("_half", (high - low) / 2, persistent=False)
+
+    def act(self, observation, state):
+        if observation.shape[-1] != self.metadata["obs_dim"]:
+            raise ValueError(
+                f"expert {self.path} reads {self.metadata['obs_dim']}-dimensional observations, "
+                f"got {observation.shape[-1]}"
+            )
+        with torch.no_grad():
+            loc = self.net(observation.to(torch.float32))[..., : self._mid.numel()]
+        return self._mid + self._half * torch.tanh(loc), {}
+
