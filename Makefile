@@ -4,7 +4,7 @@ VENV ?= .venv
 PY := $(VENV)/bin/python
 PYTEST_ARGS ?= -n 2 --durations=15
 
-.PHONY: setup demo test bench bench-docs results interactive-results compounding-results multimodal-results nonmarkov-results experts-doc clean
+.PHONY: setup demo test bench bench-docs results interactive-results compounding-results multimodal-results nonmarkov-results learned-experts locomotion-results adversarial-results experts-doc clean
 
 $(VENV)/.installed: pyproject.toml constraints.txt
 	python3 -m venv $(VENV)
@@ -113,6 +113,38 @@ compounding-results: setup
 
 experts-doc: setup
 	$(PY) scripts/eval_experts.py --out docs/experts.md
+
+# The shipped SAC experts: about an hour for both, side by side, one thread each. Copies the
+# exports and training logs into the package and the docs, then regenerates the docs table.
+LEARNED_TASKS := cheetah_run walker_walk
+learned-experts: setup
+	for t in $(LEARNED_TASKS); do \
+	  OMP_NUM_THREADS=1 $(PY) scripts/train_expert.py env=$$t sac.total_steps=220000 hydra.run.dir=outputs/experts/$${t}_s0 & \
+	done; wait
+	for t in $(LEARNED_TASKS); do \
+	  cp outputs/experts/$${t}_s0/expert/$$t.pt outputs/experts/$${t}_s0/expert/$$t.json torchrl_il/experts/weights/; \
+	  mkdir -p docs/training_logs/$$t; \
+	  cp outputs/experts/$${t}_s0/training_log.json outputs/experts/$${t}_s0/train_expert.log docs/training_logs/$$t/; \
+	done
+	$(PY) scripts/learned_experts.py --doc docs/learned_experts.md --png docs/learned_experts.png
+
+# docs/results.md, locomotion: BC and DAgger imitating the learned experts, 3 seeds.
+locomotion-results: setup
+	rm -rf multirun/locomotion
+	OMP_NUM_THREADS=1 $(PY) scripts/train.py -m +experiment=locomotion
+	$(PY) scripts/aggregate.py multirun/locomotion --interactive --doc docs/results.md --section locomotion \
+	  --budgets 2000,6000,20000 --png docs/locomotion.png \
+	  --title "Locomotion: BC and DAgger imitating the learned SAC experts" \
+	  --command "OMP_NUM_THREADS=1 python scripts/train.py -m +experiment=locomotion"
+
+# docs/results.md, adversarial imitation: GAIL, BC and DAgger from 10 demonstrations.
+adversarial-results: setup
+	rm -rf multirun/adversarial multirun/adversarial_bc multirun/adversarial_dagger
+	OMP_NUM_THREADS=1 $(PY) scripts/train.py -m +experiment=adversarial
+	OMP_NUM_THREADS=1 $(PY) scripts/train.py -m +experiment=adversarial_bc
+	OMP_NUM_THREADS=1 $(PY) scripts/train.py -m +experiment=adversarial_dagger
+	$(PY) scripts/adversarial.py multirun/adversarial multirun/adversarial_bc multirun/adversarial_dagger \
+	  --doc docs/results.md --png docs/adversarial.png
 
 clean:
 	rm -rf outputs multirun wandb

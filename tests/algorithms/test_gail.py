@@ -16,7 +16,7 @@ from torchrl_il.loggers import MetricLogger
 
 register_configs()
 SETTINGS = SACSettings(total_steps=64, init_random_steps=64, num_envs=2, frames_per_batch=32, batch_size=128,
-                       num_cells=(32, 32), eval_every=0, checkpoint_every=0, progress=False)
+                       num_cells=[32, 32], eval_every=0, checkpoint_every=0, progress=False)
 
 
 def _toy_trainer(tmp_path, grad_penalty=1.0):

@@ -17,7 +17,7 @@ from torchrl_il.experts.training import train_expert
 from torchrl_il.loggers import MetricLogger
 
 CONF = str(Path(__file__).parents[2] / "conf")
-TINY = dict(init_random_steps=64, num_envs=2, frames_per_batch=32, batch_size=32, num_cells=(32, 32),
+TINY = dict(init_random_steps=64, num_envs=2, frames_per_batch=32, batch_size=32, num_cells=[32, 32],
             eval_every=100, eval_episodes=1, checkpoint_every=0, progress=False)
 
 

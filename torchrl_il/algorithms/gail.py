@@ -196,9 +196,9 @@ def _settings(cfg) -> SACSettings:
     return SACSettings(
         total_steps=a.env_steps, init_random_steps=a.init_random_steps, num_envs=cfg.env.num_envs,
         frames_per_batch=a.frames_per_batch, updates_per_frame=a.updates_per_frame,
-        batch_size=cfg.train.batch_size, buffer_size=a.buffer_size, num_cells=tuple(a.critic_num_cells),
+        batch_size=cfg.train.batch_size, buffer_size=a.buffer_size, num_cells=list(a.critic_num_cells),
         lr=a.sac_lr, gamma=a.gamma, tau=a.tau, alpha_init=a.alpha_init, eval_every=a.eval_every,
-        eval_episodes=cfg.eval.episodes, checkpoint_every=a.checkpoint_every, progress=cfg.train.progress,
+        eval_episodes=cfg.eval.episodes, eval_seed=cfg.eval.seed, checkpoint_every=a.checkpoint_every, progress=cfg.train.progress,
     )
 
 

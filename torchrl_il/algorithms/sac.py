@@ -31,6 +31,7 @@ from torchrl.objectives import SACLoss, SoftUpdate, ValueEstimators
 from tqdm.auto import tqdm
 
 from torchrl_il import keys
+from torchrl_il.config.schemas import SACSettings
 from torchrl_il.envs import action_bounds, make_env
 from torchrl_il.io import atomic_torch_save
 from torchrl_il.loggers import MetricLogger
@@ -41,50 +42,6 @@ log = logging.getLogger(__name__)
 
 CHECKPOINT_FILE = "checkpoint.pt"
 BUFFER_DIR = "replay_buffer"
-
-
-@dataclasses.dataclass
-class SACSettings:
-    """The knobs of a SAC run; the Hydra schema :class:`~torchrl_il.config.SACConfig` mirrors them.
-
-    Steps count agent steps summed over the batched environments (with an action
-    repeat, each is ``repeat`` control steps of the task).
-    """
-
-    total_steps: int = 500_000
-    init_random_steps: int = 5_000
-    num_envs: int = 4
-    frames_per_batch: int = 256
-    updates_per_frame: float = 1.0
-    batch_size: int = 256
-    buffer_size: int = 1_000_000
-    num_cells: tuple[int, ...] = (256, 256)
-    lr: float = 3e-4
-    gamma: float = 0.99
-    tau: float = 0.005
-    alpha_init: float = 1.0
-    eval_every: int = 20_000
-    eval_episodes: int = 5
-    checkpoint_every: int = 50_000
-    progress: bool = True
-
-    def __post_init__(self) -> None:
-        positive = ("total_steps", "num_envs", "frames_per_batch", "batch_size", "buffer_size",
-                    "eval_episodes")
-        for name in positive:
-            if getattr(self, name) < 1:
-                raise ValueError(f"sac.{name} must be at least 1, got {getattr(self, name)}")
-        if self.init_random_steps < 0:
-            raise ValueError(f"sac.init_random_steps must be at least 0, got {self.init_random_steps}")
-        if self.updates_per_frame <= 0:
-            raise ValueError(f"sac.updates_per_frame must be positive, got {self.updates_per_frame}")
-        if self.frames_per_batch % self.num_envs:
-            raise ValueError(
-                f"sac.frames_per_batch ({self.frames_per_batch}) must be a multiple of "
-                f"sac.num_envs ({self.num_envs})"
-            )
-        if not 0.0 < self.gamma <= 1.0 or not 0.0 < self.tau <= 1.0:
-            raise ValueError(f"sac.gamma and sac.tau must be in (0, 1], got {self.gamma}, {self.tau}")
 
 
 def make_sac_actor(obs_dim: int, action_spec, num_cells=(256, 256)) -> ProbabilisticActor:
@@ -128,11 +85,9 @@ class SACTrainer:
         run_dir: where checkpoints (``checkpoint.pt`` and ``replay_buffer/``) go.
         logger: the run's :class:`~torchrl_il.loggers.MetricLogger`.
         seed: seeds torch and the environments (environment ``i`` gets ``seed + i``).
-        eval_seed: the evaluations during training run on task seeds ``eval_seed ..``, away
-            from the seeds a final evaluation uses.
         evaluate: ``evaluate(actor) -> {"return_mean": ..., ...}`` with the deterministic
             actor; defaults to :func:`torchrl_il.evaluation.evaluate` on ``eval_episodes``
-            episodes from ``eval_seed``. Every number it returns is kept in :attr:`history`.
+            episodes from ``settings.eval_seed``. Every number it returns is kept in :attr:`history`.
         actor: the actor to train, a ``ProbabilisticActor`` with a reparameterizable
             distribution writing ``"action"``; defaults to :func:`make_sac_actor`.
 
@@ -159,7 +114,6 @@ class SACTrainer:
         logger: MetricLogger,
         *,
         seed: int = 0,
-        eval_seed: int = 1000,
         evaluate: Callable[[nn.Module], dict] | None = None,
         actor: ProbabilisticActor | None = None,
     ) -> None:
@@ -168,7 +122,6 @@ class SACTrainer:
         self.run_dir = Path(run_dir)
         self.logger = logger
         self.seed = seed
-        self.eval_seed = eval_seed
         torch.manual_seed(seed)
         probe = make_env(task, num_envs=1)
         self.obs_dim = probe.observation_spec[keys.OBSERVATION].shape[-1]
@@ -212,7 +165,7 @@ class SACTrainer:
         from torchrl_il.evaluation import evaluate
 
         result = evaluate(actor, task=self.task, episodes=self.settings.eval_episodes,
-                          seed=self.eval_seed, interaction="deterministic")
+                          seed=self.settings.eval_seed, interaction="deterministic")
         return result.summary()
 
     def evaluate(self) -> dict:

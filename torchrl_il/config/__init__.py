@@ -16,7 +16,6 @@ from torchrl_il.config.schemas import (
     TrainConfig,
     register_collect_config,
     register_train_expert_config,
-    SACConfig,
     TrainExpertConfig,
     register_configs,
 )
@@ -38,7 +37,6 @@ __all__ = [
     "CollectConfig",
     "register_collect_config",
     "register_train_expert_config",
-    "SACConfig",
     "TrainExpertConfig",
     "register_configs",
     "validate",

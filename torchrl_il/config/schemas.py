@@ -31,7 +31,7 @@ __all__ = [
     "PolicyConfig",
     "TrainConfig",
     "CollectConfig",
-    "SACConfig",
+    "SACSettings",
     "TrainExpertConfig",
     "register_collect_config",
     "register_train_expert_config",
@@ -393,10 +393,14 @@ def register_collect_config() -> None:
 
 
 @dataclass
-class SACConfig:
-    """SAC (``scripts/train_expert.py``); the fields of :class:`torchrl_il.algorithms.sac.SACSettings`.
+class SACSettings:
+    """The knobs of a SAC run; also the Hydra schema of ``scripts/train_expert.py``'s ``sac`` node.
 
-    Steps are agent steps summed over the ``num_envs`` environments.
+    Steps count agent steps summed over the ``num_envs`` batched environments (with an
+    action repeat, each is ``repeat`` control steps of the task). Evaluations during
+    training run on ``eval_episodes`` episodes from task seed ``eval_seed``, away from the
+    seeds 0-9 of a final evaluation. Out-of-range values are refused when the settings
+    are built.
     """
 
     total_steps: int = 300_000
@@ -413,10 +417,27 @@ class SACConfig:
     alpha_init: float = 0.1
     eval_every: int = 10_000
     eval_episodes: int = 5
-    #: evaluation seeds during training start here, away from the final evaluation's 0-9
     eval_seed: int = 1000
     checkpoint_every: int = 25_000
     progress: bool = True
+
+    def __post_init__(self) -> None:
+        positive = ("total_steps", "num_envs", "frames_per_batch", "batch_size", "buffer_size",
+                    "eval_episodes")
+        for name in positive:
+            if getattr(self, name) < 1:
+                raise ValueError(f"sac.{name} must be at least 1, got {getattr(self, name)}")
+        if self.init_random_steps < 0:
+            raise ValueError(f"sac.init_random_steps must be at least 0, got {self.init_random_steps}")
+        if self.updates_per_frame <= 0:
+            raise ValueError(f"sac.updates_per_frame must be positive, got {self.updates_per_frame}")
+        if self.frames_per_batch % self.num_envs:
+            raise ValueError(
+                f"sac.frames_per_batch ({self.frames_per_batch}) must be a multiple of "
+                f"sac.num_envs ({self.num_envs})"
+            )
+        if not 0.0 < self.gamma <= 1.0 or not 0.0 < self.tau <= 1.0:
+            raise ValueError(f"sac.gamma and sac.tau must be in (0, 1], got {self.gamma}, {self.tau}")
 
 
 @dataclass
@@ -429,7 +450,7 @@ class TrainExpertConfig:
 
     env: EnvConfig = MISSING
     logger: LoggerConfig = MISSING
-    sac: SACConfig = field(default_factory=SACConfig)
+    sac: SACSettings = field(default_factory=SACSettings)
     seed: int = 0
     threads: int = 1
     run_dir: str = MISSING

@@ -53,15 +53,13 @@ def train_expert(cfg: DictConfig, run_dir: str | Path) -> dict:
     if cfg.threads:
         torch.set_num_threads(cfg.threads)
     sac = OmegaConf.to_container(cfg.sac, resolve=True)
-    eval_seed = sac.pop("eval_seed")
-    sac["num_cells"] = tuple(sac["num_cells"])
     settings = SACSettings(**sac)
     run_dir.mkdir(parents=True, exist_ok=True)
     logger = make_logger(cfg.logger.kind, log_dir=run_dir, exp_name=f"{task}-sac-s{cfg.seed}",
                          project=cfg.logger.project, group=run_dir.name, tags=(task, "sac", "expert"),
                          config=OmegaConf.to_container(cfg, resolve=True), mode=cfg.logger.mode)
     with logger:
-        trainer = SACTrainer(task, settings, run_dir, logger, seed=cfg.seed, eval_seed=eval_seed)
+        trainer = SACTrainer(task, settings, run_dir, logger, seed=cfg.seed)
         if cfg.resume:
             trainer.load()
             log.info("resumed %s at step %d", task, trainer.steps)
@@ -95,8 +93,8 @@ def train_expert(cfg: DictConfig, run_dir: str | Path) -> dict:
                 "threads": int(cfg.threads),
                 "selected_step": best["step"],
                 "selected_return": best["return_mean"],
-                "selected_on_seeds": [eval_seed, eval_seed + settings.eval_episodes - 1],
-                "settings": {k: (list(v) if isinstance(v, tuple) else v) for k, v in sac.items()},
+                "selected_on_seeds": [settings.eval_seed, settings.eval_seed + settings.eval_episodes - 1],
+                "settings": sac,
             },
             "library_version": torchrl_il.__version__,
             "torch_version": torch.__version__,

@@ -1,0 +1,98 @@
+"""BC, DAgger and GAIL from 10 demonstrations: ``python scripts/adversarial.py MULTIRUN_DIR ...``.
+
+Reads the ``results.json`` of the runs below the given directories (the sweeps of
+``+experiment=adversarial``, ``adversarial_bc``, ``adversarial_dagger``), prints the table of final
+normalized return with the expert labels and environment steps each algorithm used,
+and draws normalized return against environment steps: GAIL's evaluations along its
+run, DAgger's rounds at their label counts, BC at its demonstrations.
+With ``--doc`` it writes its section of the results page, with ``--png`` the figure.
+"""
+
+import argparse
+import os
+import sys
+from pathlib import Path
+
+from torchrl_il.analysis.adversarial import comparison_rows, comparison_table, dagger_curve, gail_curve
+from torchrl_il.evaluation.aggregate import load_results
+from torchrl_il.io import write_doc_section
+
+COMMANDS = """OMP_NUM_THREADS=1 python scripts/train.py -m +experiment=adversarial
+OMP_NUM_THREADS=1 python scripts/train.py -m +experiment=adversarial_bc
+OMP_NUM_THREADS=1 python scripts/train.py -m +experiment=adversarial_dagger
+python scripts/adversarial.py multirun/adversarial multirun/adversarial_bc multirun/adversarial_dagger --doc docs/results.md --png docs/adversarial.png"""
+
+
+def _verdicts(rows: list[dict]) -> list[str]:
+    by = {(r["task"], r["algo"]): r for r in rows}
+    lines = []
+    for task in sorted({r["task"] for r in rows}):
+        bc, gail = by.get((task, "bc")), by.get((task, "gail"))
+        if bc is None or gail is None:
+            continue
+        verdict = "beats" if gail["mean"] > bc["mean"] else "does not beat"
+        lines.append(
+            f"- {task}: GAIL ({gail['mean']:.3f}) {verdict} BC ({bc['mean']:.3f}) from the same "
+            f"{bc['expert_labels']:,.0f} demonstration labels, using {gail['env_steps'] - gail['expert_labels']:,.0f} "
+            f"more environment steps of its own."
+        )
+    return lines
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("dirs", nargs="+", type=Path)
+    parser.add_argument("--doc", type=Path, default=None)
+    parser.add_argument("--png", type=Path, default=None)
+    args = parser.parse_args()
+    try:
+        results = [r for d in args.dirs for r in load_results(d)]
+    except FileNotFoundError as err:
+        print(f"error: {err}", file=sys.stderr)
+        sys.exit(2)
+    rows = comparison_rows(results)
+    table = comparison_table(rows)
+    verdicts = _verdicts(rows)
+    print(table + "\n".join(verdicts))
+    tasks = sorted({r["task"] for r in rows})
+    if args.png is not None:
+        os.environ.setdefault("MPLBACKEND", "Agg")
+        import matplotlib.pyplot as plt
+
+        fig, axes = plt.subplots(1, len(tasks), figsize=(5.5 * len(tasks), 3.8), squeeze=False)
+        for ax, task in zip(axes[0], tasks):
+            for name, curve, style in (("GAIL", gail_curve(results, task), "-"),
+                                       ("DAgger", dagger_curve(results, task), "--")):
+                if curve:
+                    xs, ms, hs = zip(*curve)
+                    ax.plot(xs, ms, style, marker="o", markersize=3, label=name)
+                    ax.fill_between(xs, [m - h for m, h in zip(ms, hs)], [m + h for m, h in zip(ms, hs)], alpha=0.2)
+            bc = next((r for r in rows if r["task"] == task and r["algo"] == "bc"), None)
+            if bc is not None:
+                ax.errorbar([bc["env_steps"]], [bc["mean"]], yerr=[[0 if bc["half_width"] != bc["half_width"] else bc["half_width"]]],
+                            fmt="s", color="black", capsize=3, label="BC (10 demonstrations)")
+            ax.set_xscale("log")
+            ax.set_xlabel("environment steps (demonstrations included)")
+            ax.set_ylabel("normalized return")
+            ax.set_title(task)
+            ax.legend(fontsize=8)
+        fig.tight_layout()
+        fig.savefig(args.png, dpi=120)
+    if args.doc is not None:
+        n = len(results)
+        body = (
+            "## Adversarial imitation (GAIL with a SAC learner) against BC and DAgger\n\nProduced by:\n\n```bash\n"
+            f"{COMMANDS}\n```\n\n{n} runs. Each cell is the final normalized return, mean ± the half-width of the "
+            "95% Student-t confidence interval over seeds. Environment steps count every step taken in the task "
+            "to produce a run's data: BC's are its demonstrations (each one expert label), DAgger's its "
+            "demonstrations and labelled rollouts (every visited state is one label), GAIL's the demonstrations "
+            "plus its own unlabelled steps. `minutes per run` is the wall time of one run (one CPU thread, two "
+            "runs side by side).\n\n" + table + "\n" + "\n".join(verdicts) + "\n"
+        )
+        if args.png is not None:
+            body += f"\n![Normalized return against environment steps]({args.png.name})\n"
+        write_doc_section(args.doc, "adversarial", body)
+
+
+if __name__ == "__main__":
+    main()
