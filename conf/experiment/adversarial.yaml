@@ -12,7 +12,7 @@ data:
   num_demos: 10
 
 algo:
-  env_steps: 60000
+  env_steps: 40000
   eval_every: 5000
   checkpoint_every: 20000
 
