@@ -176,7 +176,9 @@ class GAILTrainer(SACTrainer):
         summary = super().evaluate()
         summary["disc_accuracy"] = self.last_disc["accuracy"]
         summary["disc_updates"] = self.disc_updates
-        self.logger.log({"eval/disc_accuracy": self.last_disc["accuracy"]}, step=self.steps)
+        self.logger.log({"eval/disc_accuracy": self.last_disc["accuracy"],
+                         "data/env_steps": self.steps, "data/expert_labels": self.expert_obs.shape[0]},
+                        step=self.steps)
         return summary
 
     def extra_state(self) -> dict:
@@ -259,8 +261,6 @@ def run_gail(ctx: RunContext) -> dict:
          "return_mean": h["return_mean"], "disc_accuracy": h.get("disc_accuracy")}
         for h in trainer.history
     ]
-    for h in evaluations:
-        ctx.logger.log({"data/env_steps": h["env_steps"]}, step=h["env_steps"])
     return {
         "eval": final,
         "data": {"demo_episodes": cfg.data.num_demos, "expert_labels": labels, "env_steps": trainer.steps},
