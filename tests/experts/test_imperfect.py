@@ -235,7 +235,7 @@ def test_expert_config_builds_imperfect_expert(kind, override, attribute, value)
 def test_expert_options_of_scripted_config_build_scripted_expert():
     cfg = _compose()
     options = expert_options(cfg.expert)
-    assert options == {"delay": 4, "noise_std": 0.2, "smoothing": 0.8}
+    assert options == {"delay": 4, "noise_std": 0.2, "smoothing": 0.8, "path": None}
     spec = make_env(cfg.env.name).action_spec
     assert not make_expert(cfg.env.name, cfg.expert.kind, action_spec=spec, **options).is_stateful
 

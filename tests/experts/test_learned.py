@@ -65,6 +65,7 @@ def test_learned_expert_labels_any_batch(task):
 
 def _copy_expert(tmp_path, task="cheetah_run"):
     src = learned_expert_path(task)
+    tmp_path.mkdir(parents=True, exist_ok=True)
     dst = tmp_path / f"{task}.pt"
     shutil.copy(src, dst)
     shutil.copy(src.with_suffix(".json"), dst.with_suffix(".json"))
@@ -92,8 +93,8 @@ def test_wrong_specs_are_refused(tmp_path):
     path.with_suffix(".json").write_text(json.dumps(wrong_bounds))
     with pytest.raises(ValueError, match="has action bounds"):
         LearnedExpert(spec, task="cheetah_run", path=path)
-    with pytest.raises(ValueError, match="has action bounds"):
-        LearnedExpert(make_env("walker_walk").action_spec, task="cheetah_run", path=_copy_expert(tmp_path / "w"))
+    with pytest.raises(ValueError, match="has action bounds"):  # 6 action dimensions against reacher's 2
+        LearnedExpert(make_env("reacher_hard").action_spec, task="cheetah_run", path=_copy_expert(tmp_path / "w"))
 
 
 def test_kinds_are_explained():
