@@ -127,6 +127,8 @@ def run(cfg: DictConfig, output_dir: str | Path, *, group: str | None = None) ->
             results["rounds"] = outcome["rounds"]
         if "evaluations" in outcome:  # evaluations along the run (algo=gail: against environment steps)
             results["evaluations"] = outcome["evaluations"]
+        if "algo_settings" in outcome:  # the settings that tell variants of one algorithm apart
+            results["algo_settings"] = outcome["algo_settings"]
         atomic_write_json(results, output_dir / RESULTS_FILE)
     env.close()
     log.info(

@@ -265,6 +265,8 @@ def run_gail(ctx: RunContext) -> dict:
         "eval": final,
         "data": {"demo_episodes": cfg.data.num_demos, "expert_labels": labels, "env_steps": trainer.steps},
         "evaluations": evaluations,
+        "algo_settings": {"env_steps": a.env_steps, "bc_steps": a.bc_steps,
+                          "init_random_steps": a.init_random_steps, "grad_penalty": a.grad_penalty},
         "policy": actor,
         "train_s": train_s,
         "collect_s": collect_s,

@@ -13,9 +13,16 @@ from collections import defaultdict
 
 from torchrl_il.evaluation.aggregate import confidence_interval
 
-__all__ = ["ALGOS", "comparison_rows", "comparison_table", "gail_curve", "dagger_curve"]
+__all__ = ["ALGOS", "algo_label", "comparison_rows", "comparison_table", "gail_curve", "dagger_curve"]
 
-ALGOS = ("bc", "dagger", "gail")
+ALGOS = ("bc", "dagger", "gail", "gail+bc")
+
+
+def algo_label(result: dict) -> str:
+    """The run's algorithm, ``gail+bc`` for GAIL with BC pre-training of its actor."""
+    if result["algo"] == "gail" and result.get("algo_settings", {}).get("bc_steps", 0) > 0:
+        return "gail+bc"
+    return result["algo"]
 
 
 def _env_steps(result: dict) -> int:
@@ -27,8 +34,8 @@ def comparison_rows(results: list[dict]) -> list[dict]:
     """One row per (task, algo): final normalized return (mean, 95% CI), labels, steps, seeds."""
     groups: dict[tuple[str, str], list[dict]] = defaultdict(list)
     for r in results:
-        if r["algo"] in ALGOS:
-            groups[(r["task"], r["algo"])].append(r)
+        if algo_label(r) in ALGOS:
+            groups[(r["task"], algo_label(r))].append(r)
     rows = []
     for (task, algo), runs in sorted(groups.items(), key=lambda kv: (kv[0][0], ALGOS.index(kv[0][1]))):
         mean, half = confidence_interval([float(r["eval"]["normalized_return"]) for r in runs])
@@ -64,9 +71,9 @@ def _mean_curve(points_per_run: list[list[tuple[float, float]]]) -> list[tuple[f
     return out
 
 
-def gail_curve(results: list[dict], task: str) -> list[tuple[float, float, float]]:
+def gail_curve(results: list[dict], task: str, label: str = "gail") -> list[tuple[float, float, float]]:
     """GAIL's (environment steps, mean, CI half-width) of the normalized return at each evaluation."""
-    runs = [r for r in results if r["task"] == task and r["algo"] == "gail" and r.get("evaluations")]
+    runs = [r for r in results if r["task"] == task and algo_label(r) == label and r.get("evaluations")]
     if not runs:
         return []
     return _mean_curve([
