@@ -1,7 +1,7 @@
 """BC, DAgger and GAIL from 10 demonstrations: ``python scripts/adversarial.py MULTIRUN_DIR ...``.
 
 Reads the ``results.json`` of the runs below the given directories (the sweeps of
-``+experiment=adversarial``, ``adversarial_bc``, ``adversarial_dagger``), prints the table of final
+``+experiment=adversarial``, ``adversarial_bc``, ``adversarial_dagger``, ``adversarial_bcinit``), prints the table of final
 normalized return with the expert labels and environment steps each algorithm used,
 and draws normalized return against environment steps: GAIL's evaluations along its
 run, DAgger's rounds at their label counts, BC at its demonstrations.
@@ -20,22 +20,25 @@ from torchrl_il.io import write_doc_section
 COMMANDS = """OMP_NUM_THREADS=1 python scripts/train.py -m +experiment=adversarial
 OMP_NUM_THREADS=1 python scripts/train.py -m +experiment=adversarial_bc
 OMP_NUM_THREADS=1 python scripts/train.py -m +experiment=adversarial_dagger
-python scripts/adversarial.py multirun/adversarial multirun/adversarial_bc multirun/adversarial_dagger --doc docs/results.md --png docs/adversarial.png"""
+OMP_NUM_THREADS=1 python scripts/train.py -m +experiment=adversarial_bcinit
+python scripts/adversarial.py multirun/adversarial multirun/adversarial_bc multirun/adversarial_dagger multirun/adversarial_bcinit --doc docs/results.md --png docs/adversarial.png"""
 
 
 def _verdicts(rows: list[dict]) -> list[str]:
     by = {(r["task"], r["algo"]): r for r in rows}
     lines = []
     for task in sorted({r["task"] for r in rows}):
-        bc, gail = by.get((task, "bc")), by.get((task, "gail"))
-        if bc is None or gail is None:
-            continue
-        verdict = "beats" if gail["mean"] > bc["mean"] else "does not beat"
-        lines.append(
-            f"- {task}: GAIL ({gail['mean']:.3f}) {verdict} BC ({bc['mean']:.3f}) from the same "
-            f"{bc['expert_labels']:,.0f} demonstration labels, using {gail['env_steps'] - gail['expert_labels']:,.0f} "
-            f"more environment steps of its own."
-        )
+        bc = by.get((task, "bc"))
+        for label, name in (("gail", "GAIL"), ("gail+bc", "GAIL with BC pre-training")):
+            gail = by.get((task, label))
+            if bc is None or gail is None:
+                continue
+            verdict = "beats" if gail["mean"] > bc["mean"] else "does not beat"
+            lines.append(
+                f"- {task}: {name} ({gail['mean']:.3f}) {verdict} BC ({bc['mean']:.3f}) from the same "
+                f"{bc['expert_labels']:,.0f} demonstration labels, with "
+                f"{gail['env_steps'] - gail['expert_labels']:,.0f} environment steps of its own."
+            )
     return lines
 
 
@@ -62,6 +65,7 @@ def main() -> None:
         fig, axes = plt.subplots(1, len(tasks), figsize=(5.5 * len(tasks), 3.8), squeeze=False)
         for ax, task in zip(axes[0], tasks):
             for name, curve, style in (("GAIL", gail_curve(results, task), "-"),
+                                       ("GAIL, BC pre-trained", gail_curve(results, task, "gail+bc"), "-."),
                                        ("DAgger", dagger_curve(results, task), "--")):
                 if curve:
                     xs, ms, hs = zip(*curve)
