@@ -118,9 +118,11 @@ experts-doc: setup
 # exports and training logs into the package and the docs, then regenerates the docs table.
 LEARNED_TASKS := cheetah_run walker_walk
 learned-experts: setup
-	for t in $(LEARNED_TASKS); do \
-	  OMP_NUM_THREADS=1 $(PY) scripts/train_expert.py env=$$t sac.total_steps=220000 hydra.run.dir=outputs/experts/$${t}_s0 & \
-	done; wait
+	OMP_NUM_THREADS=1 $(PY) scripts/train_expert.py env=cheetah_run sac.total_steps=220000 \
+	  hydra.run.dir=outputs/experts/cheetah_run_s0 & \
+	OMP_NUM_THREADS=1 $(PY) scripts/train_expert.py env=walker_walk sac.total_steps=100000 \
+	  hydra.run.dir=outputs/experts/walker_walk_s0 & \
+	wait
 	for t in $(LEARNED_TASKS); do \
 	  cp outputs/experts/$${t}_s0/expert/$$t.pt outputs/experts/$${t}_s0/expert/$$t.json torchrl_il/experts/weights/; \
 	  mkdir -p docs/training_logs/$$t; \
