@@ -141,3 +141,13 @@ def test_interactive_algorithms_run_with_the_learned_expert(tmp_path, algo):
 def test_every_head_runs_dagger_with_the_learned_expert(tmp_path, policy):
     res = run(_cfg("algo=dagger", f"policy={policy}", "algo.rounds=1"), tmp_path)
     assert res["policy"] == policy and res["data"]["expert_labels"] == 100
+
+
+def test_rounds_count_the_task_episode_length(tmp_path):
+    """cheetah_run's episodes are 250 agent steps: a round of 500 labels is two whole episodes."""
+    from torchrl_il.envs import episode_length
+
+    assert episode_length("cheetah_run") == 250 and episode_length("walker_walk") == 500
+    assert episode_length("cartpole_swingup") == 1000
+    res = run(_cfg("algo=bc", "algo.labels_per_round=500", "algo.episode_steps=1000", "algo.rounds=1"), tmp_path)
+    assert res["data"]["expert_labels"] == 500

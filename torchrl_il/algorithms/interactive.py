@@ -35,6 +35,7 @@ from torchrl_il.collectors import MixturePolicy, collect_rollouts
 from torchrl_il.config import ConfigError, instantiate
 from torchrl_il.data import RoundStore, spec_summary
 from torchrl_il.data.sources import DEMONSTRATION, SOURCE_NAMES
+from torchrl_il.envs import episode_length
 from torchrl_il.io import atomic_torch_save
 from torchrl_il.objectives import make_loss
 from torchrl_il.policies import EnsemblePolicy
@@ -132,7 +133,8 @@ class InteractiveRun:
 
     @property
     def episode_steps(self) -> int:
-        return min(self.algo.episode_steps, self.algo.labels_per_round)
+        """Steps per collected episode: ``algo.episode_steps``, at most the round's labels and the task's episode."""
+        return min(self.algo.episode_steps, self.algo.labels_per_round, episode_length(self.task))
 
     @property
     def episodes_per_round(self) -> int:

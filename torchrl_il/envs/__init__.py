@@ -6,6 +6,7 @@ from torchrl_il.envs.point_mass_obstacle import obstacle_outcome
 from torchrl_il.envs.registry import (
     TaskSpec,
     action_bounds,
+    episode_length,
     get_task,
     list_tasks,
     observation_layout,
@@ -21,6 +22,7 @@ __all__ = [
     "PreviousAction",
     "TaskSpec",
     "action_bounds",
+    "episode_length",
     "get_task",
     "list_tasks",
     "make_env",

@@ -18,6 +18,7 @@ import torch
 __all__ = [
     "TaskSpec",
     "action_bounds",
+    "episode_length",
     "register_task",
     "get_task",
     "list_tasks",
@@ -152,6 +153,18 @@ def observation_layout(task: str) -> dict[str, slice]:
         {'position': slice(0, 3, None), 'velocity': slice(3, 5, None)}
     """
     return {key: slice(start, stop) for key, start, stop in _observation_layout(task)}
+
+
+@functools.cache
+def episode_length(task: str) -> int:
+    """The number of agent steps in one of the task's episodes (its time limit).
+
+    Example:
+        >>> episode_length("cheetah_run")  # 1000 control steps, 4 per agent step
+        250
+    """
+    limit = get_task(task).builder(0)._step_limit
+    return int(round(limit)) if math.isfinite(limit) else 2**31 - 1
 
 
 def velocity_dims(task: str) -> list[int]:
