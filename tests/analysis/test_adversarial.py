@@ -7,7 +7,7 @@ from torchrl_il.analysis.adversarial import algo_label, comparison_rows, compari
 
 def _run(algo, seed, value, **extra):
     labels = {"bc": 10_000, "dagger": 40_000, "gail": 10_000}[algo]
-    data = {"expert_labels": labels, **({"env_steps": 40_000} if algo == "gail" else {})}
+    data = {"expert_labels": labels, **({"env_steps": 40_000} if algo in ("gail", "dagger") else {})}
     return {"task": "cartpole_swingup", "algo": algo, "seed": seed, "eval": {"normalized_return": value},
             "data": data, "time": {"total_s": 120.0}, **extra}
 

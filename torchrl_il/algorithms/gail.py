@@ -7,7 +7,8 @@ afresh for every sampled batch, is the discriminator's log-odds
 ``log D(s, a) - log(1 - D(s, a))``: positive where a transition looks like the expert's.
 The environment's own reward is never used for learning; it is only logged. The expert
 is asked for nothing beyond the demonstrations, so ``expert_labels`` stays at the
-demonstrations' size while ``env_steps`` grows.
+demonstrations' size while ``env_steps`` (in ``results.json``: the learner's own steps,
+the demonstrations' steps not included) grows.
 
 The tasks it is run on here never terminate (episodes end by the time limit), so no
 absorbing-state correction is needed; a truncation is not a termination to SAC.

@@ -27,7 +27,10 @@ def algo_label(result: dict) -> str:
 
 def _env_steps(result: dict) -> int:
     data = result["data"]
-    return int(data["expert_labels"]) + int(data.get("env_steps", 0))
+    if result["algo"] == "gail":  # data.env_steps: the learner's own steps, besides the demonstrations
+        return int(data["expert_labels"]) + int(data["env_steps"])
+    # BC: its demonstrations; the interactive algorithms record every step they collected.
+    return int(data.get("env_steps", data["expert_labels"]))
 
 
 def comparison_rows(results: list[dict]) -> list[dict]:
