@@ -109,6 +109,7 @@ def _interactive(args) -> str:
                   f"python scripts/aggregate.py {args.multirun_dir} --interactive"
                   + (f" --doc {args.doc}" if args.doc else "")
                   + (f" --section {args.section}" if args.section else "")
+                  + (f" --budgets {args.budgets}" if args.budgets != "1000,3000,10000" else "")
                   + (f" --png {args.png}" if args.png else "")
                   + (f' --title "{args.title}"' if args.title else ""), "```", ""]
     lines += [_compute(results), "",
