@@ -34,10 +34,14 @@ def _verdicts(rows: list[dict]) -> list[str]:
             if bc is None or gail is None:
                 continue
             verdict = "beats" if gail["mean"] > bc["mean"] else "does not beat"
+            overlap = abs(gail["mean"] - bc["mean"]) <= (gail["half_width"] + bc["half_width"])
             lines.append(
-                f"- {task}: {name} ({gail['mean']:.3f}) {verdict} BC ({bc['mean']:.3f}) from the same "
-                f"{bc['expert_labels']:,.0f} demonstration labels, with "
-                f"{gail['env_steps'] - gail['expert_labels']:,.0f} environment steps of its own."
+                f"- {task}: {name} ({gail['mean']:.3f}) {verdict} BC ({bc['mean']:.3f}) in the mean over seeds, "
+                f"from the same {bc['expert_labels']:,.0f} demonstration labels, with "
+                f"{gail['env_steps'] - gail['expert_labels']:,.0f} environment steps of its own"
+                + ("; the two 95% intervals overlap" if overlap else "; the two 95% intervals are apart")
+                + ("; every seed of it is above every seed of BC." if min(gail["per_seed"]) > max(bc["per_seed"])
+                   else ".")
             )
     return lines
 
@@ -64,13 +68,14 @@ def main() -> None:
 
         fig, axes = plt.subplots(1, len(tasks), figsize=(5.5 * len(tasks), 3.8), squeeze=False)
         for ax, task in zip(axes[0], tasks):
-            for name, curve, style in (("GAIL", gail_curve(results, task), "-"),
-                                       ("GAIL, BC pre-trained", gail_curve(results, task, "gail+bc"), "-."),
-                                       ("DAgger", dagger_curve(results, task), "--")):
+            for name, curve, style, color in (("GAIL", gail_curve(results, task), "-", "C0"),
+                                              ("GAIL, BC pre-trained", gail_curve(results, task, "gail+bc"), "-.", "C1"),
+                                              ("DAgger", dagger_curve(results, task), "--", "C2")):
                 if curve:
                     xs, ms, hs = zip(*curve)
-                    ax.plot(xs, ms, style, marker="o", markersize=3, label=name)
-                    ax.fill_between(xs, [m - h for m, h in zip(ms, hs)], [m + h for m, h in zip(ms, hs)], alpha=0.2)
+                    ax.plot(xs, ms, style, color=color, marker="o", markersize=3, label=name)
+                    ax.fill_between(xs, [m - h for m, h in zip(ms, hs)], [m + h for m, h in zip(ms, hs)],
+                                    color=color, alpha=0.2)
             bc = next((r for r in rows if r["task"] == task and r["algo"] == "bc"), None)
             if bc is not None:
                 ax.errorbar([bc["env_steps"]], [bc["mean"]], yerr=[[0 if bc["half_width"] != bc["half_width"] else bc["half_width"]]],
@@ -90,8 +95,8 @@ def main() -> None:
             "95% Student-t confidence interval over seeds. Environment steps count every step taken in the task "
             "to produce a run's data: BC's are its demonstrations (each one expert label), DAgger's its "
             "demonstrations and labelled rollouts (every visited state is one label), GAIL's the demonstrations "
-            "plus its own unlabelled steps. `minutes per run` is the wall time of one run (one CPU thread, two "
-            "runs side by side).\n\n" + table + "\n" + "\n".join(verdicts) + "\n"
+            "plus its own unlabelled steps. `minutes per run` is the wall time of one run on one CPU thread, with "
+            "two to four jobs sharing the 2 cores, so it is an upper bound.\n\n" + table + "\n" + "\n".join(verdicts) + "\n"
         )
         if args.png is not None:
             body += f"\n![Normalized return against environment steps]({args.png.name})\n"
