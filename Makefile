@@ -141,12 +141,13 @@ locomotion-results: setup
 
 # docs/results.md, adversarial imitation: GAIL, BC and DAgger from 10 demonstrations.
 adversarial-results: setup
-	rm -rf multirun/adversarial multirun/adversarial_bc multirun/adversarial_dagger
+	rm -rf multirun/adversarial multirun/adversarial_bc multirun/adversarial_dagger multirun/adversarial_bcinit
 	OMP_NUM_THREADS=1 $(PY) scripts/train.py -m +experiment=adversarial
 	OMP_NUM_THREADS=1 $(PY) scripts/train.py -m +experiment=adversarial_bc
 	OMP_NUM_THREADS=1 $(PY) scripts/train.py -m +experiment=adversarial_dagger
+	OMP_NUM_THREADS=1 $(PY) scripts/train.py -m +experiment=adversarial_bcinit
 	$(PY) scripts/adversarial.py multirun/adversarial multirun/adversarial_bc multirun/adversarial_dagger \
-	  --doc docs/results.md --png docs/adversarial.png
+	  multirun/adversarial_bcinit --doc docs/results.md --png docs/adversarial.png
 
 clean:
 	rm -rf outputs multirun wandb

@@ -3,7 +3,7 @@
 # 2 jobs at a time with one thread each. Baselines: +experiment=adversarial_bc, adversarial_dagger.
 #
 #   OMP_NUM_THREADS=1 python scripts/train.py -m +experiment=adversarial
-#   python scripts/adversarial.py multirun/adversarial multirun/adversarial_bc multirun/adversarial_dagger --doc docs/results.md --png docs/adversarial.png
+#   python scripts/adversarial.py multirun/adversarial multirun/adversarial_bc multirun/adversarial_dagger multirun/adversarial_bcinit --doc docs/results.md --png docs/adversarial.png
 defaults:
   - override /algo: gail
   - override /hydra/launcher: joblib
