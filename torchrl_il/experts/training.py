@@ -11,6 +11,7 @@ replay, and exports the deterministic actor with
 from __future__ import annotations
 
 import logging
+import os
 import time
 from pathlib import Path
 
@@ -120,7 +121,8 @@ def train_expert(cfg: DictConfig, run_dir: str | Path) -> dict:
         }
         save_learned_expert(trainer.actor_net, out, metadata)
         logger.log({"eval/final_return_mean": final.return_mean}, step=trainer.steps)
+        shown = os.path.relpath(out) if out.resolve().is_relative_to(Path.cwd()) else out
         log.info("exported %s: return %.1f +- %.1f over %d episodes (%.0f s of training, %.0f s to evaluate)",
-                 out, final.return_mean, final.return_std, cfg.final_episodes, trainer.train_s,
+                 shown, final.return_mean, final.return_std, cfg.final_episodes, trainer.train_s,
                  time.perf_counter() - start)
     return metadata
