@@ -29,7 +29,7 @@ from torchrl.objectives import GAILLoss
 
 from torchrl_il import keys
 from torchrl_il.algorithms.context import RunContext
-from torchrl_il.algorithms.sac import SACSettings, SACTrainer
+from torchrl_il.algorithms.sac import CHECKPOINT_FILE, SACSettings, SACTrainer
 from torchrl_il.policies.networks import fit_input_normalizers, make_mlp
 
 __all__ = ["Discriminator", "GAILTrainer", "run_gail"]
@@ -129,8 +129,12 @@ class GAILTrainer(SACTrainer):
             logits = self.discriminator.logits(observation, action)
         return logits.clamp(-self.reward_clip, self.reward_clip)
 
-    def discriminator_step(self) -> dict:
-        """One update of the discriminator on an expert batch against a learner batch."""
+    def discriminator_step(self, stats: bool = True) -> dict | None:
+        """One update of the discriminator on an expert batch against a learner batch.
+
+        With ``stats``, also measures its accuracy on that batch after the update (two
+        more forward passes), keeps it as :attr:`last_disc` and returns it.
+        """
         n = self.settings.batch_size
         idx = torch.randint(self.expert_obs.shape[0], (n,))
         learner = self.buffer.sample(n)
@@ -146,6 +150,8 @@ class GAILTrainer(SACTrainer):
         loss.backward()
         self.disc_optimizer.step()
         self.disc_updates += 1
+        if not stats:
+            return None
         with torch.no_grad(), self._disc_params():
             expert_p = self.discriminator(batch[keys.OBSERVATION], batch[keys.ACTION])
             learner_p = self.discriminator(batch[COLLECTOR_OBSERVATION], batch[COLLECTOR_ACTION])
@@ -162,10 +168,11 @@ class GAILTrainer(SACTrainer):
         self._disc_owed += batch.numel()
         if len(self.buffer) < self.settings.batch_size:
             return
+        steps, self._disc_owed = divmod(self._disc_owed, self.disc_every)
+        # Accuracy is measured after the batch's last update only: what is logged and evaluated.
         stats = None
-        while self._disc_owed >= self.disc_every:
-            self._disc_owed -= self.disc_every
-            stats = self.discriminator_step()
+        for i in range(steps):
+            stats = self.discriminator_step(stats=i == steps - 1)
         if stats is not None and self.disc_updates % 100 < max(1, batch.numel() // self.disc_every):
             self.logger.log({f"train/disc_{k}": v for k, v in stats.items()}, step=self.steps)
 
@@ -239,23 +246,24 @@ def run_gail(ctx: RunContext) -> dict:
     a = cfg.algo
     trainer = GAILTrainer(
         cfg.env.name, _settings(cfg), state_dir, ctx.logger, demonstrations=demos, seed=cfg.seed,
-        evaluate=lambda policy: ctx.evaluate(policy), actor=actor, disc_num_cells=tuple(a.disc_num_cells),
+        evaluate=ctx.evaluate, actor=actor, disc_num_cells=tuple(a.disc_num_cells),
         disc_lr=a.disc_lr, disc_every=a.disc_every, grad_penalty=a.grad_penalty, reward_clip=a.reward_clip,
     )
     labels = int(demos.shape[0])
     ctx.logger.log({"data/demo_episodes": cfg.data.num_demos, "data/expert_labels": labels}, step=0)
-    if (state_dir / "checkpoint.pt").exists():
-        trainer.load(state_dir / "checkpoint.pt")
+    if (state_dir / CHECKPOINT_FILE).exists():
+        trainer.load()
         log.info("resumed gail at %d environment steps", trainer.steps)
     elif a.bc_steps > 0:
         _bc_pretrain(ctx, actor, demos, a.bc_steps)
     train_start = time.perf_counter()
     trainer.train()
-    if not trainer.history or trainer.history[-1]["step"] != trainer.steps:
+    # The final evaluation is the trainer's at the last step (made now if it has none there).
+    if trainer.last_evaluation is None or trainer.history[-1]["step"] != trainer.steps:
         trainer.evaluate()
-    trainer.save(state_dir / "checkpoint.pt")
+    trainer.save()
     train_s = time.perf_counter() - train_start
-    final = dict(ctx.evaluate(actor))
+    final = dict(trainer.last_evaluation)
     final["disc_accuracy"] = trainer.last_disc["accuracy"]
     evaluations = [
         {"env_steps": h["step"], "expert_labels": labels, "normalized_return": h.get("normalized_return"),

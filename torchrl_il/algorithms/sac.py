@@ -33,6 +33,7 @@ from tqdm.auto import tqdm
 from torchrl_il import keys
 from torchrl_il.config.schemas import SACSettings
 from torchrl_il.envs import action_bounds, make_env
+from torchrl_il.experts.learned import actor_mlp
 from torchrl_il.io import atomic_torch_save
 from torchrl_il.loggers import MetricLogger
 
@@ -52,8 +53,7 @@ def make_sac_actor(obs_dim: int, action_spec, num_cells=(256, 256)) -> Probabili
     from the exported weights.
     """
     low, high = action_bounds(action_spec)
-    net = MLP(in_features=obs_dim, out_features=2 * low.numel(), num_cells=list(num_cells),
-              activation_class=nn.ReLU)
+    net = actor_mlp(obs_dim, low.numel(), num_cells)
     module = TensorDictModule(
         nn.Sequential(net, NormalParamExtractor(scale_mapping="biased_softplus_1.0")),
         in_keys=[keys.OBSERVATION], out_keys=["loc", "scale"],
@@ -150,9 +150,15 @@ class SACTrainer:
         self.updates = 0
         self.train_s = 0.0
         self.history: list[dict] = []
-        #: the actor MLP's weights at its best evaluation so far, and that return
-        self.best_return = float("-inf")
+        #: the actor MLP's weights at its best evaluation so far
         self.best_actor_state: dict[str, torch.Tensor] | None = None
+        #: what the last evaluation of this session returned, whole (``None`` before the first)
+        self.last_evaluation: dict | None = None
+
+    @property
+    def best_return(self) -> float:
+        """The best evaluation return so far (``-inf`` before the first evaluation)."""
+        return max((h["return_mean"] for h in self.history), default=float("-inf"))
 
     @property
     def actor_net(self) -> nn.Module:
@@ -172,19 +178,16 @@ class SACTrainer:
         """Evaluates the deterministic actor; logs and records the result."""
         start = time.perf_counter()
         with set_exploration_type(ExplorationType.DETERMINISTIC), torch.no_grad():
-            summary = self._evaluate(self.actor)
-        numbers = {k: float(v) for k, v in summary.items()
+            self.last_evaluation = self._evaluate(self.actor)
+        numbers = {k: float(v) for k, v in self.last_evaluation.items()
                    if isinstance(v, (int, float)) and not isinstance(v, bool)}
-        summary = {"step": self.steps, "updates": self.updates, "train_s": self.train_s,
-                   **numbers, "return_mean": float(summary["return_mean"]),
-                   "return_std": float(summary.get("return_std", 0.0)),
+        numbers.setdefault("return_std", 0.0)
+        if numbers["return_mean"] > self.best_return:
+            self.best_actor_state = {k: v.detach().clone() for k, v in self.actor_net.state_dict().items()}
+        summary = {"step": self.steps, "updates": self.updates, "train_s": self.train_s, **numbers,
                    "eval_s": time.perf_counter() - start}
         self.history.append(summary)
-        if summary["return_mean"] > self.best_return:
-            self.best_return = summary["return_mean"]
-            self.best_actor_state = {k: v.detach().clone() for k, v in self.actor_net.state_dict().items()}
-        self.logger.log({f"eval/{k}": v for k, v in numbers.items() if k not in ("step", "updates")}
-                        | {"eval/return_mean": summary["return_mean"], "time/train_s": self.train_s},
+        self.logger.log({f"eval/{k}": v for k, v in numbers.items()} | {"time/train_s": self.train_s},
                         step=self.steps)
         log.info("step %d: return %.1f", self.steps, summary["return_mean"])
         return summary
@@ -211,7 +214,6 @@ class SACTrainer:
                 "updates": self.updates,
                 "train_s": self.train_s,
                 "history": self.history,
-                "best_return": self.best_return,
                 "best_actor_state": self.best_actor_state,
                 "torch_rng": torch.get_rng_state(),
                 "extra": self.extra_state(),
@@ -247,7 +249,6 @@ class SACTrainer:
         self.updates = state["updates"]
         self.train_s = state["train_s"]
         self.history = list(state["history"])
-        self.best_return = state["best_return"]
         self.best_actor_state = state["best_actor_state"]
         torch.set_rng_state(state["torch_rng"])
         self.load_extra_state(state.get("extra", {}))

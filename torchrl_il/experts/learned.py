@@ -19,15 +19,17 @@ from torch import nn
 from torchrl.data import TensorSpec
 from torchrl.modules import MLP
 
-from torchrl_il import keys
+from torchrl_il.envs.registry import action_bounds
 from torchrl_il.experts.base import Expert
 from torchrl_il.io import atomic_torch_save, atomic_write_json
 
 __all__ = [
     "LearnedExpert",
+    "actor_mlp",
     "learned_expert_path",
     "load_learned_metadata",
     "save_learned_expert",
+    "save_learned_metadata",
     "shipped_experts",
 ]
 
@@ -62,7 +64,8 @@ def load_learned_metadata(path: str | Path) -> dict:
     return json.loads(meta_path.read_text())
 
 
-def _actor_net(obs_dim: int, action_dim: int, num_cells) -> MLP:
+def actor_mlp(obs_dim: int, action_dim: int, num_cells) -> MLP:
+    """The SAC actor's MLP, observation to ``(loc, scale)``: what is trained and what is exported."""
     return MLP(in_features=obs_dim, out_features=2 * action_dim, num_cells=list(num_cells),
                activation_class=nn.ReLU)
 
@@ -80,14 +83,24 @@ def save_learned_expert(net: nn.Module, path: str | Path, metadata: dict) -> Pat
         The path of the weights.
     """
     path = Path(path)
+    _check_metadata(metadata)
+    state = {k: v.detach().clone().contiguous() for k, v in net.state_dict().items()}
+    atomic_torch_save(state, path)
+    save_learned_metadata(path, metadata)
+    return path
+
+
+def _check_metadata(metadata: dict) -> None:
     required = ("task", "obs_dim", "action_low", "action_high", "num_cells")
     missing = [k for k in required if k not in metadata]
     if missing:
         raise ValueError(f"expert metadata lacks {', '.join(missing)}")
-    state = {k: v.detach().clone().contiguous() for k, v in net.state_dict().items()}
-    atomic_torch_save(state, path)
-    atomic_write_json({"format_version": FORMAT_VERSION, **metadata}, path.with_suffix(".json"))
-    return path
+
+
+def save_learned_metadata(path: str | Path, metadata: dict) -> Path:
+    """(Re)writes the metadata JSON beside an exported expert's ``.pt`` file."""
+    _check_metadata(metadata)
+    return atomic_write_json({"format_version": FORMAT_VERSION, **metadata}, Path(path).with_suffix(".json"))
 
 
 class LearnedExpert(Expert):
@@ -131,13 +144,12 @@ class LearnedExpert(Expert):
             raise ValueError(f"expert {path} was trained on task {meta.get('task')!r}, not {task!r}")
         low = torch.as_tensor(meta["action_low"], dtype=torch.float32)
         high = torch.as_tensor(meta["action_high"], dtype=torch.float32)
-        act_dim = action_spec.shape[-1]
-        if low.numel() != act_dim or not (
-            torch.allclose(low, self.low.reshape(-1)[-act_dim:]) and torch.allclose(high, self.high.reshape(-1)[-act_dim:])
-        ):
+        task_low, task_high = action_bounds(action_spec)
+        act_dim = task_low.numel()
+        if low.numel() != act_dim or not (torch.allclose(low, task_low) and torch.allclose(high, task_high)):
             raise ValueError(
                 f"expert {path} has action bounds {meta['action_low']}..{meta['action_high']}, "
-                f"the task's are {self.low.reshape(-1)[-act_dim:].tolist()}..{self.high.reshape(-1)[-act_dim:].tolist()}"
+                f"the task's are {task_low.tolist()}..{task_high.tolist()}"
             )
         if observation_dim is not None and meta["obs_dim"] != observation_dim:
             raise ValueError(
@@ -146,7 +158,7 @@ class LearnedExpert(Expert):
             )
         self.metadata = meta
         self.path = path
-        self.net = _actor_net(meta["obs_dim"], act_dim, meta["num_cells"])
+        self.net = actor_mlp(meta["obs_dim"], act_dim, meta["num_cells"])
         state = torch.load(path, weights_only=True)
         try:
             self.net.load_state_dict(state)

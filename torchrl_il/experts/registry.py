@@ -69,27 +69,24 @@ def make_expert(
     if kind not in EXPERT_KINDS:
         raise ValueError(f"unknown expert kind {kind!r}; valid kinds: {', '.join(EXPERT_KINDS)}")
     spec = get_task(task)
-    if kind == "learned" or spec.expert is None:
-        if kind == "scripted":
-            raise ValueError(
-                f"task {task!r} has no scripted expert; its expert is learned: use expert=learned"
-            )
-        if kind != "learned" and path is not None:
-            raise ValueError("expert.path is for expert=learned only")
-        scripted = LearnedExpert(action_spec, task=task, path=path, action_key=action_key)
-    elif path is not None:
+    if kind == "scripted" and spec.expert is None:
+        raise ValueError(f"task {task!r} has no scripted expert; its expert is learned: use expert=learned")
+    if path is not None and kind != "learned":
         raise ValueError("expert.path is for expert=learned only")
+    # The task's own expert, which the imperfect kinds wrap.
+    if kind == "learned" or spec.expert is None:
+        base = LearnedExpert(action_spec, task=task, path=path, action_key=action_key)
     elif isinstance(spec.expert, type) and issubclass(spec.expert, Expert):
-        scripted = spec.expert(action_spec, action_key=action_key, seed=seed)
+        base = spec.expert(action_spec, action_key=action_key, seed=seed)
     else:
-        scripted = ScriptedExpert(spec.expert(), action_spec, action_key=action_key)
+        base = ScriptedExpert(spec.expert(), action_spec, action_key=action_key)
     if kind == "delayed":
-        return DelayedExpert(scripted, delay)
+        return DelayedExpert(base, delay)
     if kind == "noisy":
-        return NoisyLabelExpert(scripted, noise_std, seed=seed)
+        return NoisyLabelExpert(base, noise_std, seed=seed)
     if kind == "smoothed":
-        return SmoothedExpert(scripted, smoothing)
-    return scripted
+        return SmoothedExpert(base, smoothing)
+    return base
 
 
 def expert_options(cfg: Mapping[str, Any], *, seed: int | None = None) -> dict[str, Any]:

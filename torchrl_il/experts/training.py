@@ -19,9 +19,9 @@ import torch
 from omegaconf import DictConfig, OmegaConf
 
 import torchrl_il
-from torchrl_il.envs import get_task
+from torchrl_il.envs import action_bounds, get_task
 from torchrl_il.evaluation import evaluate
-from torchrl_il.experts.learned import LearnedExpert, save_learned_expert
+from torchrl_il.experts.learned import LearnedExpert, save_learned_expert, save_learned_metadata
 from torchrl_il.io import atomic_write_json
 from torchrl_il.loggers import make_logger
 
@@ -72,9 +72,7 @@ def train_expert(cfg: DictConfig, run_dir: str | Path) -> dict:
             trainer.evaluate()
         atomic_write_json(summary | {"history": trainer.history}, run_dir / "training_log.json")
         trainer.actor_net.load_state_dict(trainer.best_actor_state)
-        probe_expert = None
-        low = trainer.action_spec.space.low.reshape(-1).tolist()
-        high = trainer.action_spec.space.high.reshape(-1).tolist()
+        low, high = (bound.tolist() for bound in action_bounds(trainer.action_spec))
         best = max(trainer.history, key=lambda h: h["return_mean"])
         metadata = {
             "task": task,
@@ -103,8 +101,7 @@ def train_expert(cfg: DictConfig, run_dir: str | Path) -> dict:
         # Write the weights first, then evaluate them as the registry will load them.
         save_learned_expert(trainer.actor_net, out, metadata)
         start = time.perf_counter()
-        probe = trainer.action_spec.clone()
-        probe_expert = LearnedExpert(probe, task=task, path=out, action_key="action")
+        probe_expert = LearnedExpert(trainer.action_spec, task=task, path=out, action_key="action")
         final = evaluate(probe_expert, task=task, episodes=cfg.final_episodes, seed=0)
         metadata["evaluation"] = {
             "episodes": cfg.final_episodes,
@@ -119,7 +116,7 @@ def train_expert(cfg: DictConfig, run_dir: str | Path) -> dict:
             "returns": short_horizon_returns(probe_expert, task, steps=cfg.check_steps,
                                              episodes=cfg.check_episodes),
         }
-        save_learned_expert(trainer.actor_net, out, metadata)
+        save_learned_metadata(out, metadata)
         logger.log({"eval/final_return_mean": final.return_mean}, step=trainer.steps)
         shown = os.path.relpath(out) if out.resolve().is_relative_to(Path.cwd()) else out
         log.info("exported %s: return %.1f +- %.1f over %d episodes (%.0f s of training, %.0f s to evaluate)",
