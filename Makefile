@@ -38,6 +38,7 @@ bench-docs: setup
 	  $(PY) benchmarks/bench_collect.py --repeats 3 2>/dev/null; echo '```'; \
 	  echo; echo "nproc: $$(nproc), load average before: $$(cut -d' ' -f1-3 /proc/loadavg)"; \
 	} > docs/benchmarks.md.tmp && mv docs/benchmarks.md.tmp docs/benchmarks.md
+	$(PY) benchmarks/bench_interactive.py --frames 64000 --workers 2 --num-envs 16 --repeats 3 --doc docs/benchmarks.md 2>/dev/null
 
 # docs/results.md: BC against the number of demonstrations, six tasks, three seeds
 # (two multiruns of four and two tasks, so that either can be rerun alone).

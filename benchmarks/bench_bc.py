@@ -7,6 +7,11 @@ in-memory dataset. The bare loop is plain eager PyTorch with ``torch.optim.Adam`
 the library side is ``BCTrainer.train`` on ``BehaviorCloningLoss`` around
 ``make_gaussian_policy``, in several configurations down to the fastest one.
 
+The headline is (b), ``BCTrainer(compile=True)`` in float32, against (a): the whole
+gradient step (gathering, loss, gradient, Adam update) runs as one compiled graph.
+The bfloat16 pair runs both sides with oneDNN computing float32 matrix products
+in bfloat16, so that each comparison is at one precision.
+
 Variants run interleaved, in blocks, so that load from other processes hits all of
 them alike; the table reports the median rate over blocks and the ratio to the bare
 loop (median of the per-round ratios). Warm-up steps, compilation included, are not
@@ -98,6 +103,20 @@ def bare_loop(data: TensorDict, batch_size: int, act_dim: int) -> Callable[[int]
     return run
 
 
+def in_bf16(run: Callable[[int], None]) -> Callable[[int], None]:
+    """``run`` with oneDNN computing float32 matrix products in bfloat16."""
+
+    def wrapped(steps: int) -> None:
+        matmul = torch.backends.mkldnn.matmul
+        previous, matmul.fp32_precision = matmul.fp32_precision, "bf16"
+        try:
+            run(steps)
+        finally:
+            matmul.fp32_precision = previous
+
+    return wrapped
+
+
 def make_trainer(data: TensorDict, batch_size: int, **options) -> BCTrainer:
     obs_dim, act_dim = data["observation"].shape[-1], data["expert_action"].shape[-1]
     direct = options.pop("direct", True)
@@ -128,7 +147,8 @@ def main() -> None:
     parser.add_argument("--threads", type=int, default=None, help="torch.set_num_threads")
     parser.add_argument("--block", type=int, default=250, help="steps per timed block")
     parser.add_argument("--warmup", type=int, default=50)
-    parser.add_argument("--skip-intermediate", action="store_true", help="only (a) and (b)")
+    parser.add_argument("--skip-intermediate", action="store_true", help="no (c) variants")
+    parser.add_argument("--skip-bf16", action="store_true", help="no bfloat16 pair")
     args = parser.parse_args()
     if args.threads is not None:
         torch.set_num_threads(args.threads)
@@ -136,21 +156,20 @@ def main() -> None:
     data = make_dataset(DATASET_SIZE, args.obs_dim, args.act_dim)
     bs = args.batch_size
 
-    variants: dict[str, Callable[[int], None]] = {
-        "(a) bare eager PyTorch, Adam": bare_loop(data, bs, args.act_dim)
-    }
+    bare = "(a) bare eager PyTorch, Adam"
+    fastest = "(b) BCTrainer compiled"
+    variants: dict[str, Callable[[int], None]] = {bare: bare_loop(data, bs, args.act_dim)}
+    variants[fastest] = make_trainer(data, bs, compile=True).train
     if not args.skip_intermediate:
         old = make_trainer(data, bs, direct=False)
         variants["(c) buffer.sample + TensorDict loss, fused Adam"] = replay_buffer_loop(old)
-        for name, options in {
-            "(c) BCTrainer eager, TensorDict loss": {"direct": False},
-            "(c) BCTrainer eager": {},
-            "(c) BCTrainer eager, bf16 matmul": {"matmul_precision": "bfloat16"},
-            "(c) BCTrainer compiled": {"compile": True},
-        }.items():
-            variants[name] = make_trainer(data, bs, **options).train
-    fastest = "(b) BCTrainer compiled, bf16 matmul"
-    variants[fastest] = make_trainer(data, bs, compile=True, matmul_precision="bfloat16").train
+        variants["(c) BCTrainer eager, TensorDict loss"] = make_trainer(data, bs, direct=False).train
+        variants["(c) BCTrainer eager"] = make_trainer(data, bs).train
+    if not args.skip_bf16:
+        variants["(a16) bare eager PyTorch, Adam, bf16 matmul"] = in_bf16(bare_loop(data, bs, args.act_dim))
+        variants["(b16) BCTrainer compiled, bf16 matmul"] = make_trainer(
+            data, bs, compile=True, matmul_precision="bfloat16"
+        ).train
 
     warmup_s = {}
     # The fastest variant warms up first, so that its warm-up includes compilation.
@@ -170,7 +189,6 @@ def main() -> None:
             rates[name].append(args.block / (time.perf_counter() - start))
             cpu_rates[name].append(args.block / (time.process_time() - start_cpu))
 
-    bare = "(a) bare eager PyTorch, Adam"
     per_step = statistics.median(rates[bare]) ** -1
     print(
         f"threads={torch.get_num_threads()} batch={bs} obs_dim={args.obs_dim} "
@@ -190,7 +208,10 @@ def main() -> None:
         )
     compile_s = warmup_s[fastest] - args.warmup * per_step
     print(f"(b) compile time (its warm-up less {args.warmup} steps at (a)'s rate): {compile_s:.1f} s")
-    print("(b) computes float32 matmuls in bfloat16 (oneDNN, AMX); everything else is float32.")
+    if not args.skip_bf16:
+        a16, b16 = "(a16) bare eager PyTorch, Adam, bf16 matmul", "(b16) BCTrainer compiled, bf16 matmul"
+        ratio = statistics.median(r / b for r, b in zip(rates[b16], rates[a16]))
+        print(f"(b16) / (a16), both computing float32 matmuls in bfloat16 (oneDNN): {ratio:.2f}")
 
 
 if __name__ == "__main__":

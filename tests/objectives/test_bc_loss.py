@@ -184,3 +184,51 @@ def test_compiled_training_matches_eager(precision):
         eager.train(5)
         for p, q in zip(loss.parameters(), eager_loss.parameters()):
             torch.testing.assert_close(p, q, rtol=1e-4, atol=1e-5)
+
+
+@pytest.mark.slow
+def test_compiled_step_keeps_adams_state_and_resumes_from_a_checkpoint(tmp_path):
+    data = _data(1024, 2)
+    loss = BehaviorCloningLoss(_gaussian(2))
+    eager_loss = copy.deepcopy(loss)
+    compiled = _trainer(loss, data, compile=True)
+    eager = _trainer(eager_loss, data)
+    compiled.train(4)
+    eager.train(4)
+    assert compiled._compiled is not None and compiled._compiled_once  # the whole step compiled
+    for p, q in zip(loss.parameters(), eager_loss.parameters()):
+        state, expected = compiled.optimizer.state[p], eager.optimizer.state[q]
+        assert int(state["step"]) == int(expected["step"]) == 4
+        torch.testing.assert_close(state["exp_avg"], expected["exp_avg"], rtol=1e-4, atol=1e-6)
+        torch.testing.assert_close(state["exp_avg_sq"], expected["exp_avg_sq"], rtol=1e-4, atol=1e-9)
+    # A checkpoint of the compiled trainer is torch.optim.Adam's: an eager trainer
+    # resumes from it, and a compiled one resumes from the eager one's.
+    compiled.save(tmp_path / "compiled.pt")
+    eager.save(tmp_path / "eager.pt")
+    resumed_eager = _trainer(copy.deepcopy(eager_loss), data)
+    resumed_eager.load_state_dict(torch.load(tmp_path / "compiled.pt", weights_only=True))
+    resumed_compiled = _trainer(copy.deepcopy(loss), data, compile=True)
+    resumed_compiled.load_state_dict(torch.load(tmp_path / "eager.pt", weights_only=True))
+    for trainer in (resumed_eager, resumed_compiled):
+        trainer.generator.manual_seed(11)
+        trainer.train(3)
+        assert trainer.step == 7
+    for p, q in zip(resumed_eager.loss_module.parameters(), resumed_compiled.loss_module.parameters()):
+        torch.testing.assert_close(p, q, rtol=1e-4, atol=1e-5)
+    assert int(resumed_compiled.optimizer.state[next(resumed_compiled.loss_module.parameters())]["step"]) == 7
+
+
+@pytest.mark.slow
+def test_losses_that_cannot_compile_whole_fall_back_to_a_compiled_loss():
+    from torchrl.data import Bounded, Unbounded
+
+    from torchrl_il.objectives import make_loss
+    from torchrl_il.policies.multimodal import make_mog_policy
+
+    data = _data(512, 2)
+    loss = make_loss(make_mog_policy(Unbounded(shape=(data["observation"].shape[-1],)), Bounded(-1, 1, shape=(2,))))
+    trainer = _trainer(loss, data, compile=True)
+    with pytest.warns(UserWarning, match="compiling the loss alone"):
+        metrics = trainer.train(3)
+    assert trainer._compiled is None and trainer._compiled_loss is not None
+    assert math.isfinite(metrics["train/loss_bc"])

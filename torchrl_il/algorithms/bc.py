@@ -24,6 +24,15 @@ from torchrl_il.loggers import MetricLogger
 
 __all__ = ["BCTrainer"]
 
+
+class _Called(torch.nn.Module):
+    """Holds a loss module as a child, so that its parameters can be swapped by name
+    (``LossModule`` overrides ``named_parameters`` in a way the swapping cannot use)."""
+
+    def __init__(self, module: torch.nn.Module) -> None:
+        super().__init__()
+        self.module = module
+
 log = logging.getLogger(__name__)
 
 
@@ -36,9 +45,10 @@ class BCTrainer:
     usual MLP policies, so the loop keeps per-step overhead low: indices are drawn
     with ``torch.randint`` and gathered straight from the buffer's preallocated
     storage (the buffer's own ``sample`` costs about as much as a forward pass), and
-    ``compile=True`` compiles the gathering and the loss as one graph over plain
-    tensors, so that the compiled code guards on a few tensors rather than on a
-    TensorDict.
+    ``compile=True`` compiles the whole step as one graph over plain tensors: the
+    gathering, the loss, its gradient (``torch.func.grad`` over
+    ``torch.func.functional_call``) and the Adam update, written into the
+    optimizer's own state so that checkpoints are those of ``torch.optim.Adam``.
 
     Args:
         loss_module: a loss whose ``"loss_*"`` outputs are summed and minimized.
@@ -53,9 +63,10 @@ class BCTrainer:
         eval_fn: returns ``eval/`` metrics for the current policy.
         logger: where metrics go.
         checkpoint_path: where to write the final checkpoint (a plain state dict).
-        compile: compile the minibatch gathering and the loss with ``torch.compile``
-            (compilation takes a few seconds to a minute, on the first step). If
-            compilation fails the trainer warns and trains eagerly.
+        compile: compile the whole gradient step (gathering, loss, gradient, Adam
+            update) with ``torch.compile`` (compilation takes a few seconds to a
+            minute, on the first step). If compilation fails the trainer warns and
+            trains eagerly. Sequence (recurrent) training always runs eagerly.
         matmul_precision: ``"bfloat16"`` lets oneDNN compute float32 matrix
             products in bfloat16 on CPUs that support it (AMX / AVX-512-BF16), as
             TF32 does on GPUs: parameters, activations and the loss stay float32,
@@ -163,8 +174,21 @@ class BCTrainer:
         stored = self.buffer.storage._storage
         self._batch_keys = [key for key in in_keys if key in stored.keys(True)]
         self._columns = [stored.get(key) for key in self._batch_keys]
-        self._compiled = torch.compile(self._loss_terms, dynamic=False) if compile else None
+        self._compiled = None
+        if compile and self.sequence_length is None:
+            # Guards on the modules' attributes would cost more than the step; the
+            # step runs only in training mode (see ``_update``), and parameters and
+            # buffers are read afresh on every call.
+            options = {"guard_filter_fn": torch.compiler.skip_guard_on_all_nn_modules_unsafe}
+            self._compiled = torch.compile(self._fused_step, dynamic=False, fullgraph=True, options=options)
         self._compiled_once = False
+        self._compiled_loss = None
+        self._compiled_loss_once = False
+        self._module = _Called(loss_module)
+        named = list(self._module.named_parameters())
+        self._param_names = [name for name, _ in named]
+        self._params = [param for _, param in named]
+        self._adam_cache: tuple[list[torch.Tensor], ...] | None = None
 
     def extend(self, data: TensorDictBase) -> None:
         """Adds transitions to the training set (they are sampled from the next step on)."""
@@ -214,20 +238,101 @@ class BCTrainer:
         loss = sum(v for k, v in out.items() if k.startswith("loss_"))
         return loss, dict(out.items())
 
+    def _fused_step(
+        self,
+        params: list[torch.Tensor],
+        exp_avgs: list[torch.Tensor],
+        exp_avg_sqs: list[torch.Tensor],
+        steps: list[torch.Tensor],
+        index: torch.Tensor,
+        columns: list[torch.Tensor],
+    ) -> dict[str, torch.Tensor]:
+        """One Adam step on the loss of minibatch ``index``, in place; returns the outputs.
+
+        The update is ``torch.optim.Adam``'s (no weight decay, no amsgrad), on the
+        optimizer's own state tensors.
+        """
+        group = self.optimizer.param_groups[0]
+        lr, (beta1, beta2), eps = group["lr"], group["betas"], group["eps"]
+
+        def loss_of(values: list[torch.Tensor]):
+            with torch.nn.utils.stateless._reparametrize_module(
+                self._module, dict(zip(self._param_names, values))
+            ):
+                loss, out = self._loss_terms(index, *columns)
+            return loss, {k: v.detach() for k, v in out.items()}
+
+        grads, out = torch.func.grad(loss_of, has_aux=True)(params)
+        for param, grad, exp_avg, exp_avg_sq, step in zip(params, grads, exp_avgs, exp_avg_sqs, steps):
+            step.add_(1)
+            exp_avg.lerp_(grad, 1 - beta1)
+            exp_avg_sq.mul_(beta2).addcmul_(grad, grad, value=1 - beta2)
+            bias_correction1 = 1 - beta1**step
+            bias_correction2 = 1 - beta2**step
+            denom = exp_avg_sq.sqrt() / bias_correction2.sqrt() + eps
+            param.sub_(lr / bias_correction1 * exp_avg / denom)
+        return out
+
+    def _adam_state(self) -> tuple[list[torch.Tensor], ...]:
+        """The parameters (detached aliases) and Adam's state tensors, created as Adam would.
+
+        Cached: rebuilt only when the optimizer's state was replaced (a checkpoint load).
+        """
+        cached = self._adam_cache
+        state = self.optimizer.state
+        first = state.get(self._params[0]) if self._params else None
+        if cached is not None and first is not None and first["exp_avg"] is cached[1][0]:
+            return cached
+        for param in self._params:
+            if not state[param]:
+                state[param] = {
+                    "step": torch.tensor(0.0),
+                    "exp_avg": torch.zeros_like(param, memory_format=torch.preserve_format),
+                    "exp_avg_sq": torch.zeros_like(param, memory_format=torch.preserve_format),
+                }
+        self._adam_cache = (
+            [param.detach() for param in self._params],
+            [state[param]["exp_avg"] for param in self._params],
+            [state[param]["exp_avg_sq"] for param in self._params],
+            [state[param]["step"] for param in self._params],
+        )
+        return self._adam_cache
+
+    def _fused_update(self, index: torch.Tensor) -> dict[str, torch.Tensor] | None:
+        """The compiled whole step, or ``None`` where it cannot compile (after a warning:
+        the loss alone is compiled instead, as for a loss that needs autograd inside)."""
+        try:
+            with torch.no_grad():
+                out = self._compiled(*self._adam_state(), index, self._columns)
+        except Exception as err:  # noqa: BLE001 - any compiler failure falls back
+            if self._compiled_once:
+                raise
+            warnings.warn(
+                f"torch.compile failed on the whole step ({type(err).__name__}: "
+                f"{str(err).splitlines()[0]}); compiling the loss alone",
+                stacklevel=3,
+            )
+            self._compiled = None
+            self._compiled_loss = torch.compile(self._loss_terms, dynamic=False)
+            return None
+        self._compiled_once = True
+        return out
+
     def _compute_loss(self, index: torch.Tensor) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
-        if self._compiled is not None:
+        if self._compiled_loss is not None:
             try:
-                result = self._compiled(index, *self._columns)
+                result = self._compiled_loss(index, *self._columns)
             except Exception as err:  # noqa: BLE001 - any compiler failure falls back
-                if self._compiled_once:
+                if self._compiled_loss_once:
                     raise
                 warnings.warn(
-                    f"torch.compile failed ({type(err).__name__}: {err}); training eagerly",
+                    f"torch.compile failed ({type(err).__name__}: {str(err).splitlines()[0]}); "
+                    "training eagerly",
                     stacklevel=3,
                 )
-                self._compiled = None
+                self._compiled_loss = None
             else:
-                self._compiled_once = True
+                self._compiled_loss_once = True
                 return result
         return self._loss_terms(index, *self._columns)
 
@@ -251,6 +356,10 @@ class BCTrainer:
                 loss = sum(v for k, v in out.items() if k.startswith("loss_"))
             else:
                 index = torch.randint(len(self.buffer), (self.batch_size,), generator=self.generator)
+                if self._compiled is not None and self.loss_module.training and self._plain_adam():
+                    out = self._fused_update(index)
+                    if out is not None:
+                        return out
                 loss, out = self._compute_loss(index)
             # What zero_grad(set_to_none=True) does, without its profiling wrapper,
             # which costs more than the rest of it at this step size.
@@ -260,6 +369,18 @@ class BCTrainer:
             loss.backward()
         self.optimizer.step()
         return out
+
+    def _plain_adam(self) -> bool:
+        """Whether the optimizer is the one :meth:`_fused_step` reproduces."""
+        groups = self.optimizer.param_groups
+        group = groups[0]
+        return (
+            len(groups) == 1
+            and not group["weight_decay"]
+            and not group["amsgrad"]
+            and not group["maximize"]
+            and not isinstance(group["lr"], torch.Tensor)
+        )
 
     @torch.no_grad()
     def validation_loss(self, chunk: int = 8192) -> float:
