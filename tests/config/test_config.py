@@ -130,6 +130,7 @@ def test_gate_options_are_checked():
     (("backbone=history", "backbone.length=0"), "backbone.length must be at least 1, got 0"),
     (("backbone=lstm", "backbone.slice_from=middle"), "valid choices: random, episode_start"),
     (("backbone.observation=pixels",), "valid choices: full, no_velocity"),
+    (("backbone.angles=degrees",), "valid choices: raw, sincos"),
     (("backbone=gru", "algo=hg_dagger_ensemble"), "not available with algo.gate=ensemble"),
 ])
 def test_backbone_options_are_checked(overrides, message):

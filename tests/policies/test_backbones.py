@@ -1,5 +1,7 @@
 """Backbones: history windows, recurrent cells, and their training and acting paths agree."""
 
+import math
+
 import pytest
 import torch
 from dm_control import suite
@@ -218,3 +220,46 @@ def test_every_head_trains_and_acts_behind_every_backbone(head, backbone):
     with torch.no_grad():
         action = policy(td).get(keys.ACTION)
     assert action.shape == (1, ACT) and bool(action.abs().le(1).all())
+
+
+def test_sincos_inputs_encode_the_angles_in_place_of_the_raw_dims():
+    inputs = LearnerInputs(4, 2, observation_dims=[0, 1, 3], previous_action=True, sincos_dims=[1, 2])
+    # dim 2 is hidden, so only dim 1 is encoded: [cos x1, sin x1, x0, x3, prev_action]
+    assert inputs.sincos_dims == [1] and inputs.dim == 3 + 1 + 2 and not inputs.is_identity
+    obs = torch.tensor([[0.5, 7.0, -1.0, 2.0]])
+    prev = torch.tensor([[0.1, -0.2]])
+    x = inputs.combine(obs, prev)
+    torch.testing.assert_close(x, torch.tensor([[math.cos(7.0), math.sin(7.0), 0.5, 2.0, 0.1, -0.2]]))
+    assert inputs.action_mask().tolist() == [False] * 4 + [True] * 2
+    assert inputs.describe()["sincos_dims"] == [1]
+
+
+def test_sincos_angles_make_the_policy_periodic_on_reacher_and_change_nothing_elsewhere():
+    from torchrl_il.envs import angle_dims
+
+    assert angle_dims("reacher_hard") == [0, 1] and angle_dims("cartpole_swingup") == []
+    env = make_env("reacher_hard")
+    torch.manual_seed(0)
+    policy = build_policy(GAUSSIAN, env.observation_spec["observation"], env.action_spec,
+                          backbone={"name": "mlp", "angles": "sincos"}, task="reacher_hard")
+    assert isinstance(policy, BackbonePolicy) and policy.backbone.feature_dim == 8
+    obs = torch.randn(5, 6)
+    turned = obs.clone()
+    turned[:, :2] += 2 * math.pi * torch.tensor([3.0, -1.0])  # a shoulder spun three turns round
+    with torch.no_grad(), set_interaction_type(InteractionType.DETERMINISTIC):
+        a = policy(TensorDict({keys.OBSERVATION: obs}, [5])).get(keys.ACTION)
+        b = policy(TensorDict({keys.OBSERVATION: turned}, [5])).get(keys.ACTION)
+    torch.testing.assert_close(a, b, atol=1e-5, rtol=1e-5)
+    # A task without raw angles gets the plain head, built exactly as without the option.
+    cart = make_env("cartpole_swingup")
+    torch.manual_seed(0)
+    plain = build_policy(GAUSSIAN, cart.observation_spec["observation"], cart.action_spec, task="cartpole_swingup")
+    torch.manual_seed(0)
+    same = build_policy(GAUSSIAN, cart.observation_spec["observation"], cart.action_spec,
+                        backbone={"name": "mlp", "angles": "sincos"}, task="cartpole_swingup")
+    assert not isinstance(same, BackbonePolicy)
+    for p, q in zip(plain.parameters(), same.parameters()):
+        assert torch.equal(p, q)
+    with pytest.raises(ValueError, match="needs the task"):
+        build_policy(GAUSSIAN, cart.observation_spec["observation"], cart.action_spec,
+                     backbone={"name": "mlp", "angles": "sincos"})

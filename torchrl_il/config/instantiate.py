@@ -51,6 +51,7 @@ _ALGO_CHOICES = {
     "algo.noise_fit": ("learner_error", "fixed"),
     "algo.gate": ("expert", "ensemble"),
     "backbone.observation": ("full", "no_velocity"),
+    "backbone.angles": ("raw", "sincos"),
     "backbone.slice_from": ("random", "episode_start"),
 }
 

@@ -149,13 +149,16 @@ class BackboneConfig:
     starts (``episode_start``). What the learner sees: ``observation: full`` or
     ``no_velocity`` (the task's velocity entries hidden), with the previous
     executed action appended (``previous_action``); ``action_dropout`` zeroes that
-    action in a fraction of the training examples.
+    action in a fraction of the training examples. ``angles: sincos`` shows the
+    task's raw hinge angles (reacher's joints) as ``(cos, sin)``; a no-op on tasks
+    without any (``TaskSpec.angle_dims``).
     """
 
     name: str = "mlp"
     observation: str = "full"
     previous_action: bool = False
     action_dropout: float = 0.0
+    angles: str = "raw"
     length: int = 1
     hidden_size: int = 128
     num_layers: int = 1

@@ -13,6 +13,7 @@ from torchrl_il.envs.registry import (
     register_task,
     suite_builder,
     velocity_dims,
+    angle_dims,
 )
 from torchrl_il.envs.transforms import PreviousAction
 from torchrl_il.envs import tasks as _builtin_tasks  # noqa: F401  (registers the built-in tasks)
@@ -31,4 +32,5 @@ __all__ = [
     "register_task",
     "suite_builder",
     "velocity_dims",
+    "angle_dims",
 ]

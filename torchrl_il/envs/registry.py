@@ -18,6 +18,7 @@ import torch
 __all__ = [
     "TaskSpec",
     "action_bounds",
+    "angle_dims",
     "episode_length",
     "register_task",
     "get_task",
@@ -61,6 +62,11 @@ class TaskSpec:
             per-episode outcomes beyond success (which side of an obstacle an
             episode took, say), on the same observations as ``success_from="observations"``;
             evaluation reports them episode by episode.
+        action_repeat: control steps per agent step.
+        angle_dims: the dims of the flat ``"observation"`` that hold raw hinge angles
+            (radians, which an unlimited joint lets grow past +-pi); a learner may see
+            them as ``(cos, sin)`` (``backbone.angles=sincos``). Empty where the task
+            already encodes its angles periodically (cartpole, pendulum).
     """
 
     name: str
@@ -72,6 +78,7 @@ class TaskSpec:
     success_from: Literal["rewards", "observations"] = "rewards"
     outcomes: Callable[[torch.Tensor], dict[str, torch.Tensor]] | None = None
     action_repeat: int = 1
+    angle_dims: tuple[int, ...] = ()
 
     def __post_init__(self) -> None:
         if self.success_from not in ("rewards", "observations"):
@@ -165,6 +172,16 @@ def episode_length(task: str) -> int:
     """
     limit = get_task(task).builder(0)._step_limit
     return int(round(limit)) if math.isfinite(limit) else 2**31 - 1
+
+
+def angle_dims(task: str) -> list[int]:
+    """The indices of the flat ``"observation"`` that hold raw hinge angles.
+
+    Example:
+        >>> angle_dims("reacher_hard"), angle_dims("cartpole_swingup")
+        ([0, 1], [])
+    """
+    return list(get_task(task).angle_dims)
 
 
 def velocity_dims(task: str) -> list[int]:

@@ -75,6 +75,13 @@ class LearnerInputs:
     Keyword Args:
         observation_dims: the observation dims the learner sees (``None``: all).
         previous_action: append ``"prev_action"``.
+        sincos_dims: observation dims (angles) the learner sees as ``(cos, sin)``, in
+            place, so that an angle past +-pi looks like the same angle inside.
+
+    Example:
+        >>> inputs = LearnerInputs(3, 1, sincos_dims=[0])
+        >>> inputs.combine(torch.tensor([[0.0, 5.0, 6.0]])).tolist(), inputs.dim
+        ([[1.0, 0.0, 5.0, 6.0]], 4)
     """
 
     def __init__(
@@ -84,6 +91,7 @@ class LearnerInputs:
         *,
         observation_dims: Sequence[int] | None = None,
         previous_action: bool = False,
+        sincos_dims: Sequence[int] = (),
     ) -> None:
         dims = list(range(obs_dim)) if observation_dims is None else [int(d) for d in observation_dims]
         if not dims:
@@ -95,15 +103,21 @@ class LearnerInputs:
         self.observation_dims = dims
         self.previous_action = previous_action
         self._select = None if dims == list(range(obs_dim)) else torch.tensor(dims)
+        self.sincos_dims = [d for d in dims if d in {int(d) for d in sincos_dims}]
+        # Positions, within the selected dims, of the angles.
+        positions = [dims.index(d) for d in self.sincos_dims]
+        self._angles = torch.tensor(positions, dtype=torch.long) if positions else None
+        self._others = torch.tensor([i for i in range(len(dims)) if i not in positions], dtype=torch.long)
 
     @property
     def is_identity(self) -> bool:
         """Whether the learner sees exactly the observation."""
-        return self._select is None and not self.previous_action
+        return self._select is None and not self.previous_action and self._angles is None
 
     @property
     def dim(self) -> int:
-        return len(self.observation_dims) + (self.act_dim if self.previous_action else 0)
+        return (len(self.observation_dims) + len(self.sincos_dims)
+                + (self.act_dim if self.previous_action else 0))
 
     @property
     def in_keys(self) -> list[str]:
@@ -113,12 +127,15 @@ class LearnerInputs:
         """``[dim]``: True on the entries that hold the previous action."""
         mask = torch.zeros(self.dim, dtype=torch.bool)
         if self.previous_action:
-            mask[len(self.observation_dims):] = True
+            mask[self.dim - self.act_dim:] = True
         return mask
 
     def combine(self, observation: torch.Tensor, prev_action: torch.Tensor | None = None) -> torch.Tensor:
         """The input vector from the full observation (and the previous action)."""
         x = observation if self._select is None else observation.index_select(-1, self._select)
+        if self._angles is not None:
+            angles = x.index_select(-1, self._angles)
+            x = torch.cat([angles.cos(), angles.sin(), x.index_select(-1, self._others)], -1)
         if self.previous_action:
             x = torch.cat([x, prev_action.to(x.dtype)], -1)
         return x
@@ -136,4 +153,5 @@ class LearnerInputs:
         return [PreviousAction()]
 
     def describe(self) -> dict:
-        return {"observation_dims": self.observation_dims, "previous_action": self.previous_action}
+        return {"observation_dims": self.observation_dims, "previous_action": self.previous_action,
+                "sincos_dims": self.sincos_dims}

@@ -14,12 +14,14 @@ from torchrl_il.policies.backbones.recurrent import RecurrentBackbone
 from torchrl_il.policies.backbones.window import FEATURES, WindowBackbone
 from torchrl_il.policies.networks import fit_input_normalizers
 
-__all__ = ["BACKBONES", "OBSERVATIONS", "BackbonePolicy", "build_policy", "make_backbone", "policy_from_config"]
+__all__ = ["ANGLES", "BACKBONES", "OBSERVATIONS", "BackbonePolicy", "build_policy", "make_backbone", "policy_from_config"]
 
 #: The Hydra ``backbone`` choices.
 BACKBONES = ("mlp", "history", "lstm", "gru")
 #: What the learner may see of the observation.
 OBSERVATIONS = ("full", "no_velocity")
+#: How the learner sees the task's raw hinge angles (``TaskSpec.angle_dims``).
+ANGLES = ("raw", "sincos")
 
 
 class BackbonePolicy(TensorDictSequential):
@@ -70,6 +72,18 @@ def _observation_dims(observation: str, task: str | None, obs_dim: int) -> list[
     return [d for d in range(obs_dim) if d not in hidden]
 
 
+def _sincos_dims(angles: str, task: str | None) -> list[int]:
+    if angles not in ANGLES:
+        raise ValueError(f"unknown backbone.angles {angles!r}; valid choices: {', '.join(ANGLES)}")
+    if angles == "raw":
+        return []
+    if task is None:
+        raise ValueError("backbone.angles=sincos needs the task, to know which dims are angles")
+    from torchrl_il.envs.registry import angle_dims
+
+    return angle_dims(task)  # empty (nothing to encode) where the task has none
+
+
 def make_backbone(
     name: str,
     observation_spec: TensorSpec,
@@ -78,6 +92,7 @@ def make_backbone(
     task: str | None = None,
     observation: str = "full",
     previous_action: bool = False,
+    angles: str = "raw",
     length: int = 1,
     hidden_size: int = 128,
     num_layers: int = 1,
@@ -89,7 +104,7 @@ def make_backbone(
         raise ValueError(f"unknown backbone {name!r}; valid backbones: {', '.join(BACKBONES)}")
     obs_dim, act_dim = int(observation_spec.shape[-1]), int(action_spec.shape[-1])
     inputs = LearnerInputs(obs_dim, act_dim, observation_dims=_observation_dims(observation, task, obs_dim),
-                           previous_action=previous_action)
+                           previous_action=previous_action, sincos_dims=_sincos_dims(angles, task))
     if name == "mlp":
         return None if inputs.is_identity else WindowBackbone(inputs, length=1)
     if name == "history":
