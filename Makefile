@@ -40,18 +40,14 @@ bench-docs: setup
 	} > docs/benchmarks.md.tmp && mv docs/benchmarks.md.tmp docs/benchmarks.md
 	$(PY) benchmarks/bench_interactive.py --frames 64000 --workers 2 --num-envs 16 --repeats 3 --doc docs/benchmarks.md 2>/dev/null
 
-# docs/results.md: BC against the number of demonstrations, six tasks, three seeds
-# (two multiruns of four and two tasks, so that either can be rerun alone).
-RESULTS_ARGS := data.num_demos=1,5,10,25 seed=0,1,2 train.progress=false
-RESULTS_A := env=cartpole_balance,point_mass_easy,reacher_easy,reacher_hard
-RESULTS_B := env=cartpole_swingup,pendulum_swingup
+# docs/results.md: BC against the number of demonstrations, six tasks, three seeds.
+BC_DEMOS_NOTE := The preset (conf/experiment/bc_demos.yaml) trains the Gaussian head for 3000 steps with its scale bounded below by 0.3 (policy.scale_lb) and shows reacher's joint angles as cos and sin (backbone.angles=sincos).
 results: setup
 	rm -rf multirun/bc_demos
-	OMP_NUM_THREADS=1 $(PY) scripts/train.py -m $(RESULTS_A) $(RESULTS_ARGS) hydra.sweep.dir=multirun/bc_demos/a
-	OMP_NUM_THREADS=1 $(PY) scripts/train.py -m $(RESULTS_B) $(RESULTS_ARGS) hydra.sweep.dir=multirun/bc_demos/b
-	$(PY) scripts/aggregate.py multirun/bc_demos --doc docs/results.md --section bc-demos --command \
-	  "OMP_NUM_THREADS=1 python scripts/train.py -m $(RESULTS_A) $(RESULTS_ARGS) hydra.sweep.dir=multirun/bc_demos/a
-	OMP_NUM_THREADS=1 python scripts/train.py -m $(RESULTS_B) $(RESULTS_ARGS) hydra.sweep.dir=multirun/bc_demos/b"
+	OMP_NUM_THREADS=1 $(PY) scripts/train.py -m +experiment=bc_demos
+	$(PY) scripts/aggregate.py multirun/bc_demos --doc docs/results.md --section bc-demos \
+	  --command "OMP_NUM_THREADS=1 python scripts/train.py -m +experiment=bc_demos" \
+	  --note "$(BC_DEMOS_NOTE)"
 
 # docs/results.md, interactive sections: every algorithm on one label budget (about an
 # hour on 2 cores), then the imperfect experts on cartpole swing-up.

@@ -35,7 +35,8 @@ def _doc(path: Path, table: str, png: Path, summary, args, n_runs: int, *, level
                   f"python scripts/aggregate.py {args.multirun_dir} --doc {args.doc}"
                   + (f" --section {args.section}" if args.section else ""), "```", ""]
     lines += [f"{n_runs} runs; each cell is the mean ± the half-width of the 95% Student-t "
-              f"confidence interval over seeds of `{args.metric}`.", "", table, ""]
+              f"confidence interval over seeds of `{args.metric}`." + (f" {args.note}" if args.note else ""),
+              "", table, ""]
     columns = sorted({c for cols in summary.values() for c in cols})
     for c in columns:
         cells = [(row, cols[c]) for row, cols in summary.items() if c in cols]
@@ -179,6 +180,7 @@ def main() -> None:
     parser.add_argument("--section", default=None, help="replace only this generated section of --doc")
     parser.add_argument("--title", default=None)
     parser.add_argument("--command", default=None, help="the multirun command, quoted in --doc")
+    parser.add_argument("--note", default=None, help="a sentence on the runs' settings, in --doc")
     parser.add_argument("--bar", type=float, default=0.8, help="level counted in --doc")
     parser.add_argument("--interactive", action="store_true", help="summarize runs in rounds")
     parser.add_argument("--imperfect", action="store_true", help="tabulate runs in rounds by expert kind")

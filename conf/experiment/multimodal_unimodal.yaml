@@ -2,7 +2,9 @@
 # The regression check of the multimodal heads on unimodal tasks: DAgger with every
 # head, 10 rounds of 1000 expert labels, 300 gradient steps per round (warm start),
 # 3 seeds, on cartpole_swingup (250-step episodes); the reacher runs with 50-step
-# episodes and 5 seeds, and corrective BC on cartpole_swingup, as below.
+# episodes and 5 seeds, and corrective BC on cartpole_swingup, as below. Every head sees
+# reacher's joint angles as cos and sin (backbone.angles=sincos; a no-op on cartpole,
+# whose observation already holds the pole angle's cosine and sine).
 #
 #   python scripts/train.py -m +experiment=multimodal_unimodal
 #   python scripts/train.py -m +experiment=multimodal_unimodal env=reacher_hard algo.episode_steps=50 \
@@ -20,6 +22,9 @@ algo:
   episode_steps: 250
   steps_per_round: 300
   warm_start: true
+
+backbone:
+  angles: sincos
 
 train:
   progress: false

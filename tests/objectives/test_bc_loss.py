@@ -232,3 +232,27 @@ def test_losses_that_cannot_compile_whole_fall_back_to_a_compiled_loss():
         metrics = trainer.train(3)
     assert trainer._compiled is None and trainer._compiled_loss is not None
     assert math.isfinite(metrics["train/loss_bc"])
+
+
+@pytest.mark.parametrize("compiled", [False, pytest.param(True, marks=pytest.mark.slow)])
+def test_grad_clip_bounds_the_step_and_matches_torch_clip(compiled):
+    data = _data(512, 1)
+    loss = BehaviorCloningLoss(_gaussian(1))
+    trainer = _trainer(loss, data, grad_clip=1e-3, compile=compiled)
+    reference = copy.deepcopy(loss)  # with the input statistics the trainer fitted
+    trainer.train(1)
+    # The same first step by hand: the loss on the same minibatch, torch's clipping, Adam.
+    gen = torch.Generator().manual_seed(3)
+    index = torch.randint(data.shape[0], (64,), generator=gen)
+    optimizer = torch.optim.Adam(reference.parameters(), lr=trainer.optimizer.param_groups[0]["lr"])
+    out = reference(data[index])
+    out["loss_bc"].backward()
+    norm = torch.nn.utils.clip_grad_norm_(list(reference.parameters()), 1e-3)
+    assert norm > 1e-3  # the clip is active
+    exp_avg = {name: 0.1 * p.grad for name, p in reference.named_parameters()}
+    optimizer.step()
+    for (name, p), q in zip(reference.named_parameters(), loss.parameters()):
+        torch.testing.assert_close(q, p, rtol=1e-4, atol=1e-6)
+        torch.testing.assert_close(trainer.optimizer.state[q]["exp_avg"], exp_avg[name], rtol=1e-4, atol=1e-9)
+    with pytest.raises(ValueError, match="grad_clip must be non-negative"):
+        _trainer(loss, data, grad_clip=-1.0)

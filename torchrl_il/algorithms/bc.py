@@ -74,6 +74,7 @@ class BCTrainer:
             CPUs; ``"float32"`` keeps full precision.
         generator: random number generator for the minibatch indices (default: the
             global one).
+        grad_clip: rescale each step's gradient to at most this global norm (0: never).
         progress: show a tqdm progress bar.
         capacity: the most transitions the buffer will hold; more can be added with
             :meth:`extend` (DAgger's aggregation). Defaults to ``len(train_data)``.
@@ -101,12 +102,16 @@ class BCTrainer:
         compile: bool = False,
         matmul_precision: Literal["float32", "bfloat16"] = "float32",
         generator: torch.Generator | None = None,
+        grad_clip: float = 0.0,
         progress: bool = True,
         capacity: int | None = None,
         storage_dir: str | Path | None = None,
     ) -> None:
         if batch_size < 1:
             raise ValueError(f"batch_size must be at least 1, got {batch_size}")
+        if not grad_clip >= 0:
+            raise ValueError(f"grad_clip must be non-negative (0: no clipping), got {grad_clip}")
+        self.grad_clip = float(grad_clip)
         if matmul_precision not in ("float32", "bfloat16"):
             raise ValueError(
                 f"matmul_precision must be 'float32' or 'bfloat16', got {matmul_precision!r}"
@@ -263,6 +268,10 @@ class BCTrainer:
             return loss, {k: v.detach() for k, v in out.items()}
 
         grads, out = torch.func.grad(loss_of, has_aux=True)(params)
+        if self.grad_clip:
+            norm = torch.linalg.vector_norm(torch.stack([torch.linalg.vector_norm(g) for g in grads]))
+            factor = (self.grad_clip / (norm + 1e-6)).clamp(max=1.0)
+            grads = [g * factor for g in grads]
         for param, grad, exp_avg, exp_avg_sq, step in zip(params, grads, exp_avgs, exp_avg_sqs, steps):
             step.add_(1)
             exp_avg.lerp_(grad, 1 - beta1)
@@ -367,6 +376,8 @@ class BCTrainer:
                 for param in group["params"]:
                     param.grad = None
             loss.backward()
+            if self.grad_clip:
+                torch.nn.utils.clip_grad_norm_(self._params, self.grad_clip, foreach=True)
         self.optimizer.step()
         return out
 

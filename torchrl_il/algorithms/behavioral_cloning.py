@@ -78,6 +78,7 @@ def run_bc(ctx: RunContext) -> dict:
         checkpoint_path=ctx.output_dir / "checkpoint.pt",
         compile=cfg.train.compile,
         matmul_precision=cfg.train.matmul_precision,
+        grad_clip=cfg.train.grad_clip,
         progress=cfg.train.progress,
     )
     ctx.logger.log({"data/demo_episodes": cfg.data.num_demos,

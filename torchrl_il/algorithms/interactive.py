@@ -192,6 +192,7 @@ def run_interactive(ctx: RunContext, collector: RoundCollector) -> dict:
         capacity = algo.rounds * (algo.labels_per_round + run.episodes_per_round * run.episode_steps)
         trainer_kwargs = dict(batch_size=cfg.train.batch_size, lr=cfg.train.lr, logger=ctx.logger,
                               compile=cfg.train.compile, matmul_precision=cfg.train.matmul_precision,
+                              grad_clip=cfg.train.grad_clip,
                               progress=cfg.train.progress, capacity=capacity, storage_dir=root / "buffer")
         records: list[dict] = []
         totals = {"expert_labels": 0, "expert_queries": 0, "env_steps": 0, "episodes": 0,

@@ -23,6 +23,7 @@ _MINIMA = {
     "train.val_every": 0,
     "train.eval_every": 0,
     "train.threads": 0,
+    "train.grad_clip": 0,
     "eval.episodes": 1,
     "env.num_envs": 1,
     "algo.rounds": 0,

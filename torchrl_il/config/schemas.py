@@ -324,6 +324,8 @@ class TrainConfig:
     eval_every: int = 0
     compile: bool = False
     matmul_precision: str = "float32"
+    #: the most global gradient norm of a step (larger gradients are rescaled); 0: no clipping.
+    grad_clip: float = 0.0
     progress: bool = True
     #: torch's intra-op threads for the run; 0 keeps torch's default. Parallel
     #: sweeps want 1 per job, or the jobs' threads spin against each other.
