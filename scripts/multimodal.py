@@ -258,7 +258,7 @@ def unimodal(args) -> str:
         "```bash",
         "OMP_NUM_THREADS=1 python scripts/train.py -m +experiment=multimodal_unimodal",
         "OMP_NUM_THREADS=1 python scripts/train.py -m +experiment=multimodal_unimodal env=reacher_hard "
-        "algo.episode_steps=50 seed=0,1,2,3,4",
+        "algo.episode_steps=50 seed=0,1,2,3,4 train.grad_clip=1.0",
         "OMP_NUM_THREADS=1 python scripts/train.py -m +experiment=multimodal_unimodal algo=bc_corrective "
         "hydra.sweep.dir=multirun/multimodal_unimodal/cartpole_swingup_bc_corrective",
         f"python scripts/multimodal.py unimodal {args.multirun_dir} --doc {args.doc}"
@@ -271,7 +271,10 @@ def unimodal(args) -> str:
         "deterministic rule (mean ± 95% CI over seeds) and its ratio to the Gaussian head's with the "
         "same algorithm. Every head sees reacher's two joint angles as their cosine and sine "
         "(`backbone.angles=sincos`, set by the preset; on cartpole_swingup, whose observation already "
-        "holds the pole angle's cosine and sine, the option builds the same policy as without it)."
+        "holds the pole angle's cosine and sine, the option builds the same policy as without it). "
+        "The reacher runs rescale each gradient step to a global norm of at most 1 (`train.grad_clip=1.0`): "
+        "without it, one of the five `realnvp` runs lost its fit in its last round, from near the "
+        "expert's return to near the random policy's."
         + (f" Each run's final policy is evaluated again on {args.episodes} episodes (task seeds "
            f"0-{args.episodes - 1}; the runs themselves evaluated 10), normalized by the expert and the "
            "random policy on the same episodes: the 10-episode figure of one run moves by 0.1 with "

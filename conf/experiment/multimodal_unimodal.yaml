@@ -8,7 +8,7 @@
 #
 #   python scripts/train.py -m +experiment=multimodal_unimodal
 #   python scripts/train.py -m +experiment=multimodal_unimodal env=reacher_hard algo.episode_steps=50 \
-#     seed=0,1,2,3,4
+#     seed=0,1,2,3,4 train.grad_clip=1.0
 #   python scripts/train.py -m +experiment=multimodal_unimodal algo=bc_corrective \
 #     hydra.sweep.dir=multirun/multimodal_unimodal/cartpole_swingup_bc_corrective
 #   python scripts/multimodal.py unimodal multirun/multimodal_unimodal --doc docs/results.md

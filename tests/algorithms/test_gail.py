@@ -90,3 +90,9 @@ def test_tiny_run_trains_saves_and_resumes(tmp_path):
 def test_gail_needs_a_reparameterizable_actor(tmp_path):
     with pytest.raises(ValueError, match="algo=gail trains its actor with SAC.*policy=gaussian.*got policy=mog"):
         run(_cfg("policy=mog"), tmp_path)
+
+
+def test_gail_needs_the_plain_observation(tmp_path):
+    with pytest.raises(ValueError, match="algo=gail needs the learner to see the plain observation"):
+        run(_cfg("env=reacher_easy", "backbone.angles=sincos"), tmp_path)
+    assert not (tmp_path / "results.json").exists()

@@ -241,18 +241,3 @@ def test_bad_options_raise(factory, options, message):
     with pytest.raises(ValueError, match=message):
         factory(OBS, WIDE, **{**SMALL, **options})
 
-
-def test_realnvp_acts_near_the_flows_mode_not_on_the_box_faces():
-    # A fresh flow is the identity before its tanh: the action is tanh(z), z ~ N(0, I).
-    # The squashed density peaks near tanh(2) = 0.96 per dimension (the tanh's
-    # log-determinant outgrows the Gaussian's decay up to |z| = 2), so the best of N by
-    # it would act almost saturated; by the density before the tanh, near tanh(0).
-    torch.manual_seed(0)
-    policy = make_realnvp_policy(OBS, _box(2, bound=1.0), coupling_cells=(32, 32), num_action_samples=64)
-    obs = torch.randn(5, OBS_DIM)
-    action = policy.act(obs)
-    assert action.abs().max() < 0.5
-    z = torch.randn(64, 5, 2)
-    u, log_det = policy.flow_forward(policy.normalizer(obs), z)
-    squashed_best = u.gather(0, (policy._base_log_prob(z) - log_det).argmax(0)[None, :, None].expand(1, 5, 2))
-    assert squashed_best.abs().amax(-1).min() > 0.8

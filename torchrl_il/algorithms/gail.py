@@ -240,7 +240,11 @@ def run_gail(ctx: RunContext) -> dict:
     demos, _ = split_by_episode(dataset, cfg.data.val_episodes)
     collect_s = time.perf_counter() - start
     actor = policy_from_config(cfg, ctx.env.observation_spec[keys.OBSERVATION], ctx.env.action_spec)
-    assert isinstance(actor, ProbabilisticActor)
+    if not isinstance(actor, ProbabilisticActor):
+        raise ValueError(
+            "algo=gail needs the learner to see the plain observation: backbone.observation=full, "
+            "backbone.previous_action=false, backbone.angles=raw"
+        )
     fit_input_normalizers(actor, demos.get(keys.OBSERVATION))
     state_dir = ctx.output_dir / STATE_DIR
     a = cfg.algo

@@ -126,18 +126,13 @@ class RealNVPPolicy(MultimodalPolicy):
             obs: normalized observations ``[*B', obs_dim]``, ``*B'`` broadcastable to ``*B``.
             z: base noise ``[*B, d]``.
         """
-        x, log_det = self._couple(obs, z)
-        return torch.tanh(x), log_det + _tanh_log_det(x).sum(-1)
-
-    def _couple(self, obs: torch.Tensor, z: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        """The couplings alone: ``(x [*B, d], log |det dx/dz| [*B])``, before the tanh."""
         context = self.trunk(obs).expand(*z.shape[:-1], -1)
         x, log_det = z, z.new_zeros(z.shape[:-1])
         for k in range(len(self.couplings)):
             log_scale, shift = self._scale_shift(k, x, context)
             x = x * log_scale.exp() + shift
             log_det = log_det + log_scale.sum(-1)
-        return x, log_det
+        return torch.tanh(x), log_det + _tanh_log_det(x).sum(-1)
 
     def flow_inverse(self, obs: torch.Tensor, u: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """Maps unit-box actions (strictly inside) to noise: ``(z [*B, d], log |det du/dz| [*B])``."""
@@ -172,17 +167,9 @@ class RealNVPPolicy(MultimodalPolicy):
         return self.flow_forward(obs, z)[0]
 
     def _act_unit(self, obs: torch.Tensor, latent: torch.Tensor | None) -> torch.Tensor:
-        """The best of N samples, ranked by their log-likelihood before the tanh.
-
-        The tanh's log-determinant grows without bound towards the faces of the box,
-        so wherever the flow is broad the squashed density peaks on a corner, and
-        the best sample by it would be a saturated action. Ranking by the density of
-        the unsquashed action picks the sample nearest the flow's mode, as the
-        Gaussian head acts with tanh of its mode.
-        """
         z = torch.randn(self.num_action_samples, *obs.shape[:-1], self.act_dim, device=obs.device)
-        x, log_det = self._couple(obs, z)
-        return best_of(torch.tanh(x), self._base_log_prob(z) - log_det)
+        u, log_det = self.flow_forward(obs, z)
+        return best_of(u, self._base_log_prob(z) - log_det)
 
     def extra_repr(self) -> str:
         return f"{super().extra_repr()}, num_couplings={len(self.couplings)}"
