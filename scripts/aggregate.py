@@ -18,6 +18,7 @@ import argparse
 import json
 import math
 import os
+import shlex
 import sys
 from pathlib import Path
 
@@ -33,7 +34,8 @@ def _doc(path: Path, table: str, png: Path, summary, args, n_runs: int, *, level
     if args.command:
         lines += ["Produced by:", "", "```bash", args.command,
                   f"python scripts/aggregate.py {args.multirun_dir} --doc {args.doc}"
-                  + (f" --section {args.section}" if args.section else ""), "```", ""]
+                  + (f" --section {args.section}" if args.section else "")
+                  + (f" --note {shlex.quote(args.note)}" if args.note else ""), "```", ""]
     lines += [f"{n_runs} runs; each cell is the mean ± the half-width of the 95% Student-t "
               f"confidence interval over seeds of `{args.metric}`." + (f" {args.note}" if args.note else ""),
               "", table, ""]

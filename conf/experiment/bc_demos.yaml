@@ -3,8 +3,8 @@
 # 10 and 25 expert episodes of each of the six foundation tasks, 3 seeds, 3000 gradient
 # steps. Its scale is bounded below by 0.3 (in the tanh's pre-image): with the default
 # 1e-4 the likelihood concentrates on the many near-stationary labels of a
-# demonstration, and the policy copies them more precisely than the rare moving ones
-# (docs/results.md). Reacher's joint angles are seen as cos and sin
+# demonstration, and the policy copies them more precisely than the rare moving ones.
+# Reacher's joint angles are seen as cos and sin
 # (backbone.angles=sincos; no other task has raw angles). 2 jobs at a time, one thread each.
 #
 #   python scripts/train.py -m +experiment=bc_demos

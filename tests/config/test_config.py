@@ -144,3 +144,13 @@ def test_nonmarkov_presets_compose_and_validate(experiment):
         cfg = compose("config", overrides=[f"+experiment={experiment}"], return_hydra_config=True)
     validate(cfg)
     assert cfg.train.threads == 1 and cfg.hydra.sweeper.params.seed
+
+
+def test_bc_demos_preset_sweeps_the_six_tasks_and_four_budgets():
+    with initialize(version_base=None, config_path="../../conf"):
+        cfg = compose("config", overrides=["+experiment=bc_demos"], return_hydra_config=True)
+    validate(cfg)
+    assert cfg.algo.name == "bc" and cfg.policy.name == "gaussian" and cfg.policy.scale_lb == 0.3
+    assert cfg.backbone.angles == "sincos" and cfg.train.steps == 3000
+    params = cfg.hydra.sweeper.params
+    assert len(params.env.split(",")) == 6 and params["data.num_demos"] == "1,5,10,25" and params.seed == "0,1,2"
