@@ -36,6 +36,7 @@ from torch.nn import functional as F
 from torchrl.data import Bounded, Unbounded
 
 from torchrl_il.algorithms import BCTrainer
+from torchrl_il.algorithms.bc import matmul_precision
 from torchrl_il.objectives import BehaviorCloningLoss
 from torchrl_il.policies import make_gaussian_policy
 
@@ -107,12 +108,8 @@ def in_bf16(run: Callable[[int], None]) -> Callable[[int], None]:
     """``run`` with oneDNN computing float32 matrix products in bfloat16."""
 
     def wrapped(steps: int) -> None:
-        matmul = torch.backends.mkldnn.matmul
-        previous, matmul.fp32_precision = matmul.fp32_precision, "bf16"
-        try:
+        with matmul_precision("bfloat16"):
             run(steps)
-        finally:
-            matmul.fp32_precision = previous
 
     return wrapped
 

@@ -22,7 +22,7 @@ from torchrl_il.io import atomic_torch_save
 from torchrl_il.policies.networks import fit_input_normalizers
 from torchrl_il.loggers import MetricLogger
 
-__all__ = ["BCTrainer"]
+__all__ = ["BCTrainer", "matmul_precision"]
 
 
 class _Called(torch.nn.Module):
@@ -34,6 +34,22 @@ class _Called(torch.nn.Module):
         self.module = module
 
 log = logging.getLogger(__name__)
+
+
+@contextlib.contextmanager
+def matmul_precision(precision: Literal["float32", "bfloat16"]) -> Iterator[None]:
+    """Within the block, oneDNN computes float32 matrix products in bfloat16 (``"bfloat16"``)
+    or at full precision (``"float32"``, a no-op)."""
+    if precision == "float32":
+        yield
+        return
+    matmul = torch.backends.mkldnn.matmul
+    previous = matmul.fp32_precision
+    matmul.fp32_precision = "bf16"
+    try:
+        yield
+    finally:
+        matmul.fp32_precision = previous
 
 
 class BCTrainer:
@@ -260,6 +276,9 @@ class BCTrainer:
         group = self.optimizer.param_groups[0]
         lr, (beta1, beta2), eps = group["lr"], group["betas"], group["eps"]
 
+        # torch.func.functional_call over the same wrapper fails to compile here (the
+        # Gaussian and deterministic heads' step then falls back); swapping the
+        # parameters in with the helper functional_call itself uses compiles.
         def loss_of(values: list[torch.Tensor]):
             with torch.nn.utils.stateless._reparametrize_module(
                 self._module, dict(zip(self._param_names, values))
@@ -345,21 +364,8 @@ class BCTrainer:
                 return result
         return self._loss_terms(index, *self._columns)
 
-    @contextlib.contextmanager
-    def _precision(self) -> Iterator[None]:
-        if self.matmul_precision == "float32":
-            yield
-            return
-        matmul = torch.backends.mkldnn.matmul
-        previous = matmul.fp32_precision
-        matmul.fp32_precision = "bf16"
-        try:
-            yield
-        finally:
-            matmul.fp32_precision = previous
-
     def _update(self) -> dict[str, torch.Tensor]:
-        with self._precision():
+        with matmul_precision(self.matmul_precision):
             if self.sequence_length is not None:
                 out = self.loss_module(self._sample_sequences())
                 loss = sum(v for k, v in out.items() if k.startswith("loss_"))

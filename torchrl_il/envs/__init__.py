@@ -6,6 +6,7 @@ from torchrl_il.envs.point_mass_obstacle import obstacle_outcome
 from torchrl_il.envs.registry import (
     TaskSpec,
     action_bounds,
+    angle_dims,
     episode_length,
     get_task,
     list_tasks,
@@ -13,7 +14,6 @@ from torchrl_il.envs.registry import (
     register_task,
     suite_builder,
     velocity_dims,
-    angle_dims,
 )
 from torchrl_il.envs.transforms import PreviousAction
 from torchrl_il.envs import tasks as _builtin_tasks  # noqa: F401  (registers the built-in tasks)
@@ -23,6 +23,7 @@ __all__ = [
     "PreviousAction",
     "TaskSpec",
     "action_bounds",
+    "angle_dims",
     "episode_length",
     "get_task",
     "list_tasks",
@@ -32,5 +33,4 @@ __all__ = [
     "register_task",
     "suite_builder",
     "velocity_dims",
-    "angle_dims",
 ]

@@ -103,7 +103,8 @@ class LearnerInputs:
         self.observation_dims = dims
         self.previous_action = previous_action
         self._select = None if dims == list(range(obs_dim)) else torch.tensor(dims)
-        self.sincos_dims = [d for d in dims if d in {int(d) for d in sincos_dims}]
+        angles = {int(a) for a in sincos_dims}
+        self.sincos_dims = [d for d in dims if d in angles]
         # Positions, within the selected dims, of the angles.
         positions = [dims.index(d) for d in self.sincos_dims]
         self._angles = torch.tensor(positions, dtype=torch.long) if positions else None
