@@ -41,7 +41,7 @@ bench-docs: setup
 	$(PY) benchmarks/bench_interactive.py --frames 64000 --workers 2 --num-envs 16 --repeats 3 --doc docs/benchmarks.md 2>/dev/null
 
 # docs/results.md: BC against the number of demonstrations, six tasks, three seeds.
-BC_DEMOS_NOTE := The preset (conf/experiment/bc_demos.yaml) trains the Gaussian head for 3000 steps with its scale bounded below by 0.3 (policy.scale_lb) and shows the reacher joint angles as cos and sin (backbone.angles=sincos).
+BC_DEMOS_NOTE := The preset (conf/experiment/bc_demos.yaml) trains the Gaussian head (GELU activations, policy.activation=gelu) for 3000 steps with its scale bounded below by 0.3 (policy.scale_lb) and shows the reacher joint angles as cos and sin (backbone.angles=sincos).
 results: setup
 	rm -rf multirun/bc_demos
 	OMP_NUM_THREADS=1 $(PY) scripts/train.py -m +experiment=bc_demos
