@@ -77,7 +77,7 @@ multimodal-results: setup
 	  train.grad_clip=1.0
 	OMP_NUM_THREADS=1 $(PY) scripts/train.py -m +experiment=multimodal_unimodal algo=bc_corrective \
 	  hydra.sweep.dir=multirun/multimodal_unimodal/cartpole_swingup_bc_corrective
-	$(PY) scripts/multimodal.py unimodal multirun/multimodal_unimodal --doc docs/results.md --episodes 100
+	$(PY) scripts/multimodal.py unimodal multirun/multimodal_unimodal --doc docs/results.md --episodes 100 --jobs 2
 
 # The non-Markovian study: memory, history length and recurrence, copycat behaviour.
 nonmarkov-results: setup

@@ -220,35 +220,61 @@ def _obstacle_verdicts(rows) -> list[str]:
     return out
 
 
-def reevaluate(runs: list, episodes: int) -> list[dict]:
-    """Each run's final policy evaluated again on ``episodes`` episodes (seeds from its
-    ``eval.seed``), normalized by the expert and the random policy on the same seeds."""
-    from torchrl_il.evaluation import normalized_return
-    from torchrl_il.experts import expert_options
+def _reevaluate_run(run_dir: Path, episodes: int) -> tuple[float, float]:
+    """The returns of a run's final policy and of the uniformly random policy on its evaluation seeds."""
     from torchrl_il.policies import UniformRandomPolicy
 
-    out, experts = [], {}
-    for run_dir, res in runs:
+    torch.set_num_threads(1)
+    cfg = OmegaConf.load(run_dir / ".hydra" / "config.yaml")
+    task, first = cfg.env.name, cfg.eval.seed
+    env = make_env(task)
+    random = evaluate(UniformRandomPolicy(env.action_spec, seed=cfg.seed), task, episodes=episodes,
+                      seed=first).return_mean
+    env.close()
+    learner = evaluate(load_policy(run_dir), task, episodes=episodes, seed=first).return_mean
+    return learner, random
+
+
+def _expert_return(run_dir: Path, episodes: int) -> float:
+    from torchrl_il.experts import expert_options
+
+    cfg = OmegaConf.load(run_dir / ".hydra" / "config.yaml")
+    env = make_env(cfg.env.name)
+    expert = make_expert(cfg.env.name, cfg.expert.kind, action_spec=env.action_spec, action_key="action",
+                         **expert_options(cfg.expert, seed=cfg.seed))
+    env.close()
+    return evaluate(expert, cfg.env.name, episodes=episodes, seed=cfg.eval.seed).return_mean
+
+
+def reevaluate(runs: list, episodes: int, jobs: int = 1) -> list[dict]:
+    """Each run's final policy evaluated again on ``episodes`` episodes (seeds from its
+    ``eval.seed``), normalized by the expert and the random policy on the same seeds;
+    ``jobs`` runs are evaluated at a time, each in its own process."""
+    from concurrent.futures import ProcessPoolExecutor
+
+    from torchrl_il.evaluation import normalized_return
+
+    def key(run_dir):
         cfg = OmegaConf.load(run_dir / ".hydra" / "config.yaml")
-        task, first = cfg.env.name, cfg.eval.seed
-        env = make_env(task)
-        if (task, cfg.expert.kind) not in experts:
-            expert = make_expert(task, cfg.expert.kind, action_spec=env.action_spec, action_key="action",
-                                 **expert_options(cfg.expert, seed=cfg.seed))
-            experts[task, cfg.expert.kind] = evaluate(expert, task, episodes=episodes, seed=first).return_mean
-        random = evaluate(UniformRandomPolicy(env.action_spec, seed=cfg.seed), task, episodes=episodes,
-                          seed=first).return_mean
-        env.close()
-        learner = evaluate(load_policy(run_dir), task, episodes=episodes, seed=first).return_mean
+        return cfg.env.name, cfg.expert.kind, cfg.eval.seed
+
+    firsts = {}
+    for run_dir, _ in runs:
+        firsts.setdefault(key(run_dir), run_dir)
+    with ProcessPoolExecutor(max_workers=max(1, jobs)) as pool:
+        experts = dict(zip(firsts, pool.map(_expert_return, firsts.values(), [episodes] * len(firsts))))
+        returns = list(pool.map(_reevaluate_run, [r for r, _ in runs], [episodes] * len(runs)))
+    out = []
+    for (run_dir, res), (learner, random) in zip(runs, returns):
         res = {**res, "eval": {**res["eval"], "episodes": episodes,
-                               "normalized_return": normalized_return(learner, experts[task, cfg.expert.kind], random)}}
+                               "normalized_return": normalized_return(learner, experts[key(run_dir)], random)}}
         out.append(res)
     return out
 
 
 def unimodal(args) -> str:
     runs = read_results(args.multirun_dir)
-    results = reevaluate(runs, args.episodes) if args.episodes else [res for _, res in runs]
+    results = reevaluate(runs, args.episodes, args.jobs) if args.episodes else [res for _, res in runs]
     rows = unimodal_rows(results)
     lines = [
         "## Multimodal heads on unimodal tasks",
@@ -262,7 +288,7 @@ def unimodal(args) -> str:
         "OMP_NUM_THREADS=1 python scripts/train.py -m +experiment=multimodal_unimodal algo=bc_corrective "
         "hydra.sweep.dir=multirun/multimodal_unimodal/cartpole_swingup_bc_corrective",
         f"python scripts/multimodal.py unimodal {args.multirun_dir} --doc {args.doc}"
-        + (f" --episodes {args.episodes}" if args.episodes else ""),
+        + (f" --episodes {args.episodes} --jobs {args.jobs}" if args.episodes else ""),
         "```",
         "",
         "Each head inside DAgger (and, on cartpole_swingup, corrective BC): 10 rounds of 1000 expert "
@@ -271,7 +297,8 @@ def unimodal(args) -> str:
         "deterministic rule (mean ± 95% CI over seeds) and its ratio to the Gaussian head's with the "
         "same algorithm. Every head sees reacher's two joint angles as their cosine and sine "
         "(`backbone.angles=sincos`, set by the preset; on cartpole_swingup, whose observation already "
-        "holds the pole angle's cosine and sine, the option builds the same policy as without it). "
+        "holds the pole angle's cosine and sine, the option builds the same policy as without it), and "
+        "every head's hidden activation is GELU (`policy.activation=gelu`, set by the preset). "
         "The reacher runs rescale each gradient step to a global norm of at most 1 (`train.grad_clip=1.0`): "
         "without it, one of the five `realnvp` runs lost its fit in its last round, from near the "
         "expert's return to near the random policy's."
@@ -312,6 +339,7 @@ def main(argv=None) -> int:
     parser.add_argument("--samples", type=int, default=500)
     parser.add_argument("--episodes", type=int, default=0,
                         help="unimodal: evaluate each run's final policy again on this many episodes")
+    parser.add_argument("--jobs", type=int, default=1, help="unimodal: runs evaluated at a time (processes)")
     args = parser.parse_args(argv)
     if not args.multirun_dir.is_dir():
         print(f"error: {args.multirun_dir} is not a directory", file=sys.stderr)

@@ -122,6 +122,35 @@ def test_autoregressive_density_integrates_to_one_and_closes_the_last_bin():
     assert policy.log_prob(observation[:1], outside).item() == -math.inf
 
 
+def test_autoregressive_label_smoothing_spreads_the_label_over_its_neighbours():
+    torch.manual_seed(0)
+    policy = make_autoregressive_policy(OBS, _box(2, 1.0), num_bins=10, **SMALL)
+    assert policy.label_smoothing == 2.0 and make_autoregressive_policy(OBS, WIDE, **SMALL).num_bins == 33
+    labels = torch.tensor([0.05, -0.37, 0.999, -1.0])
+    target = policy.soft_targets(labels, 0.75)  # the target of label_smoothing=0.75
+    torch.testing.assert_close(target.sum(-1), torch.ones(4))
+    centres = -1.0 + policy.bin_width * (torch.arange(10) + 0.5)
+    # Inside the box the target's mean is the label (up to the bins' quantization).
+    assert ((target[:2] * centres).sum(-1) - labels[:2]).abs().max() < 0.02
+    assert (target[0] > 0.05).sum() == 3  # the label's bin and both neighbours
+    assert target[2].argmax() == 9 and target[3].argmax() == 0  # renormalized on the box
+    # The loss reads the option; the density itself stays the plain binned likelihood.
+    observation, action = torch.randn(5, OBS_DIM), torch.rand(5, 2) * 2 - 1
+    plain = make_autoregressive_policy(OBS, _box(2, 1.0), num_bins=10, label_smoothing=0.0, **SMALL)
+    plain.load_state_dict(policy.state_dict())
+    torch.testing.assert_close(policy.log_prob(observation, action), plain.log_prob(observation, action))
+    torch.manual_seed(1)
+    smoothed = policy.log_prob_dequantized(observation, action)
+    torch.manual_seed(1)
+    exact = plain.log_prob_dequantized(observation, action)
+    assert not torch.allclose(smoothed, exact)
+    obs_n = policy.normalizer(observation)
+    u = policy.to_unit(action)
+    torch.testing.assert_close(
+        policy._log_prob_unit(obs_n, u, smoothing=1e-4), plain._log_prob_unit(obs_n, u), atol=1e-4, rtol=0
+    )
+
+
 def _two_modes(n: int, gen: torch.Generator) -> TensorDict:
     plus = torch.rand(n, generator=gen) < 0.7
     mode = torch.where(plus, 0.5, -0.5)[:, None].expand(n, 2)
@@ -137,6 +166,10 @@ def _two_modes(n: int, gen: torch.Generator) -> TensorDict:
 FITS = {
     "mog": (lambda: make_mog_policy(OBS, _box(2, 1.0), num_cells=(64, 64)), 300),
     "autoregressive": (lambda: make_autoregressive_policy(OBS, _box(2, 1.0), num_cells=(64, 64)), 700),
+    "autoregressive_exact": (
+        lambda: make_autoregressive_policy(OBS, _box(2, 1.0), num_cells=(64, 64), label_smoothing=0.0),
+        700,
+    ),
     "realnvp": (
         lambda: make_realnvp_policy(OBS, _box(2, 1.0), num_cells=(64, 64), coupling_cells=(64, 64)),
         500,
@@ -230,6 +263,7 @@ def test_make_loss_picks_the_head_loss(name, policy_class, loss_class):
         (make_autoregressive_policy, {"num_bins": 0}, "num_bins"),
         (make_autoregressive_policy, {"num_action_samples": 0}, "num_action_samples"),
         (make_autoregressive_policy, {"activation": "swish"}, "activation"),
+        (make_autoregressive_policy, {"label_smoothing": -1.0}, "label_smoothing"),
         (make_realnvp_policy, {"num_couplings": 0}, "num_couplings"),
         (make_realnvp_policy, {"num_couplings": 1}, "num_couplings"),
         (make_realnvp_policy, {"max_log_scale": 0.0}, "max_log_scale"),

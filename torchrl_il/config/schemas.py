@@ -133,8 +133,14 @@ class SVGDPolicyConfig(PolicyConfig):
 class AutoregressivePolicyConfig(PolicyConfig):
     _target_: str = "torchrl_il.policies.multimodal.make_autoregressive_policy"
     name: str = "autoregressive"
-    num_bins: int = 32
+    #: Odd, so that a bin is centred on the middle of the range (zero torque on a
+    #: symmetric range): with an even count, acting at bin centres never outputs it.
+    num_bins: int = 33
     num_action_samples: int = 32
+    #: std, in bins, of the Gaussian smoothing each label over the bins in training;
+    #: 0: plain likelihood, with which the head fell far short of the Gaussian head
+    #: on reacher_hard (docs/policies.md).
+    label_smoothing: float = 2.0
 
 
 @dataclass

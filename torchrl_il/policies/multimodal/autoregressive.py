@@ -44,6 +44,9 @@ class AutoregressivePolicy(MultimodalPolicy):
     Keyword Args:
         num_bins: bins per action dimension.
         num_action_samples: N of the best-of-N acting rule.
+        label_smoothing: the standard deviation, in bins, of a Gaussian around each
+            label that spreads the training target over neighbouring bins (read by
+            the loss; 0 trains on the label's bin alone, the plain likelihood).
         observation_key: the entry read.
         action_key: the entry written.
 
@@ -62,13 +65,16 @@ class AutoregressivePolicy(MultimodalPolicy):
         action_spec: TensorSpec,
         network: nn.Module,
         *,
-        num_bins: int = 32,
+        num_bins: int = 33,
         num_action_samples: int = 32,
+        label_smoothing: float = 2.0,
         observation_key: str = keys.OBSERVATION,
         action_key: str = keys.ACTION,
     ) -> None:
         if num_bins < 1:
             raise ValueError(f"num_bins must be at least 1, got {num_bins}")
+        if not label_smoothing >= 0:
+            raise ValueError(f"label_smoothing must be non-negative, got {label_smoothing}")
         super().__init__(
             observation_spec,
             action_spec,
@@ -79,6 +85,8 @@ class AutoregressivePolicy(MultimodalPolicy):
         self.network = network
         self.num_bins = num_bins
         self.bin_width = 2.0 / num_bins
+        self.label_smoothing = float(label_smoothing)
+        self.register_buffer("bin_edges", torch.linspace(-1.0, 1.0, num_bins + 1), persistent=False)
         d = self.act_dim
         # Row j keeps the dimensions before j: the conditioning of dimension j.
         self.register_buffer("prefix_mask", torch.ones(d, d).tril(-1), persistent=False)
@@ -104,12 +112,28 @@ class AutoregressivePolicy(MultimodalPolicy):
         same, rather than on the labels' exact values. Labels that sit on a few
         values (an expert saturating at a fixed command) would otherwise leave the
         network conditioned at sampling time on values it never saw.
+
+        With ``label_smoothing`` above 0 each factor is instead the cross-entropy
+        against the label smoothed over the bins (:meth:`soft_targets`): the
+        distributional regression loss of Imani and White, "Improving Regression
+        Performance with Distributional Losses" (2018). It gives the bins an order
+        (a label near a bin's edge also teaches its neighbour), so the histogram of a
+        unimodal target is unimodal rather than a few unrelated spikes; at zero it is
+        the log-likelihood.
         """
         u = self.to_unit(action)
         log_det = self.half_width.log().sum()
-        return self._log_prob_unit(self.normalizer(observation), u, prefix=self.dequantize(u)) - log_det
+        return self._log_prob_unit(self.normalizer(observation), u, prefix=self.dequantize(u),
+                                   smoothing=self.label_smoothing) - log_det
 
-    def _log_prob_unit(self, obs: torch.Tensor, u: torch.Tensor, prefix: torch.Tensor | None = None) -> torch.Tensor:
+    def soft_targets(self, u: torch.Tensor, smoothing: float) -> torch.Tensor:
+        """``[*u.shape, num_bins]``: the mass of ``N(u, (smoothing * width)^2)`` in each bin, renormalized on the box."""
+        normal = torch.distributions.Normal(u.unsqueeze(-1), smoothing * self.bin_width)
+        mass = normal.cdf(self.bin_edges[1:]) - normal.cdf(self.bin_edges[:-1])
+        return mass / mass.sum(-1, keepdim=True).clamp_min(1e-12)
+
+    def _log_prob_unit(self, obs: torch.Tensor, u: torch.Tensor, prefix: torch.Tensor | None = None,
+                       smoothing: float = 0.0) -> torch.Tensor:
         d = self.act_dim
         batch = torch.broadcast_shapes(obs.shape[:-1], u.shape[:-1])
         obs, u = obs.expand(*batch, -1), u.expand(*batch, -1)
@@ -118,8 +142,12 @@ class AutoregressivePolicy(MultimodalPolicy):
         prefix = given.unsqueeze(0) * self.prefix_mask.view(d, *batch_ones, d)  # [d, *B, d]
         code = self.dim_code.view(d, *batch_ones, d)
         logits = self._logits(obs.expand(d, *obs.shape), prefix, code)  # [d, *B, num_bins]
-        index = self.bin_index(u).movedim(-1, 0).unsqueeze(-1)  # [d, *B, 1]
-        log_pi = logits.log_softmax(-1).gather(-1, index).squeeze(-1).sum(0)
+        if smoothing > 0:
+            target = self.soft_targets(u.movedim(-1, 0), smoothing)  # [d, *B, num_bins]
+            log_pi = (target * logits.log_softmax(-1)).sum(-1).sum(0)
+        else:
+            index = self.bin_index(u).movedim(-1, 0).unsqueeze(-1)  # [d, *B, 1]
+            log_pi = logits.log_softmax(-1).gather(-1, index).squeeze(-1).sum(0)
         log_p = log_pi - d * math.log(self.bin_width)
         inside = ((u >= -1.0) & (u <= 1.0)).all(-1)
         return torch.where(inside, log_p, torch.full_like(log_p, -math.inf))
@@ -166,8 +194,9 @@ def make_autoregressive_policy(
     *,
     num_cells: Sequence[int] = (256, 256),
     activation: Literal["relu", "tanh", "elu", "gelu"] = "relu",
-    num_bins: int = 32,
+    num_bins: int = 33,
     num_action_samples: int = 32,
+    label_smoothing: float = 2.0,
     observation_key: str = keys.OBSERVATION,
     action_key: str = keys.ACTION,
 ) -> AutoregressivePolicy:
@@ -182,6 +211,8 @@ def make_autoregressive_policy(
         activation: hidden activation.
         num_bins: bins per action dimension, of equal widths over the bounds.
         num_action_samples: N of the best-of-N acting rule.
+        label_smoothing: standard deviation, in bins, of the Gaussian that smooths
+            the training target over the bins; 0 trains the plain likelihood.
         observation_key: the entry read.
         action_key: the entry written.
 
@@ -215,6 +246,7 @@ def make_autoregressive_policy(
         network,
         num_bins=num_bins,
         num_action_samples=num_action_samples,
+        label_smoothing=label_smoothing,
         observation_key=observation_key,
         action_key=action_key,
     )
