@@ -67,12 +67,11 @@ interactive-results: setup
 	  --command "OMP_NUM_THREADS=1 python scripts/train.py -m +experiment=interactive_short"
 
 # docs/results.md, the multimodal sections: every head on the bimodal obstacle task (30
-# BC runs), then DAgger with every head on cartpole swing-up and reacher hard.
+# BC runs), then every head by DAgger on reacher hard and by corrective BC on cartpole swing-up.
 multimodal-results: setup
 	rm -rf multirun/multimodal multirun/multimodal_unimodal
 	OMP_NUM_THREADS=1 $(PY) scripts/train.py -m +experiment=multimodal
 	$(PY) scripts/multimodal.py obstacle multirun/multimodal --doc docs/results.md --png docs/multimodal.png
-	OMP_NUM_THREADS=1 $(PY) scripts/train.py -m +experiment=multimodal_unimodal
 	OMP_NUM_THREADS=1 $(PY) scripts/train.py -m +experiment=multimodal_unimodal env=reacher_hard algo.episode_steps=50 seed=0,1,2,3,4 \
 	  train.grad_clip=1.0
 	OMP_NUM_THREADS=1 $(PY) scripts/train.py -m +experiment=multimodal_unimodal algo=bc_corrective \

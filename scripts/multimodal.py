@@ -276,22 +276,32 @@ def unimodal(args) -> str:
     runs = read_results(args.multirun_dir)
     results = reevaluate(runs, args.episodes, args.jobs) if args.episodes else [res for _, res in runs]
     rows = unimodal_rows(results)
+    groups = {(r["task"], r["algo"]) for r in rows}
+    # The sweeps behind the groups present, in the order the Makefile runs them.
+    sweeps = {
+        ("reacher_hard", "dagger"): "OMP_NUM_THREADS=1 python scripts/train.py -m +experiment=multimodal_unimodal "
+        "env=reacher_hard algo.episode_steps=50 seed=0,1,2,3,4 train.grad_clip=1.0",
+        ("cartpole_swingup", "bc_corrective"): "OMP_NUM_THREADS=1 python scripts/train.py -m "
+        "+experiment=multimodal_unimodal algo=bc_corrective "
+        "hydra.sweep.dir=multirun/multimodal_unimodal/cartpole_swingup_bc_corrective",
+        ("cartpole_swingup", "dagger"): "OMP_NUM_THREADS=1 python scripts/train.py -m +experiment=multimodal_unimodal",
+    }
     lines = [
         "## Multimodal heads on unimodal tasks",
         "",
         "Produced by:",
         "",
         "```bash",
-        "OMP_NUM_THREADS=1 python scripts/train.py -m +experiment=multimodal_unimodal",
-        "OMP_NUM_THREADS=1 python scripts/train.py -m +experiment=multimodal_unimodal env=reacher_hard "
-        "algo.episode_steps=50 seed=0,1,2,3,4 train.grad_clip=1.0",
-        "OMP_NUM_THREADS=1 python scripts/train.py -m +experiment=multimodal_unimodal algo=bc_corrective "
-        "hydra.sweep.dir=multirun/multimodal_unimodal/cartpole_swingup_bc_corrective",
+        *[command for group, command in sweeps.items() if group in groups],
         f"python scripts/multimodal.py unimodal {args.multirun_dir} --doc {args.doc}"
         + (f" --episodes {args.episodes} --jobs {args.jobs}" if args.episodes else ""),
         "```",
         "",
-        "Each head inside DAgger (and, on cartpole_swingup, corrective BC): 10 rounds of 1000 expert "
+        ("" if ("cartpole_swingup", "dagger") in groups else
+         "The preset's own sweep, DAgger on cartpole_swingup (`python scripts/train.py -m "
+         "+experiment=multimodal_unimodal`), is not in this table; cartpole_swingup is checked with "
+         "corrective BC. ")
+        + "Each head inside DAgger (and, on cartpole_swingup, corrective BC): 10 rounds of 1000 expert "
         "labels, 300 gradient steps per round (warm start), 250-step collection episodes on "
         "cartpole_swingup and 50-step ones on reacher_hard; the final normalized return with the "
         "deterministic rule (mean ± 95% CI over seeds) and its ratio to the Gaussian head's with the "

@@ -8,12 +8,16 @@
 # activation is GELU: on reacher_hard (5 seeds, 10 evaluation episodes) it took `mog` from
 # 0.969 to 0.995 normalized return against ReLU.
 #
-#   python scripts/train.py -m +experiment=multimodal_unimodal
+#   python scripts/train.py -m +experiment=multimodal_unimodal   # DAgger on cartpole_swingup
 #   python scripts/train.py -m +experiment=multimodal_unimodal env=reacher_hard algo.episode_steps=50 \
 #     seed=0,1,2,3,4 train.grad_clip=1.0
 #   python scripts/train.py -m +experiment=multimodal_unimodal algo=bc_corrective \
 #     hydra.sweep.dir=multirun/multimodal_unimodal/cartpole_swingup_bc_corrective
-#   python scripts/multimodal.py unimodal multirun/multimodal_unimodal --doc docs/results.md
+#   python scripts/multimodal.py unimodal multirun/multimodal_unimodal --doc docs/results.md \
+#     --episodes 100 --jobs 2
+#
+# docs/results.md's table (make multimodal-results) holds the last two sweeps: reacher_hard
+# by DAgger and cartpole_swingup by corrective BC.
 defaults:
   - override /algo: dagger
   - override /hydra/launcher: joblib
