@@ -73,7 +73,7 @@ multimodal-results: setup
 	OMP_NUM_THREADS=1 $(PY) scripts/train.py -m +experiment=multimodal
 	$(PY) scripts/multimodal.py obstacle multirun/multimodal --doc docs/results.md --png docs/multimodal.png
 	OMP_NUM_THREADS=1 $(PY) scripts/train.py -m +experiment=multimodal_unimodal env=reacher_hard algo.episode_steps=50 seed=0,1,2,3,4 \
-	  train.grad_clip=1.0
+	  train.grad_clip=1.0 policy.activation=gelu
 	OMP_NUM_THREADS=1 $(PY) scripts/train.py -m +experiment=multimodal_unimodal algo=bc_corrective \
 	  hydra.sweep.dir=multirun/multimodal_unimodal/cartpole_swingup_bc_corrective
 	$(PY) scripts/multimodal.py unimodal multirun/multimodal_unimodal --doc docs/results.md --episodes 100 --jobs 2

@@ -221,9 +221,21 @@ def _obstacle_verdicts(rows) -> list[str]:
 
 
 def _reevaluate_run(run_dir: Path, episodes: int) -> tuple[float, float]:
-    """The returns of a run's final policy and of the uniformly random policy on its evaluation seeds."""
+    """The returns of a run's final policy and of the uniformly random policy on its evaluation seeds.
+
+    Kept in the run folder (``reevaluation_{episodes}.json``, next to its checkpoint) and
+    read back on the next call, so regenerating a table does not evaluate again.
+    """
+    import json
+
+    from torchrl_il.io import atomic_write_json
     from torchrl_il.policies import UniformRandomPolicy
 
+    cache = run_dir / f"reevaluation_{episodes}.json"
+    checkpoint = run_dir / "checkpoint.pt"
+    if cache.exists() and cache.stat().st_mtime >= checkpoint.stat().st_mtime:
+        saved = json.loads(cache.read_text())
+        return saved["learner"], saved["random"]
     torch.set_num_threads(1)
     cfg = OmegaConf.load(run_dir / ".hydra" / "config.yaml")
     task, first = cfg.env.name, cfg.eval.seed
@@ -232,6 +244,7 @@ def _reevaluate_run(run_dir: Path, episodes: int) -> tuple[float, float]:
                       seed=first).return_mean
     env.close()
     learner = evaluate(load_policy(run_dir), task, episodes=episodes, seed=first).return_mean
+    atomic_write_json({"learner": learner, "random": random}, cache)
     return learner, random
 
 
@@ -280,7 +293,7 @@ def unimodal(args) -> str:
     # The sweeps behind the groups present, in the order the Makefile runs them.
     sweeps = {
         ("reacher_hard", "dagger"): "OMP_NUM_THREADS=1 python scripts/train.py -m +experiment=multimodal_unimodal "
-        "env=reacher_hard algo.episode_steps=50 seed=0,1,2,3,4 train.grad_clip=1.0",
+        "env=reacher_hard algo.episode_steps=50 seed=0,1,2,3,4 train.grad_clip=1.0 policy.activation=gelu",
         ("cartpole_swingup", "bc_corrective"): "OMP_NUM_THREADS=1 python scripts/train.py -m "
         "+experiment=multimodal_unimodal algo=bc_corrective "
         "hydra.sweep.dir=multirun/multimodal_unimodal/cartpole_swingup_bc_corrective",
@@ -307,8 +320,9 @@ def unimodal(args) -> str:
         "deterministic rule (mean ± 95% CI over seeds) and its ratio to the Gaussian head's with the "
         "same algorithm. Every head sees reacher's two joint angles as their cosine and sine "
         "(`backbone.angles=sincos`, set by the preset; on cartpole_swingup, whose observation already "
-        "holds the pole angle's cosine and sine, the option builds the same policy as without it), and "
-        "every head's hidden activation is GELU (`policy.activation=gelu`, set by the preset). "
+        "holds the pole angle's cosine and sine, the option builds the same policy as without it). "
+        "On reacher_hard every head's hidden activation is GELU (`policy.activation=gelu`; ReLU, the "
+        "default, on cartpole_swingup). "
         "The reacher runs rescale each gradient step to a global norm of at most 1 (`train.grad_clip=1.0`): "
         "without it, one of the five `realnvp` runs lost its fit in its last round, from near the "
         "expert's return to near the random policy's."

@@ -4,13 +4,14 @@
 # 3 seeds, on cartpole_swingup (250-step episodes); the reacher runs with 50-step
 # episodes and 5 seeds, and corrective BC on cartpole_swingup, as below. Every head sees
 # reacher's joint angles as cos and sin (backbone.angles=sincos; a no-op on cartpole,
-# whose observation already holds the pole angle's cosine and sine). Every head's hidden
-# activation is GELU: on reacher_hard (5 seeds, 10 evaluation episodes) it took `mog` from
-# 0.969 to 0.995 normalized return against ReLU.
+# whose observation already holds the pole angle's cosine and sine). The reacher runs use
+# GELU hidden activations for every head (policy.activation=gelu): there it took `mog` from
+# 0.969 to 0.995 normalized return against ReLU (5 seeds, 10 evaluation episodes), while on
+# cartpole_swingup corrective BC the Gaussian head fell to about 0.3 with it.
 #
 #   python scripts/train.py -m +experiment=multimodal_unimodal   # DAgger on cartpole_swingup
 #   python scripts/train.py -m +experiment=multimodal_unimodal env=reacher_hard algo.episode_steps=50 \
-#     seed=0,1,2,3,4 train.grad_clip=1.0
+#     seed=0,1,2,3,4 train.grad_clip=1.0 policy.activation=gelu
 #   python scripts/train.py -m +experiment=multimodal_unimodal algo=bc_corrective \
 #     hydra.sweep.dir=multirun/multimodal_unimodal/cartpole_swingup_bc_corrective
 #   python scripts/multimodal.py unimodal multirun/multimodal_unimodal --doc docs/results.md \
@@ -31,9 +32,6 @@ algo:
 
 backbone:
   angles: sincos
-
-policy:
-  activation: gelu
 
 train:
   progress: false

@@ -17,27 +17,32 @@ TASK = "cartpole_balance"
 def setup():
     env = make_env(TASK)
     expert = make_expert(TASK, action_spec=env.action_spec)
-    demos = collect_demonstrations(TASK, expert, 4, seed=500, num_envs=4)
+    demos = collect_demonstrations(TASK, expert, 6, seed=500, num_envs=6)
     return env, expert, demos
 
 
-def _trainer(env, data, val=None, **kwargs):
+def _trainer(env, data, val=None, policy_options=None, **kwargs):
     torch.manual_seed(0)
-    policy = make_policy("gaussian", env.observation_spec[keys.OBSERVATION], env.action_spec)
+    policy = make_policy("gaussian", env.observation_spec[keys.OBSERVATION], env.action_spec,
+                         **(policy_options or {}))
     return policy, BCTrainer(BehaviorCloningLoss(policy), data, val_data=val, progress=False, **kwargs)
 
 
 def test_bc_learns_far_above_random(setup):
     env, expert, demos = setup
     train, _ = split_by_episode(demos, 1)
-    policy, trainer = _trainer(env, train)
+    # The BC-against-demonstrations preset's head (GELU, scale bounded below by 0.3) on
+    # five training demonstrations, where it reaches the expert's return
+    # (docs/results.md#bc-demos); from three, with the defaults, the outcome varied
+    # between machines.
+    policy, trainer = _trainer(env, train, policy_options={"scale_lb": 0.3, "activation": "gelu"})
     trainer.train(1500)
     learner = evaluate(policy, TASK, episodes=4, seed=0, expert=expert)
     rand = evaluate(UniformRandomPolicy(env.action_spec, seed=0), TASK, episodes=4, seed=0)
     expert_ret = evaluate(make_expert(TASK, action_spec=env.action_spec, action_key=keys.ACTION),
                           TASK, episodes=4, seed=0)
     normalized = (learner.return_mean - rand.return_mean) / (expert_ret.return_mean - rand.return_mean)
-    assert normalized > 0.5, (learner.return_mean, rand.return_mean, expert_ret.return_mean)
+    assert normalized > 0.8, (learner.return_mean, rand.return_mean, expert_ret.return_mean)
     assert learner.disagreement_rate < 0.5
 
 
