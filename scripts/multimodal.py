@@ -236,7 +236,6 @@ def _reevaluate_run(run_dir: Path, episodes: int) -> tuple[float, float]:
     if cache.exists() and cache.stat().st_mtime >= checkpoint.stat().st_mtime:
         saved = json.loads(cache.read_text())
         return saved["learner"], saved["random"]
-    torch.set_num_threads(1)
     cfg = OmegaConf.load(run_dir / ".hydra" / "config.yaml")
     task, first = cfg.env.name, cfg.eval.seed
     env = make_env(task)
@@ -267,22 +266,22 @@ def reevaluate(runs: list, episodes: int, jobs: int = 1) -> list[dict]:
 
     from torchrl_il.evaluation import normalized_return
 
-    def key(run_dir):
-        cfg = OmegaConf.load(run_dir / ".hydra" / "config.yaml")
-        return cfg.env.name, cfg.expert.kind, cfg.eval.seed
-
-    firsts = {}
+    # One expert evaluation per (task, expert, evaluation seeds).
+    keys_ = []
     for run_dir, _ in runs:
-        firsts.setdefault(key(run_dir), run_dir)
-    with ProcessPoolExecutor(max_workers=max(1, jobs)) as pool:
+        cfg = OmegaConf.load(run_dir / ".hydra" / "config.yaml")
+        keys_.append((cfg.env.name, cfg.expert.kind, cfg.eval.seed))
+    firsts = {}
+    for key, (run_dir, _) in zip(keys_, runs):
+        firsts.setdefault(key, run_dir)
+    with ProcessPoolExecutor(max_workers=max(1, jobs), initializer=torch.set_num_threads, initargs=(1,)) as pool:
         experts = dict(zip(firsts, pool.map(_expert_return, firsts.values(), [episodes] * len(firsts))))
-        returns = list(pool.map(_reevaluate_run, [r for r, _ in runs], [episodes] * len(runs)))
-    out = []
-    for (run_dir, res), (learner, random) in zip(runs, returns):
-        res = {**res, "eval": {**res["eval"], "episodes": episodes,
-                               "normalized_return": normalized_return(learner, experts[key(run_dir)], random)}}
-        out.append(res)
-    return out
+        returns = pool.map(_reevaluate_run, [r for r, _ in runs], [episodes] * len(runs))
+        return [
+            {**res, "eval": {**res["eval"], "episodes": episodes,
+                             "normalized_return": normalized_return(learner, experts[key], random)}}
+            for key, (_, res), (learner, random) in zip(keys_, runs, returns)
+        ]
 
 
 def unimodal(args) -> str:
