@@ -1,15 +1,41 @@
-"""Atomic writes: a file is either complete or absent, never half-written."""
+"""Files the library writes and reads: atomic writes, strict JSON, torch files read as weights only.
+
+A file is either complete or absent, never half-written (a temporary file renamed
+into place), and is created with the user's umask like any other file. Nothing
+read back can run code: torch files are read with ``weights_only=True``, and a file
+that is not plain tensors, numbers and strings is refused in one line.
+"""
 
 from __future__ import annotations
 
 import json
+import math
 import os
 import tempfile
 from pathlib import Path
+from typing import Any
 
 import torch
 
-__all__ = ["atomic_torch_save", "atomic_write_json", "write_doc_section"]
+__all__ = [
+    "CheckpointError",
+    "atomic_torch_save",
+    "atomic_write_json",
+    "json_safe",
+    "load_torch_file",
+    "write_doc_section",
+]
+
+
+class CheckpointError(ValueError):
+    """A torch file is missing, corrupt, or holds something other than plain tensors and numbers."""
+
+
+def _umask() -> int:
+    # os.umask can only be read by setting it; set it straight back.
+    mask = os.umask(0)
+    os.umask(mask)
+    return mask
 
 
 def _atomic(path: str | Path, write) -> Path:
@@ -17,6 +43,8 @@ def _atomic(path: str | Path, write) -> Path:
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", dir=path.parent)
     try:
+        # mkstemp creates the file 0600; give it the mode any new file of the user's gets.
+        os.fchmod(fd, 0o666 & ~_umask())
         with os.fdopen(fd, "wb") as f:
             write(f)
             f.flush()
@@ -28,15 +56,59 @@ def _atomic(path: str | Path, write) -> Path:
     return path
 
 
+def json_safe(obj: Any) -> Any:
+    """``obj`` with numpy and torch scalars as Python numbers, and NaN or inf as ``None``.
+
+    Raises:
+        TypeError: ``obj`` holds something JSON cannot carry.
+    """
+    if isinstance(obj, dict):
+        return {str(k): json_safe(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [json_safe(v) for v in obj]
+    if isinstance(obj, torch.Tensor) and obj.numel() == 1:
+        obj = obj.item()
+    elif hasattr(obj, "item") and hasattr(obj, "dtype") and getattr(obj, "shape", None) == ():  # numpy scalar
+        obj = obj.item()
+    if isinstance(obj, float) and not math.isfinite(obj):
+        return None
+    if obj is None or isinstance(obj, (bool, int, float, str)):
+        return obj
+    raise TypeError(f"{type(obj).__name__} is not JSON serializable")
+
+
 def atomic_write_json(obj, path: str | Path) -> Path:
-    """Writes ``obj`` as JSON to a temporary file, then renames it into place."""
-    data = json.dumps(obj, indent=2).encode()
+    """Writes ``obj`` as strict JSON (``null`` for NaN or inf) to a temporary file, then renames it into place."""
+    data = json.dumps(json_safe(obj), indent=2, allow_nan=False).encode()
     return _atomic(path, lambda f: f.write(data))
 
 
 def atomic_torch_save(obj, path: str | Path) -> Path:
     """``torch.save`` to a temporary file, then renames it into place."""
     return _atomic(path, lambda f: torch.save(obj, f))
+
+
+def load_torch_file(path: str | Path, *, what: str = "checkpoint") -> Any:
+    """Reads a file written by ``torch.save`` with ``weights_only=True``: tensors, numbers, strings only.
+
+    Args:
+        path: the file.
+        what: what the file is, for the message (``"checkpoint"``, ``"expert"``, ...).
+
+    Raises:
+        CheckpointError: the file is missing, not a torch file, or holds anything
+            else (a pickled object is refused before any of its code can run).
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise CheckpointError(f"{what} {path} does not exist or is not a file")
+    try:
+        return torch.load(path, weights_only=True, map_location="cpu")
+    except Exception as err:  # noqa: BLE001 - any parse failure of a received file is one refusal
+        reason = str(err).strip().splitlines()[0] if str(err).strip() else type(err).__name__
+        if "Weights only load failed" in str(err) or "Unsupported global" in str(err):
+            reason = "it holds objects other than tensors and numbers (refused unread)"
+        raise CheckpointError(f"{what} {path} cannot be read safely: {reason}") from None
 
 
 def write_doc_section(path: str | Path, name: str, body: str) -> Path:
