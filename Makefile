@@ -8,8 +8,8 @@ PYTEST_ARGS ?= -n 2 --durations=15
 
 $(VENV)/.installed: pyproject.toml constraints.txt
 	python3 -m venv $(VENV)
-	$(PY) -m pip install -q --upgrade pip
-	$(PY) -m pip install -q -c constraints.txt -e ".[test]"
+	$(PY) -m pip install -qq --upgrade pip
+	$(PY) -m pip install -qq -c constraints.txt -e ".[test]"
 	touch $@
 
 setup: $(VENV)/.installed

@@ -10,7 +10,15 @@ and for interactive imitation (DAgger and its relatives)::
     from torchrl_il import MixturePolicy, collect_rollouts, make_beta_schedule, RoundStore
 """
 
+import os
+
 __version__ = "0.1.0"
+
+# Physics needs no rendering. Without a display, dm-control's default GLFW backend
+# only warns that DISPLAY is missing, so it is switched off unless the user chose a
+# backend (``MUJOCO_GL=egl`` or ``osmesa`` for offscreen rendering).
+if "MUJOCO_GL" not in os.environ and not (os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY")):
+    os.environ["MUJOCO_GL"] = "disable"
 
 from torchrl_il.algorithms import BCTrainer
 from torchrl_il.collectors import MixturePolicy, collect_rollouts, make_beta_schedule
