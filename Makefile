@@ -4,7 +4,7 @@ VENV ?= .venv
 PY := $(VENV)/bin/python
 PYTEST_ARGS ?= -n 2 --durations=15
 
-.PHONY: setup demo test bench bench-docs results interactive-results compounding-results multimodal-results nonmarkov-results learned-experts locomotion-results adversarial-results experts-doc clean
+.PHONY: setup demo test bench bench-docs results interactive-results compounding-results multimodal-results nonmarkov-results learned-experts locomotion-results adversarial-results experts-doc reliability clean
 
 $(VENV)/.installed: pyproject.toml constraints.txt
 	python3 -m venv $(VENV)
@@ -107,6 +107,10 @@ compounding-results: setup
 	rm -rf multirun/compounding
 	OMP_NUM_THREADS=1 $(PY) scripts/train.py -m +experiment=compounding
 	OMP_NUM_THREADS=1 $(PY) scripts/compounding_error.py dmcontrol multirun/compounding --doc docs/results.md
+
+# docs/reliability.md: every bad input run against the real entry points (a few minutes on 2 cores).
+reliability: setup
+	OMP_NUM_THREADS=1 $(PY) scripts/reliability.py --doc docs/reliability.md --jobs 2
 
 experts-doc: setup
 	$(PY) scripts/eval_experts.py --out docs/experts.md

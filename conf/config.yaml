@@ -17,3 +17,10 @@ hydra:
     subdir: ${hydra.job.num}
   job:
     chdir: false
+  callbacks:
+    # A run folder that cannot be created is refused in one line, before Hydra creates it.
+    run_dir_check:
+      _target_: torchrl_il.runs.RunDirCheck
+    # When a multirun ends: how many jobs finished, were skipped, resumed, failed or are missing.
+    sweep_summary:
+      _target_: torchrl_il.sweeps.SweepSummary

@@ -14,8 +14,8 @@ import sys
 from pathlib import Path
 
 from torchrl_il.analysis.adversarial import comparison_rows, comparison_table, dagger_curve, gail_curve
-from torchrl_il.evaluation.aggregate import load_results
 from torchrl_il.io import write_doc_section
+from torchrl_il.sweeps import read_sweep
 
 COMMANDS = """OMP_NUM_THREADS=1 python scripts/train.py -m +experiment=adversarial
 OMP_NUM_THREADS=1 python scripts/train.py -m +experiment=adversarial_bc
@@ -53,10 +53,16 @@ def main() -> None:
     parser.add_argument("--png", type=Path, default=None)
     args = parser.parse_args()
     try:
-        results = [r for d in args.dirs for r in load_results(d)]
-    except FileNotFoundError as err:
+        contents = [read_sweep(d, require=False) for d in args.dirs]
+        results = [r for c in contents for r in c.results]
+        if not results:
+            raise FileNotFoundError(f"no results.json below {', '.join(map(str, args.dirs))}: no run there completed")
+    except (ValueError, FileNotFoundError) as err:
         print(f"error: {err}", file=sys.stderr)
         sys.exit(2)
+    for c in contents:
+        if c.missing:
+            print(c.missing_line(), file=sys.stderr)
     rows = comparison_rows(results)
     table = comparison_table(rows)
     verdicts = _verdicts(rows)

@@ -24,9 +24,10 @@ from pathlib import Path
 
 from omegaconf import OmegaConf
 
-from torchrl_il.evaluation.aggregate import confidence_interval, load_results, plot_summary, summarize, to_markdown
+from torchrl_il.evaluation.aggregate import confidence_interval, plot_summary, summarize, to_markdown
 from torchrl_il.evaluation.rounds import budget_table, curves, labels_to_target_table, plot_curves
 from torchrl_il.io import write_doc_section
+from torchrl_il.sweeps import read_sweep
 
 
 def _doc(path: Path, table: str, png: Path, summary, args, n_runs: int, *, level: str = "#") -> None:
@@ -49,18 +50,25 @@ def _doc(path: Path, table: str, png: Path, summary, args, n_runs: int, *, level
     path.write_text("\n".join(lines))
 
 
+def _read(root: Path) -> list[tuple[Path, dict]]:
+    """The finished runs below ``root``; the jobs without results are named on stderr."""
+    contents = read_sweep(root)
+    if contents.missing:
+        print(contents.missing_line(), file=sys.stderr)
+    return contents.runs
+
+
 def _load_with_config(root: Path) -> list[dict]:
     """The results, each with its run's composed config under ``"config"``."""
     out = []
-    for file in sorted(root.rglob("results.json")):
-        res = json.loads(file.read_text())
-        cfg_file = file.parent / ".hydra" / "config.yaml"
-        res["config"] = OmegaConf.to_container(OmegaConf.load(cfg_file)) if cfg_file.is_file() else {}
+    for run_dir, res in _read(root):
+        file = run_dir / "results.json"
+        cfg_file = run_dir / ".hydra" / "config.yaml"
+        res["config"] = (OmegaConf.to_container(OmegaConf.load(cfg_file)) if cfg_file.is_file()
+                         else res.get("config", {}))
         res["expert_kind"] = res["config"].get("expert", {}).get("kind", "scripted")
         res["results_mtime"] = file.stat().st_mtime
         out.append(res)
-    if not out:
-        raise FileNotFoundError(f"no results.json below {root}: no run there completed")
     return out
 
 
@@ -203,10 +211,11 @@ def main() -> None:
             print(text, end="")
             return
         args.title = args.title or "Behavioral cloning against the number of demonstrations"
-        results = load_results(args.multirun_dir)
+        results = [res for _, res in _read(args.multirun_dir)]
         summary = summarize(results, column=args.column, metric=args.metric)
-    except (FileNotFoundError, KeyError) as err:
-        sys.exit(f"error: {err}")
+    except (ValueError, FileNotFoundError, KeyError) as err:
+        print(f"error: {err}", file=sys.stderr)
+        sys.exit(2)
     out = args.out or args.multirun_dir
     out.mkdir(parents=True, exist_ok=True)
     table = to_markdown(summary, column=args.column)

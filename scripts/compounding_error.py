@@ -25,6 +25,7 @@ Each writes a figure and, with ``--doc``, a section of the results page.
 
 import argparse
 import os
+import sys
 from pathlib import Path
 
 import torch
@@ -48,6 +49,7 @@ from torchrl_il.evaluation import disagreement
 from torchrl_il.io import write_doc_section
 from torchrl_il.objectives import BehaviorCloningLoss
 from torchrl_il.policies import make_deterministic_policy
+from torchrl_il.sweeps import read_sweep
 
 TOLERANCE = 0.1
 
@@ -210,7 +212,14 @@ def dmcontrol(argv: list[str]) -> None:
     parser.add_argument("--png", type=Path, default=Path("docs/compounding_dmcontrol.png"))
     parser.add_argument("--doc", type=Path, default=None)
     args = parser.parse_args(argv)
-    checkpoints = load_checkpoints(args.multirun_dir)
+    try:
+        missing = read_sweep(args.multirun_dir).missing_line()
+        checkpoints = load_checkpoints(args.multirun_dir)
+    except (ValueError, FileNotFoundError) as err:
+        print(f"error: {err}", file=sys.stderr)
+        sys.exit(2)
+    if missing:
+        print(missing, file=sys.stderr)
     tasks = sorted({c.task for c in checkpoints})
     g = torch.Generator().manual_seed(0)
     rows, panels = [], {}
@@ -350,8 +359,6 @@ def dmcontrol(argv: list[str]) -> None:
 
 
 def main() -> None:
-    import sys
-
     argv = sys.argv[1:]
     command = argv.pop(0) if argv and argv[0] in ("chain", "dmcontrol") else "chain"
     (chain if command == "chain" else dmcontrol)(argv)

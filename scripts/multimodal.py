@@ -19,7 +19,6 @@ import sys
 from pathlib import Path
 
 import torch
-from omegaconf import OmegaConf
 
 from torchrl_il.analysis.multimodal import (
     load_policy,
@@ -29,6 +28,8 @@ from torchrl_il.analysis.multimodal import (
     side_split,
     unimodal_rows,
 )
+from torchrl_il.cli import fail
+from torchrl_il.config import read_run_config
 from torchrl_il.envs import make_env
 from torchrl_il.envs.point_mass_obstacle import (
     EPISODE_STEPS,
@@ -144,7 +145,7 @@ def obstacle(args) -> str:
         raise SystemExit(f"error: no {TASK} runs below {args.multirun_dir}")
     rows = obstacle_rows(results)
     first_dir, first = next((d, r) for d, r in runs if r["task"] == TASK)
-    cfg = OmegaConf.load(first_dir / ".hydra" / "config.yaml")
+    cfg = read_run_config(first_dir)
     episodes = first["eval"]["episodes"]
     expert_success, expert_left, expert_right = expert_outcome(episodes, cfg.eval.seed, 0)
     demos = first["data"]["demo_episodes"]
@@ -236,13 +237,14 @@ def _reevaluate_run(run_dir: Path, episodes: int) -> tuple[float, float]:
     if cache.exists() and cache.stat().st_mtime >= checkpoint.stat().st_mtime:
         saved = json.loads(cache.read_text())
         return saved["learner"], saved["random"]
-    cfg = OmegaConf.load(run_dir / ".hydra" / "config.yaml")
+    cfg = read_run_config(run_dir)
     task, first = cfg.env.name, cfg.eval.seed
+    policy = load_policy(run_dir)  # first: a checkpoint that cannot be read is refused before any rollout
     env = make_env(task)
     random = evaluate(UniformRandomPolicy(env.action_spec, seed=cfg.seed), task, episodes=episodes,
                       seed=first).return_mean
     env.close()
-    learner = evaluate(load_policy(run_dir), task, episodes=episodes, seed=first).return_mean
+    learner = evaluate(policy, task, episodes=episodes, seed=first).return_mean
     atomic_write_json({"learner": learner, "random": random}, cache)
     return learner, random
 
@@ -250,7 +252,7 @@ def _reevaluate_run(run_dir: Path, episodes: int) -> tuple[float, float]:
 def _expert_return(run_dir: Path, episodes: int) -> float:
     from torchrl_il.experts import expert_options
 
-    cfg = OmegaConf.load(run_dir / ".hydra" / "config.yaml")
+    cfg = read_run_config(run_dir)
     env = make_env(cfg.env.name)
     expert = make_expert(cfg.env.name, cfg.expert.kind, action_spec=env.action_spec, action_key="action",
                          **expert_options(cfg.expert, seed=cfg.seed))
@@ -269,7 +271,7 @@ def reevaluate(runs: list, episodes: int, jobs: int = 1) -> list[dict]:
     # One expert evaluation per (task, expert, evaluation seeds).
     keys_ = []
     for run_dir, _ in runs:
-        cfg = OmegaConf.load(run_dir / ".hydra" / "config.yaml")
+        cfg = read_run_config(run_dir)
         keys_.append((cfg.env.name, cfg.expert.kind, cfg.eval.seed))
     firsts = {}
     for key, (run_dir, _) in zip(keys_, runs):
@@ -368,7 +370,12 @@ def main(argv=None) -> int:
         print(f"error: {args.multirun_dir} is not a directory", file=sys.stderr)
         return 2
     torch.set_num_threads(int(os.environ.get("OMP_NUM_THREADS", "2")))
-    body = obstacle(args) if args.study == "obstacle" else unimodal(args)
+    try:
+        body = obstacle(args) if args.study == "obstacle" else unimodal(args)
+    except (ValueError, FileNotFoundError) as err:
+        if os.environ.get("HYDRA_FULL_ERROR") == "1":
+            raise
+        fail(str(err))
     print(body)
     if args.doc:
         write_doc_section(args.doc, f"multimodal-{args.study}", body)

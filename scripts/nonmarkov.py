@@ -23,6 +23,7 @@ from torchrl_il.analysis.nonmarkov import (
 )
 from torchrl_il.evaluation.aggregate import confidence_interval
 from torchrl_il.io import write_doc_section
+from torchrl_il.sweeps import read_sweep
 
 
 def _fmt(mean: float, half: float, digits: int = 3) -> str:
@@ -316,8 +317,11 @@ def main(argv=None) -> int:
         print(f"error: {args.multirun_dir} is not a directory", file=sys.stderr)
         return 2
     try:
+        missing = read_sweep(args.multirun_dir).missing_line()
+        if missing:
+            print(missing, file=sys.stderr)
         body = {"memory": memory, "history": history, "copycat": copycat}[args.study](args)
-    except FileNotFoundError as err:
+    except (ValueError, FileNotFoundError) as err:
         print(f"error: {err}", file=sys.stderr)
         return 2
     if args.doc:

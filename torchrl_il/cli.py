@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import logging
+import os
 import sys
 from pathlib import Path
 
@@ -12,7 +13,7 @@ from omegaconf import DictConfig
 
 from torchrl_il.config import register_configs
 
-__all__ = ["collect_entry", "fail", "hydra_entry", "register_configs", "train_expert_entry"]
+__all__ = ["collect_entry", "error_line", "fail", "hydra_entry", "register_configs", "train_expert_entry"]
 
 log = logging.getLogger("torchrl_il")
 
@@ -23,12 +24,51 @@ def fail(message: str) -> None:
     sys.exit(2)
 
 
+#: What the entry points turn into one line: bad input, and the failures of files and runs that name their cause.
+EXPLAINED_ERRORS = (ValueError, OSError, RuntimeError)
+
+
+def error_line(err: BaseException) -> str:
+    """The one line that explains an error of :data:`EXPLAINED_ERRORS` to the user.
+
+    Bad input (``ValueError``, ``FileNotFoundError``, ``FileExistsError``) is the
+    library's own message. Any other ``OSError`` names its path and cause
+    (``PermissionError: [Errno 13] Permission denied: 'run/results.json'`` becomes
+    ``run/results.json: permission denied (PermissionError)``); a ``RuntimeError`` is
+    its first line, with its type. The full traceback is shown with ``HYDRA_FULL_ERROR=1``.
+
+    Example:
+        >>> error_line(IsADirectoryError(21, "Is a directory", "run/results.json"))
+        'run/results.json: is a directory (IsADirectoryError)'
+    """
+    if isinstance(err, (ValueError, FileNotFoundError, FileExistsError)):
+        return str(err)
+    if isinstance(err, OSError):
+        cause = (err.strerror or str(err) or type(err).__name__).strip()
+        cause = cause[:1].lower() + cause[1:]
+        if err.filename is None:
+            return f"{cause} ({type(err).__name__})"
+        where = f"{err.filename} -> {err.filename2}" if err.filename2 is not None else f"{err.filename}"
+        return f"{where}: {cause} ({type(err).__name__})"
+    text = str(err).strip()
+    first = text.splitlines()[0] if text else "no message"
+    return f"{type(err).__name__}: {first} (HYDRA_FULL_ERROR=1 shows the traceback)"
+
+
+def _full_error() -> bool:
+    return os.environ.get("HYDRA_FULL_ERROR") == "1"
+
+
 def hydra_entry(cfg: DictConfig) -> dict:
     """Runs the experiment of a Hydra job in its run directory.
 
     Runs of one multirun share a wandb group named after the sweep directory.
-    Errors the library raises for bad input (``ValueError``, ``FileNotFoundError``)
-    end the process with one line and status 2.
+    Errors the library raises for bad input (``ValueError``, ``FileNotFoundError``),
+    and ``OSError`` / ``RuntimeError``, end the process with one line naming the cause
+    (:func:`error_line`) and status 2; ``HYDRA_FULL_ERROR=1`` shows the traceback
+    instead. In a multirun a failed job prints its line and returns, so that the
+    other jobs run; the sweep exits with status 2 at its end
+    (:class:`torchrl_il.sweeps.SweepSummary`).
     """
     from torchrl_il.experiment import run
 
@@ -41,10 +81,28 @@ def hydra_entry(cfg: DictConfig) -> dict:
         group = f"{Path(hc.sweep.dir).parent.name}_{group}"
     else:
         group = output_dir.name
+    multirun = hc.mode == RunMode.MULTIRUN
     try:
         return run(cfg, output_dir, group=group)
-    except (ValueError, FileNotFoundError, FileExistsError) as err:
-        fail(str(err))
+    except EXPLAINED_ERRORS as err:
+        if _full_error():
+            raise
+        if multirun:  # one job's bad input: its line, and the sweep goes on (it exits 2 at the end)
+            return _job_failed(output_dir, hc.job.num, error_line(err))
+        fail(error_line(err))
+    except Exception as err:
+        if not multirun or os.environ.get("HYDRA_FULL_ERROR") == "1":
+            raise
+        return _job_failed(output_dir, hc.job.num, f"{type(err).__name__}: {err}", with_traceback=True)
+
+
+def _job_failed(output_dir: Path, num: int, message: str, *, with_traceback: bool = False) -> None:
+    """A failed job of a multirun: ``error: job N: message`` and its ``status.json``; no exit."""
+    from torchrl_il.sweeps import STATUS_FILE, mark_failed
+
+    mark_failed(output_dir, message, with_traceback=with_traceback)
+    where = f" (traceback in {output_dir / STATUS_FILE})" if with_traceback else ""
+    print(f"error: job {num}: {message}{where}", file=sys.stderr)
 
 
 def collect_entry(cfg: DictConfig) -> None:
@@ -52,12 +110,14 @@ def collect_entry(cfg: DictConfig) -> None:
     from torchrl_il.data import collect_demonstrations, save_demonstrations
     from torchrl_il.envs import get_task, make_env
     from torchrl_il.experts import expert_options, make_expert
+    from torchrl_il.runs import check_output_dir
 
     try:
         if cfg.episodes < 1:
             raise ValueError(f"episodes must be at least 1, got {cfg.episodes}")
         if Path(cfg.out).exists():
             raise FileExistsError(f"{cfg.out} already exists; remove it or choose another out=")
+        check_output_dir(cfg.out, label="out=")
         get_task(cfg.env.name)
         env = make_env(cfg.env.name)
         expert = make_expert(cfg.env.name, cfg.expert.kind, action_spec=env.action_spec,
@@ -83,5 +143,7 @@ def train_expert_entry(cfg: DictConfig) -> None:
     logging.getLogger("torchrl").setLevel(logging.WARNING)
     try:
         train_expert(cfg, cfg.run_dir)
-    except (ValueError, FileNotFoundError, FileExistsError) as err:
-        fail(str(err))
+    except EXPLAINED_ERRORS as err:
+        if _full_error():
+            raise
+        fail(error_line(err))

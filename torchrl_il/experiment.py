@@ -23,10 +23,13 @@ from torchrl_il.experts import expert_options, make_expert
 from torchrl_il.io import atomic_write_json
 from torchrl_il.loggers import make_logger
 from torchrl_il.policies import UniformRandomPolicy
+from torchrl_il.runs import RunFolder, check_output_dir
+from torchrl_il.sweeps import config_hash, finish_job, skip_if_finished, start_job
 
 __all__ = ["RESULTS_FILE", "run"]
 
 RESULTS_FILE = "results.json"
+CHECKPOINT_FILE = "checkpoint.pt"
 log = logging.getLogger(__name__)
 
 
@@ -39,20 +42,38 @@ def _eval_fields(result, expert_mean: float, random_mean: float) -> dict:
 def run(cfg: DictConfig, output_dir: str | Path, *, group: str | None = None) -> dict:
     """Runs one experiment and writes ``output_dir/results.json``.
 
+    The places the run writes are checked before any work starts, and the run
+    folder is locked while the run writes it (:mod:`torchrl_il.runs`).
+
     Args:
         cfg: the composed config (``conf/config.yaml`` and overrides).
         output_dir: the run directory (Hydra's).
         group: the wandb group, shared by the runs of one multirun.
 
     Returns:
-        The results dictionary that was written.
+        The results dictionary that was written, or the one found in ``output_dir`` when it
+        already holds this config's results (the run is then skipped: :mod:`torchrl_il.sweeps`).
+
+    Raises:
+        OutputPathError: the run folder cannot be written, or ``results.json`` or
+            ``checkpoint.pt`` in it is a folder.
+        RunFolderBusy: another run is writing the folder.
     """
     validate(cfg)
+    finished = skip_if_finished(cfg, output_dir)  # a finished job of a restarted sweep
+    if finished is not None:
+        return finished
+    output_dir = check_output_dir(output_dir, files=(RESULTS_FILE, CHECKPOINT_FILE))
+    with RunFolder(output_dir):
+        return _run(cfg, output_dir, group=group)
+
+
+def _run(cfg: DictConfig, output_dir: Path, *, group: str | None) -> dict:
+    """:func:`run` in its locked run folder."""
+    start_job(cfg, output_dir)
     if cfg.train.threads:
         torch.set_num_threads(cfg.train.threads)
     t0 = time.perf_counter()
-    output_dir = Path(output_dir)
-    output_dir.mkdir(parents=True, exist_ok=True)
     torch.manual_seed(cfg.seed)
     task = cfg.env.name
     env = make_env(task, seed=cfg.seed)
@@ -102,6 +123,8 @@ def run(cfg: DictConfig, output_dir: str | Path, *, group: str | None = None) ->
             logger.log({f"eval/{k}": v for k, v in final.items() if isinstance(v, (int, float))},
                        step=outcome["step"])
         results = {
+            "config_hash": config_hash(cfg),
+            "config": resolved,
             "task": task,
             "algo": cfg.algo.name,
             "policy": cfg.policy.name,
@@ -130,6 +153,7 @@ def run(cfg: DictConfig, output_dir: str | Path, *, group: str | None = None) ->
         if "algo_settings" in outcome:  # the settings that tell variants of one algorithm apart
             results["algo_settings"] = outcome["algo_settings"]
         atomic_write_json(results, output_dir / RESULTS_FILE)
+        finish_job(output_dir, results["config_hash"])
     env.close()
     log.info(
         "%s %s/%s seed %d: return %.1f (expert %.1f, random %.1f), normalized %.3f, "

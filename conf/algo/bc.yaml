@@ -1,4 +1,4 @@
 defaults:
-  - base_algo
+  - /schema_algo@_here_
 
 name: bc

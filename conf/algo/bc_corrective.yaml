@@ -1,5 +1,5 @@
 # BC with corrective labels: the expert labels perturbed physics states near its demonstrations.
 defaults:
-  - base_corrective
+  - /schema_algo_corrective@_here_
 
 name: bc_corrective

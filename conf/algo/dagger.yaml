@@ -1,5 +1,5 @@
 # DAgger (Ross et al., 2011): expert demonstrations in round 0, then the learner drives and the expert labels.
 defaults:
-  - base_dagger
+  - /schema_algo_dagger@_here_
 
 name: dagger

@@ -1,5 +1,5 @@
 # DART (Laskey et al., 2017): the expert drives with noise fitted to the learner's error; clean labels.
 defaults:
-  - base_dart
+  - /schema_algo_dart@_here_
 
 name: dart

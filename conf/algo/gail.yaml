@@ -1,5 +1,5 @@
 # GAIL with an off-policy learner (Discriminator-Actor-Critic): SAC on the discriminator's log-odds.
 defaults:
-  - base_gail
+  - /schema_algo_gail@_here_
 
 name: gail

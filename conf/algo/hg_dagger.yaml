@@ -1,6 +1,6 @@
 # HG-DAgger (Kelly et al., 2019): the learner drives, the expert takes over when it judges the learner wrong.
 defaults:
-  - base_hg_dagger
+  - /schema_algo_hg_dagger@_here_
 
 name: hg_dagger
 gate: expert

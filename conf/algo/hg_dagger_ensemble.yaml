@@ -1,6 +1,6 @@
 # Expert-gated DAgger with the learner's uncertainty as the gate (EnsembleDAgger, Menda et al., 2019).
 defaults:
-  - base_hg_dagger
+  - /schema_algo_hg_dagger@_here_
 
 name: hg_dagger_ensemble
 gate: ensemble

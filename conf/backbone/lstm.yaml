@@ -1,6 +1,6 @@
 # TorchRL's LSTMModule in front of the head, trained on slices of `sequence_length` steps.
 defaults:
-  - base_backbone
+  - /schema_backbone@_here_
 
 name: lstm
 hidden_size: 128

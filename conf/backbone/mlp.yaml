@@ -1,5 +1,5 @@
 # The head's own MLP on the current observation (the default).
 defaults:
-  - base_backbone
+  - /schema_backbone@_here_
 
 name: mlp

@@ -1,4 +1,4 @@
 defaults:
-  - base_env
+  - /schema_env@_here_
 
 name: cartpole_swingup

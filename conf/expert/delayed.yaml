@@ -1,5 +1,5 @@
 # The scripted expert, acting expert.delay steps late.
 defaults:
-  - base_expert
+  - /schema_expert@_here_
 
 kind: delayed

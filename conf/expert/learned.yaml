@@ -1,5 +1,5 @@
 defaults:
-  - base_expert
+  - /schema_expert@_here_
 
 # A SAC actor trained by scripts/train_expert.py: the one shipped for the task, or path=<file.pt>.
 kind: learned

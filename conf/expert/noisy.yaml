@@ -1,5 +1,5 @@
 # The scripted expert with Gaussian label noise of std expert.noise_std (of half the range).
 defaults:
-  - base_expert
+  - /schema_expert@_here_
 
 kind: noisy

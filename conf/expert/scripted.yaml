@@ -1,4 +1,4 @@
 defaults:
-  - base_expert
+  - /schema_expert@_here_
 
 kind: scripted

@@ -1,5 +1,5 @@
 # The scripted expert, smoothed by a moving average with weight expert.smoothing.
 defaults:
-  - base_expert
+  - /schema_expert@_here_
 
 kind: smoothed

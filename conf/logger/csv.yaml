@@ -1,4 +1,4 @@
 defaults:
-  - base_logger
+  - /schema_logger@_here_
 
 kind: csv

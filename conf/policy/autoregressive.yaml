@@ -1,2 +1,2 @@
 defaults:
-  - base_autoregressive
+  - /schema_policy_autoregressive@_here_

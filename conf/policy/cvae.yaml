@@ -1,2 +1,2 @@
 defaults:
-  - base_cvae
+  - /schema_policy_cvae@_here_

@@ -1,2 +1,2 @@
 defaults:
-  - base_deterministic
+  - /schema_policy_deterministic@_here_

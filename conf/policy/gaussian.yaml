@@ -1,2 +1,2 @@
 defaults:
-  - base_gaussian
+  - /schema_policy_gaussian@_here_

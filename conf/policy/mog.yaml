@@ -1,2 +1,2 @@
 defaults:
-  - base_mog
+  - /schema_policy_mog@_here_

@@ -1,2 +1,2 @@
 defaults:
-  - base_realnvp
+  - /schema_policy_realnvp@_here_

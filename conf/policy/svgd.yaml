@@ -1,2 +1,2 @@
 defaults:
-  - base_svgd
+  - /schema_policy_svgd@_here_

@@ -1,3 +1,8 @@
+import os
+import subprocess
+import sys
+from pathlib import Path
+
 import pytest
 import torch
 
@@ -9,8 +14,10 @@ from torchrl_il.evaluation import evaluate
 from torchrl_il.experts import make_expert
 from torchrl_il.objectives import BehaviorCloningLoss
 from torchrl_il.policies import UniformRandomPolicy, make_policy
+from torchrl_il.runs import DivergenceError
 
 TASK = "cartpole_balance"
+ROOT = Path(__file__).resolve().parents[2]
 
 
 @pytest.fixture(scope="module")
@@ -70,3 +77,69 @@ def test_bad_arguments(setup):
     _, trainer = _trainer(env, demos.data)
     with pytest.raises(ValueError, match="steps must be non-negative"):
         trainer.train(-1)
+
+
+def test_divergence_stops_training_and_saves_nothing(setup, tmp_path):
+    env, _, demos = setup
+    checkpoint = tmp_path / "ckpt.pt"
+    checkpoint.write_bytes(b"the last good checkpoint")
+    _, trainer = _trainer(env, demos.data, lr=1e6, checkpoint_path=checkpoint)
+    with pytest.raises(DivergenceError) as err:
+        trainer.train(250)
+    message = str(err.value)
+    assert message.startswith("training diverged at gradient step ")
+    step = int(message.split("gradient step ")[1].split(":")[0])
+    # Found at the first check (100 steps): the step named is the first non-finite one.
+    assert 1 < step <= 100 and trainer.step == 100
+    assert message.endswith(" (train.lr=1000000.0 may be too high)") and ": loss_bc is " in message
+    assert "\n" not in message
+    assert checkpoint.read_bytes() == b"the last good checkpoint"
+
+
+def test_non_finite_parameters_are_never_saved(setup, tmp_path):
+    env, _, demos = setup
+    policy, trainer = _trainer(env, demos.data, checkpoint_path=tmp_path / "ckpt.pt")
+    trainer.train(5)
+    good = (tmp_path / "ckpt.pt").read_bytes()
+    with torch.no_grad():
+        next(policy.parameters()).view(-1)[0] = float("nan")
+    with pytest.raises(DivergenceError, match=r"parameter .* is not finite at gradient step 5; .* not saved"):
+        trainer.save(tmp_path / "ckpt.pt")
+    with pytest.raises(DivergenceError, match=r"training diverged by gradient step 5: parameter .* is not finite"):
+        trainer.train(0)
+    assert (tmp_path / "ckpt.pt").read_bytes() == good
+
+
+def test_a_finite_run_is_unchanged_by_the_checks(setup):
+    env, _, demos = setup
+    # The same seed and data: 150 steps with the checks (train) and without (bare updates)
+    # end on the same weights.
+    _, a = _trainer(env, demos.data, generator=torch.Generator().manual_seed(1))
+    _, b = _trainer(env, demos.data, generator=torch.Generator().manual_seed(1))
+    a.train(150)
+    for _ in range(150):
+        b._update()
+    for pa, pb in zip(a.loss_module.parameters(), b.loss_module.parameters()):
+        torch.testing.assert_close(pa, pb, rtol=0, atol=0)
+
+
+@pytest.mark.slow
+def test_train_script_with_a_huge_learning_rate_exits_in_one_line(tmp_path):
+    run_dir = tmp_path / "run"
+    run_dir.mkdir()
+    good = b"the last good checkpoint"
+    (run_dir / "checkpoint.pt").write_bytes(good)
+    env = {**os.environ, "OMP_NUM_THREADS": "1", "WANDB_MODE": "offline", "WANDB_SILENT": "true"}
+    res = subprocess.run(
+        [sys.executable, str(ROOT / "scripts" / "train.py"), f"env={TASK}", "train.lr=1e6", "train.steps=300",
+         "data.num_demos=2", "data.val_episodes=1", "eval.episodes=1", "policy.num_cells=[32,32]",
+         "logger=none", "train.progress=false", f"hydra.run.dir={run_dir}"],
+        env=env, cwd=tmp_path, capture_output=True, text=True, timeout=240,
+    )
+    assert res.returncode == 2, res.stderr[-2000:]
+    lines = [line for line in res.stderr.splitlines() if line.strip()]
+    assert len(lines) == 1 and "Traceback" not in res.stderr, res.stderr[-2000:]
+    assert lines[0].startswith("error: training diverged at gradient step ")
+    assert ": loss_bc is " in lines[0] and lines[0].endswith("(train.lr=1000000.0 may be too high)")
+    assert not (run_dir / "results.json").exists()
+    assert (run_dir / "checkpoint.pt").read_bytes() == good

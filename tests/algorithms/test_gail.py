@@ -79,7 +79,7 @@ def test_tiny_run_trains_saves_and_resumes(tmp_path):
     state = torch.load(tmp_path / "gail" / "checkpoint.pt", weights_only=False)
     assert state["steps"] == 256 and state["extra"]["disc_updates"] > 0
     # The same run directory with a longer budget continues from the checkpoint.
-    longer = run(_cfg("algo.env_steps=384"), tmp_path)
+    longer = run(_cfg("algo.bc_steps=20", "algo.env_steps=384"), tmp_path)
     assert longer["data"]["env_steps"] == 384
     assert [e["env_steps"] for e in longer["evaluations"]] == [128, 256, 384]
     assert longer["evaluations"][:2] == res["evaluations"]

@@ -20,6 +20,7 @@ from torchrl_il.experiment import run
 from torchrl_il.experts import make_expert
 from torchrl_il.envs import make_env
 from torchrl_il.policies import POLICIES
+from torchrl_il.runs import IDENTITY_FILE, RunIdentityError
 
 register_configs()
 ROOT = Path(__file__).resolve().parents[2]
@@ -197,3 +198,30 @@ def test_a_round_that_labels_nothing(tmp_path):
     assert res["data"]["expert_queries"] == res["data"]["env_steps"]  # the expert watched every step
     store = RoundStore(tmp_path / "interactive")
     assert store.aggregate(3).shape == (100,)
+
+
+def test_a_resume_under_another_identity_or_with_fewer_rounds_is_refused(tmp_path):
+    run(_cfg("env=point_mass_easy", "algo=dagger", "algo.rounds=2"), tmp_path)
+    identity = json.loads((tmp_path / IDENTITY_FILE).read_text())
+    assert identity["task"] == "point_mass_easy" and identity["seed"] == 0
+    assert identity["algo"]["name"] == "dagger" and identity["algo"]["labels_per_round"] == 100
+    assert "rounds" not in identity["algo"]
+    state = (tmp_path / "interactive" / "state.pt").read_bytes()
+    with pytest.raises(ValueError) as err:
+        run(_cfg("env=point_mass_easy", "algo=dagger", "algo.rounds=1"), tmp_path)
+    assert str(err.value) == (
+        f"run folder {tmp_path} already holds 2 finished rounds and algo.rounds=1 asks for fewer; "
+        "pass algo.rounds=2 or more, or use another run folder")
+    (tmp_path / "results.json").unlink()  # as if killed after its last round
+    with pytest.raises(RunIdentityError) as err:
+        run(_cfg("env=reacher_easy", "algo=dagger", "algo.rounds=3", "seed=3"), tmp_path)
+    assert str(err.value) == (
+        f"run folder {tmp_path} holds the saved rounds of another run: "
+        "task ('point_mass_easy' saved, 'reacher_easy' now); seed (0 saved, 3 now)")
+    with pytest.raises(RunIdentityError, match=r"algo.labels_per_round \(100 saved, 50 now\)$"):
+        run(_cfg("env=point_mass_easy", "algo=dagger", "algo.rounds=3", "algo.labels_per_round=50"), tmp_path)
+    assert (tmp_path / "interactive" / "state.pt").read_bytes() == state
+    assert json.loads((tmp_path / IDENTITY_FILE).read_text()) == identity
+    # The run itself resumes, with more rounds.
+    res = run(_cfg("env=point_mass_easy", "algo=dagger", "algo.rounds=3"), tmp_path)
+    assert [r["round"] for r in res["rounds"]] == [0, 1, 2]

@@ -21,6 +21,7 @@ from torchrl_il import keys
 from torchrl_il.io import atomic_torch_save
 from torchrl_il.policies.networks import fit_input_normalizers
 from torchrl_il.loggers import MetricLogger
+from torchrl_il.runs import DivergenceError, nonfinite_value
 
 __all__ = ["BCTrainer", "matmul_precision"]
 
@@ -434,18 +435,32 @@ class BCTrainer:
         return total / count
 
     def train(self, steps: int) -> dict[str, float]:
-        """Runs ``steps`` gradient steps; returns the last training and validation metrics."""
+        """Runs ``steps`` gradient steps; returns the last training and validation metrics.
+
+        Raises:
+            DivergenceError: a loss term, gradient or parameter became non-finite; the
+                message names the gradient step and the loss term. Nothing is saved.
+        """
         if steps < 0:
             raise ValueError(f"steps must be non-negative, got {steps}")
         metrics: dict[str, float] = {}
         start = time.perf_counter()
         bar = tqdm(total=steps, desc="bc", disable=not self.progress, leave=False)
         running = None
+        # The loss terms of the steps since the last check: references kept, checked
+        # every 100 steps and before anything reads the weights, so that no step waits
+        # on a host sync.
+        recent: list[torch.Tensor] = []
+        terms: list[str] | None = None
         for _ in range(steps):
             out = self._update()
             self.step += 1
+            if terms is None:
+                terms = [k for k in out if k.startswith("loss_")]
+            recent.extend([out[k].detach() for k in terms])
             bar.update(1)
             if self.step % 100 == 0 or self.step == steps:
+                self._check_finite(recent, terms)
                 loss = out["loss_bc"].item()
                 running = loss if running is None else 0.9 * running + 0.1 * loss
                 bar.set_postfix(loss=f"{running:.3f}")
@@ -456,10 +471,13 @@ class BCTrainer:
                 }
                 self._log(metrics)
             if self.val_every and self.step % self.val_every == 0:
+                self._check_finite(recent, terms)
                 self._log({"train/val_loss": self.validation_loss()})
             if self.eval_every and self.eval_fn is not None and self.step % self.eval_every == 0:
+                self._check_finite(recent, terms)
                 self._log(self.eval_fn())
         bar.close()
+        self._check_finite(recent, terms)
         metrics["train/val_loss"] = self.validation_loss()
         metrics["train/val_action_error"] = self.val_action_error
         self._log({"train/val_loss": metrics["train/val_loss"], "train/val_action_error": self.val_action_error})
@@ -467,12 +485,61 @@ class BCTrainer:
             self.save(self.checkpoint_path)
         return metrics
 
+    def _divergence_hint(self) -> str:
+        return f"(train.lr={self.optimizer.param_groups[0]['lr']} may be too high)"
+
+    def _nonfinite_parameter(self) -> str | None:
+        """The name of the first parameter holding a NaN or inf, or ``None``."""
+        if not self._params:
+            return None
+        finite = torch.stack([torch.isfinite(param).all() for param in self._params])
+        if bool(finite.all()):
+            return None
+        return self._param_names[int((~finite).nonzero()[0, 0])].removeprefix("module.")
+
+    def _check_finite(self, recent: list[torch.Tensor], terms: list[str] | None) -> None:
+        """Raises :class:`DivergenceError` if a loss term of the ``recent`` steps (the
+        flattened ``[steps, terms]`` values since the last check, emptied here) or a
+        parameter is not finite.
+
+        A step's loss is computed before its update, so a bad update shows in the next
+        step's loss, or in the parameters when it is the last step.
+        """
+        if recent:
+            values = torch.stack(recent).view(-1, len(terms))
+            recent.clear()
+            finite = torch.isfinite(values)
+            if not bool(finite.all()):
+                row, col = (int(i) for i in (~finite).nonzero()[0])
+                step = self.step - values.shape[0] + 1 + row
+                raise DivergenceError(
+                    f"training diverged at gradient step {step}: {terms[col]} is "
+                    f"{nonfinite_value(values[row, col].item())} {self._divergence_hint()}"
+                )
+        name = self._nonfinite_parameter()
+        if name is not None:
+            raise DivergenceError(
+                f"training diverged by gradient step {self.step}: parameter {name} is not finite "
+                f"(a non-finite gradient) {self._divergence_hint()}"
+            )
+
     def _log(self, metrics: dict[str, float]) -> None:
         if self.logger is not None:
             self.logger.log(metrics, step=self.step)
 
     def state_dict(self) -> dict:
-        """Plain tensors and numbers only, so ``torch.load(weights_only=True)`` reads it."""
+        """Plain tensors and numbers only, so ``torch.load(weights_only=True)`` reads it.
+
+        Raises:
+            DivergenceError: a parameter is not finite (so that no checkpoint of NaN
+                weights replaces the last good one).
+        """
+        name = self._nonfinite_parameter()
+        if name is not None:
+            raise DivergenceError(
+                f"parameter {name} is not finite at gradient step {self.step}; the trainer's state "
+                f"is not saved {self._divergence_hint()}"
+            )
         return {
             "policy": self.loss_module.actor_network.state_dict(),
             "optimizer": self.optimizer.state_dict(),
@@ -485,5 +552,5 @@ class BCTrainer:
         self.step = int(state["step"])
 
     def save(self, path: str | Path) -> Path:
-        """Writes the checkpoint atomically."""
+        """Writes the checkpoint atomically; refuses non-finite parameters (see :meth:`state_dict`)."""
         return atomic_torch_save(self.state_dict(), path)

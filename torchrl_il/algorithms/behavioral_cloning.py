@@ -9,6 +9,7 @@ from omegaconf import OmegaConf
 from torchrl_il import keys
 from torchrl_il.algorithms.bc import BCTrainer
 from torchrl_il.algorithms.context import RunContext
+from torchrl_il.config import ConfigError
 from torchrl_il.policies.backbones import policy_from_config
 from torchrl_il.data import collect_demonstrations, load_demonstrations, split_by_episode
 from torchrl_il.data.demonstrations import DemoDataset
@@ -61,6 +62,12 @@ def run_bc(ctx: RunContext) -> dict:
     start = time.perf_counter()
     dataset = get_demonstrations(ctx)
     train_data, val_data = split_by_episode(dataset, cfg.data.val_episodes)
+    if cfg.train.batch_size > train_data.shape[0]:
+        raise ConfigError(
+            f"train.batch_size={cfg.train.batch_size} is above the {train_data.shape[0]} training transitions "
+            f"of the {cfg.data.num_demos} demonstrations (data.num_demos); use train.batch_size of at most "
+            f"{train_data.shape[0]} or more demonstrations"
+        )
     collect_s = time.perf_counter() - start
     policy = policy_from_config(cfg, ctx.env.observation_spec[keys.OBSERVATION], ctx.env.action_spec)
     loss = make_loss(policy, label_margin=cfg.algo.label_margin,

@@ -31,6 +31,7 @@ from torchrl_il import keys
 from torchrl_il.algorithms.context import RunContext
 from torchrl_il.algorithms.sac import CHECKPOINT_FILE, SACSettings, SACTrainer
 from torchrl_il.policies.networks import fit_input_normalizers, make_mlp
+from torchrl_il.runs import DivergenceError, check_identity, nonfinite_value, run_identity
 
 __all__ = ["Discriminator", "GAILTrainer", "run_gail"]
 
@@ -146,6 +147,12 @@ class GAILTrainer(SACTrainer):
         }, [n])
         out = self.disc_loss(batch)
         loss = out["loss"]  # the gradient penalty is already in it
+        if not bool(torch.isfinite(loss)):  # before the step: the discriminator stays as it was
+            raise DivergenceError(
+                f"training diverged at discriminator update {self.disc_updates + 1}: its loss is "
+                f"{nonfinite_value(loss.item())} (algo.disc_lr={self.disc_optimizer.param_groups[0]['lr']} "
+                "may be too high)"
+            )
         self.disc_optimizer.zero_grad(set_to_none=True)
         loss.backward()
         self.disc_optimizer.step()
@@ -235,6 +242,9 @@ def run_gail(ctx: RunContext) -> dict:
             f"algo=gail trains its actor with SAC, which needs a reparameterizable policy: "
             f"policy=gaussian with backbone=mlp, got policy={cfg.policy.name} backbone={cfg.backbone.name}"
         )
+    state_dir = ctx.output_dir / STATE_DIR
+    check_identity(ctx.output_dir, run_identity(cfg), resuming=(state_dir / CHECKPOINT_FILE).exists(),
+                   holds="the checkpoint")
     start = time.perf_counter()
     dataset = get_demonstrations(ctx)
     demos, _ = split_by_episode(dataset, cfg.data.val_episodes)
@@ -246,7 +256,6 @@ def run_gail(ctx: RunContext) -> dict:
             "backbone.previous_action=false, backbone.angles=raw"
         )
     fit_input_normalizers(actor, demos.get(keys.OBSERVATION))
-    state_dir = ctx.output_dir / STATE_DIR
     a = cfg.algo
     trainer = GAILTrainer(
         cfg.env.name, _settings(cfg), state_dir, ctx.logger, demonstrations=demos, seed=cfg.seed,
@@ -257,6 +266,12 @@ def run_gail(ctx: RunContext) -> dict:
     ctx.logger.log({"data/demo_episodes": cfg.data.num_demos, "data/expert_labels": labels}, step=0)
     if (state_dir / CHECKPOINT_FILE).exists():
         trainer.load()
+        if trainer.steps > a.env_steps:
+            raise ValueError(
+                f"run folder {ctx.output_dir} already holds a checkpoint at {trainer.steps} environment steps "
+                f"and algo.env_steps={a.env_steps} asks for fewer; pass algo.env_steps={trainer.steps} or more, "
+                "or use another run folder"
+            )
         log.info("resumed gail at %d environment steps", trainer.steps)
     elif a.bc_steps > 0:
         _bc_pretrain(ctx, actor, demos, a.bc_steps)

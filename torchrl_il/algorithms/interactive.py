@@ -16,6 +16,10 @@ steps per round and the same evaluation:
 4. the round's policy is saved (``interactive/policies/round_XXX.pt``), it is
    evaluated, then the run state is committed: a run killed at any moment resumes
    from its last finished round and ends with the same dataset.
+
+The run folder records the run's identity (``identity.json``: task, expert,
+algorithm, policy, seed, budget, ...); a resume under another identity, or with
+fewer rounds than the folder holds, is refused.
 """
 
 from __future__ import annotations
@@ -40,6 +44,7 @@ from torchrl_il.io import atomic_torch_save
 from torchrl_il.objectives import make_loss
 from torchrl_il.policies import EnsemblePolicy
 from torchrl_il.policies.backbones import policy_from_config
+from torchrl_il.runs import check_identity, run_identity
 
 __all__ = ["InteractiveRun", "RoundCollector", "RoundData", "run_interactive"]
 
@@ -201,6 +206,13 @@ def run_interactive(ctx: RunContext, collector: RoundCollector) -> dict:
         trainer: BCTrainer | None = None
         start = 0
         state = store.load_state()
+        check_identity(ctx.output_dir, run_identity(cfg), resuming=state is not None)
+        if state is not None and int(state["round"]) > algo.rounds:
+            raise ConfigError(
+                f"run folder {ctx.output_dir} already holds {int(state['round'])} finished rounds and "
+                f"algo.rounds={algo.rounds} asks for fewer; pass algo.rounds={int(state['round'])} or more, "
+                "or use another run folder"
+            )
         if state is not None:
             start = int(state["round"])
             records = list(state["records"])

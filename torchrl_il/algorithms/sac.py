@@ -15,12 +15,14 @@ from __future__ import annotations
 
 import dataclasses
 import logging
+import os
 import shutil
 import time
 from collections.abc import Callable
 from pathlib import Path
 
 import torch
+from tensordict import TensorDict
 from tensordict.nn import TensorDictModule
 from torch import nn
 from torchrl.collectors import Collector
@@ -34,8 +36,16 @@ from torchrl_il import keys
 from torchrl_il.config.schemas import SACSettings
 from torchrl_il.envs import action_bounds, make_env
 from torchrl_il.experts.learned import actor_mlp
-from torchrl_il.io import atomic_torch_save
+from torchrl_il.data.tensor_files import (
+    DatasetError,
+    atomic_folder,
+    read_json,
+    read_tensor_table,
+    write_tensor_table,
+)
+from torchrl_il.io import CheckpointError, atomic_torch_save, atomic_write_json, load_torch_file
 from torchrl_il.loggers import MetricLogger
+from torchrl_il.runs import DivergenceError, nonfinite_value
 
 __all__ = ["SACSettings", "SACTrainer", "make_sac_actor", "make_sac_qvalue"]
 
@@ -43,6 +53,20 @@ log = logging.getLogger(__name__)
 
 CHECKPOINT_FILE = "checkpoint.pt"
 BUFFER_DIR = "replay_buffer"
+#: The buffer written with a checkpoint, until the checkpoint is in place.
+PENDING_BUFFER_DIR = "replay_buffer.next"
+METADATA_FILE = "metadata.json"
+TENSORS_DIR = "tensors"
+BUFFER_FORMAT = 2
+CHECKPOINT_FIELDS = ("task", "settings", "loss", "optimizer", "steps", "updates", "train_s", "history",
+                     "best_actor_state", "torch_rng")
+
+
+def _swap_in(pending: Path, target: Path) -> None:
+    """Replaces ``target`` by the complete folder ``pending``."""
+    if target.exists():
+        shutil.rmtree(target)
+    os.replace(pending, target)
 
 
 def make_sac_actor(obs_dim: int, action_spec, num_cells=(256, 256)) -> ProbabilisticActor:
@@ -195,15 +219,18 @@ class SACTrainer:
     # -- checkpoints --------------------------------------------------------------------
 
     def save(self, path: str | Path | None = None) -> Path:
-        """Writes a checkpoint from which :meth:`load` resumes: networks, optimizer, buffer, counters."""
+        """Writes a checkpoint from which :meth:`load` resumes: networks, optimizer, buffer, counters.
+
+        The checkpoint holds plain tensors, numbers and strings only (it is read back
+        with ``weights_only=True``); the replay buffer goes beside it as raw tensor
+        files and JSON (``replay_buffer/``), stamped with the step it was taken at.
+        The new buffer is written complete before the checkpoint and swapped in after
+        it, so a kill at any moment leaves a checkpoint with its own buffer on disk.
+        """
         path = Path(path) if path is not None else self.run_dir / CHECKPOINT_FILE
         path.parent.mkdir(parents=True, exist_ok=True)
-        buffer_dir = path.parent / BUFFER_DIR
-        tmp_dir = path.parent / f".{BUFFER_DIR}.tmp"
-        shutil.rmtree(tmp_dir, ignore_errors=True)
-        self.buffer.dumps(tmp_dir)
-        shutil.rmtree(buffer_dir, ignore_errors=True)
-        tmp_dir.rename(buffer_dir)
+        buffer_dir, pending = path.parent / BUFFER_DIR, path.parent / PENDING_BUFFER_DIR
+        self._write_buffer(pending)
         atomic_torch_save(
             {
                 "task": self.task,
@@ -220,7 +247,18 @@ class SACTrainer:
             },
             path,
         )
+        _swap_in(pending, buffer_dir)
         return path
+
+    def _write_buffer(self, folder: Path) -> None:
+        n = len(self.buffer)
+        data = self.buffer.storage._storage[:n] if n else TensorDict(batch_size=[0])
+        writer = {k: int(v) for k, v in self.buffer._writer.state_dict().items() if isinstance(v, int)}
+        with atomic_folder(folder, replace=True) as tmp:
+            table = write_tensor_table(data, tmp / TENSORS_DIR)
+            atomic_write_json({"format_version": BUFFER_FORMAT, "steps": self.steps, "length": n,
+                               "capacity": self.settings.buffer_size, "writer": writer, "tensors": table},
+                              tmp / METADATA_FILE)
 
     def extra_state(self) -> dict:
         """What a subclass adds to the checkpoint."""
@@ -230,11 +268,34 @@ class SACTrainer:
         """Restores what :meth:`extra_state` returned."""
 
     def load(self, path: str | Path | None = None) -> None:
-        """Restores a checkpoint written by :meth:`save` for the same task and networks."""
+        """Restores a checkpoint written by :meth:`save` for the same task and networks.
+
+        The checkpoint is read as weights only and the replay buffer from its tensor
+        files, checked against their table; no pickle is opened.
+
+        Raises:
+            FileNotFoundError: no checkpoint at ``path``.
+            CheckpointError: the checkpoint cannot be read safely, or was written in
+                the old pickled layout (the message says to remove it).
+            DatasetError: its replay buffer is missing, corrupt or from another step.
+            ValueError: the checkpoint is for another task or other networks.
+        """
         path = Path(path) if path is not None else self.run_dir / CHECKPOINT_FILE
         if not path.exists():
             raise FileNotFoundError(f"no SAC checkpoint at {path}")
-        state = torch.load(path, weights_only=False)
+        old_layout = (path.parent / BUFFER_DIR / "prefetch.pkl").exists() or \
+            (path.parent / BUFFER_DIR / "storage").exists()
+        stale = f"remove {path} and {path.parent / BUFFER_DIR} to start afresh"
+        try:
+            state = load_torch_file(path, what="SAC checkpoint")
+        except CheckpointError as err:
+            raise CheckpointError(f"{err}; if it was written by an older version, {stale}") from None
+        if old_layout:
+            raise CheckpointError(f"SAC checkpoint {path} was written in the old pickled layout "
+                                  f"({BUFFER_DIR}/prefetch.pkl), which is not read: {stale}")
+        missing = [k for k in CHECKPOINT_FIELDS if not isinstance(state, dict) or k not in state]
+        if missing:
+            raise CheckpointError(f"SAC checkpoint {path} lacks {', '.join(missing)}: {stale}")
         if state["task"] != self.task:
             raise ValueError(f"checkpoint {path} is for task {state['task']!r}, not {self.task!r}")
         if tuple(state["settings"]["num_cells"]) != tuple(self.settings.num_cells):
@@ -242,9 +303,13 @@ class SACTrainer:
                 f"checkpoint {path} has num_cells {state['settings']['num_cells']}, "
                 f"the run asks for {list(self.settings.num_cells)}"
             )
+        data, writer = self._read_buffer(path, state["steps"])
         self.loss.load_state_dict(state["loss"])
         self.optimizer.load_state_dict(state["optimizer"])
-        self.buffer.loads(path.parent / BUFFER_DIR)
+        self.buffer.empty()
+        if data.shape[0]:
+            self.buffer.storage.set(torch.arange(data.shape[0]), data)
+        self.buffer._writer.load_state_dict(writer)
         self.steps = state["steps"]
         self.updates = state["updates"]
         self.train_s = state["train_s"]
@@ -252,6 +317,39 @@ class SACTrainer:
         self.best_actor_state = state["best_actor_state"]
         torch.set_rng_state(state["torch_rng"])
         self.load_extra_state(state.get("extra", {}))
+
+    def _read_buffer(self, path: Path, steps: int):
+        """The replay buffer written with checkpoint ``path`` (taken at ``steps``) and its writer's state."""
+        found = []
+        for folder in (path.parent / BUFFER_DIR, path.parent / PENDING_BUFFER_DIR):
+            if (folder / METADATA_FILE).is_file():
+                meta = read_json(folder / METADATA_FILE, what="replay buffer metadata")
+                found.append(meta.get("steps"))
+                if meta.get("steps") == steps:
+                    break
+        else:
+            raise DatasetError(f"no replay buffer beside {path} was taken at its step {steps} "
+                               f"(found steps {found or 'none'}); the checkpoint cannot be resumed")
+        where = folder / METADATA_FILE
+        for name in ("format_version", "length", "capacity", "writer", "tensors"):
+            if name not in meta:
+                raise DatasetError(f"replay buffer metadata {where} lacks the field {name}")
+        length, capacity = meta["length"], meta["capacity"]
+        if meta["format_version"] != BUFFER_FORMAT or not isinstance(length, int) or not isinstance(capacity, int) \
+                or not 0 <= length <= min(capacity, self.settings.buffer_size) \
+                or not isinstance(meta["writer"], dict):
+            raise DatasetError(f"replay buffer metadata {where}: format_version {meta['format_version']!r}, "
+                               f"length {length!r}, capacity {capacity!r} do not fit a buffer of "
+                               f"{self.settings.buffer_size} (settings.buffer_size)")
+        if length == 0:
+            data = TensorDict(batch_size=[0])
+        else:
+            data = read_tensor_table(folder / TENSORS_DIR, meta["tensors"], length=length, where=str(where))
+        if folder.name == PENDING_BUFFER_DIR:
+            # Killed between the checkpoint and the swap: finish the swap, so that the
+            # next save may overwrite the pending folder.
+            _swap_in(folder, path.parent / BUFFER_DIR)
+        return data, meta["writer"]
 
     # -- training -----------------------------------------------------------------------
 
@@ -265,9 +363,25 @@ class SACTrainer:
     def _update(self) -> dict[str, torch.Tensor]:
         batch = self.relabel(self.buffer.sample())
         losses = self.loss(batch)
+        terms = ("loss_actor", "loss_qvalue", "loss_alpha")
         total = losses["loss_actor"] + losses["loss_qvalue"] + losses["loss_alpha"]
+        # Checked before the step, so that a diverged update leaves the weights as they were.
+        if not bool(torch.isfinite(total)):
+            bad = next((k for k in terms if not bool(torch.isfinite(losses[k]))), "the summed loss")
+            value = losses[bad].item() if bad in terms else total.item()
+            raise DivergenceError(
+                f"training diverged at SAC update {self.updates + 1}: {bad} is {nonfinite_value(value)} "
+                f"(the learning rate {self.settings.lr} may be too high)"
+            )
         self.optimizer.zero_grad(set_to_none=True)
         total.backward()
+        grads = [param.grad for group in self.optimizer.param_groups for param in group["params"]
+                 if param.grad is not None]
+        if not bool(torch.isfinite(torch.nn.utils.get_total_norm(grads, foreach=True))):
+            raise DivergenceError(
+                f"training diverged at SAC update {self.updates + 1}: a gradient is not finite "
+                f"(the learning rate {self.settings.lr} may be too high)"
+            )
         self.optimizer.step()
         self.target_updater.step()
         self.updates += 1

@@ -22,11 +22,28 @@ from tensordict import TensorDictBase
 from tensordict.nn import InteractionType, set_interaction_type
 
 from torchrl_il import keys
+from torchrl_il.config import read_run_config
 from torchrl_il.policies.backbones import policy_from_config
 from torchrl_il.envs import action_bounds, make_env
 from torchrl_il.evaluation import disagreement
+from torchrl_il.io import CheckpointError, load_torch_file
 
-__all__ = ["Checkpoint", "held_out_eps", "load_checkpoints", "match_by_eps", "state_drift"]
+__all__ = ["Checkpoint", "held_out_eps", "load_checkpoints", "load_policy_weights", "match_by_eps", "state_drift"]
+
+
+def load_policy_weights(policy, path: Path, state: dict, *, what: str) -> None:
+    """Loads a state dict read from ``path`` into ``policy``; one line when it is not this policy's.
+
+    Raises:
+        CheckpointError: ``state`` is not a state dict of tensors matching the policy.
+    """
+    if not isinstance(state, dict) or not all(isinstance(v, torch.Tensor) for v in state.values()):
+        raise CheckpointError(f"{what} {path} holds no policy state dict (a mapping of names to tensors)")
+    try:
+        policy.load_state_dict(state)
+    except RuntimeError as err:
+        first = str(err).strip().splitlines()[0]
+        raise CheckpointError(f"{what} {path} does not match the run's policy: {first}") from None
 
 
 @dataclass
@@ -47,19 +64,28 @@ class Checkpoint:
         cfg = OmegaConf.create(self.cfg)
         env = make_env(self.task)
         policy = policy_from_config(cfg, env.observation_spec[keys.OBSERVATION], env.action_spec)
-        policy.load_state_dict(torch.load(self.path, weights_only=True))
+        env.close()
+        load_policy_weights(policy, self.path, load_torch_file(self.path, what="round policy"), what="round policy")
         return policy.eval()
 
 
 def load_checkpoints(multirun_dir: str | Path, algos: tuple[str, ...] = ("bc", "dagger")) -> list[Checkpoint]:
-    """Every saved round policy of the completed runs of ``algos`` below ``multirun_dir``."""
+    """Every saved round policy of the completed runs of ``algos`` below ``multirun_dir``.
+
+    Each run's config is checked as it is read (:func:`torchrl_il.config.read_run_config`),
+    and round policies are read as weights only, when :meth:`Checkpoint.policy` is called.
+
+    Raises:
+        FileNotFoundError: no round policy below ``multirun_dir``.
+        ConfigError: a run's config names a refused ``_target_``.
+    """
     out = []
     for results_file in sorted(Path(multirun_dir).rglob("results.json")):
         run_dir = results_file.parent
         res = json.loads(results_file.read_text())
         if res["algo"] not in algos or "rounds" not in res:
             continue
-        cfg = OmegaConf.to_container(OmegaConf.load(run_dir / ".hydra" / "config.yaml"), resolve=True)
+        cfg = OmegaConf.to_container(read_run_config(run_dir), resolve=True)
         for record in res["rounds"]:
             path = run_dir / "interactive" / "policies" / f"round_{record['round']:03d}.pt"
             if path.is_file():

@@ -15,9 +15,11 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import torch
-from omegaconf import OmegaConf
 
 from torchrl_il import keys
+from torchrl_il.analysis.checkpoints import load_policy_weights
+from torchrl_il.config import read_run_config
+from torchrl_il.io import CheckpointError, load_torch_file
 from torchrl_il.policies.backbones import policy_from_config
 from torchrl_il.envs import make_env
 from torchrl_il.evaluation.aggregate import confidence_interval
@@ -116,14 +118,25 @@ def unimodal_rows(results: list[dict]) -> list[dict]:
 
 
 def load_policy(run_dir: str | Path):
-    """The trained policy of a run folder (its Hydra config and ``checkpoint.pt``), in eval mode."""
+    """The trained policy of a run folder (its Hydra config and ``checkpoint.pt``), in eval mode.
+
+    The config is checked before the policy is built (:func:`torchrl_il.config.read_run_config`)
+    and the checkpoint is read as weights only, so nothing in the folder can run code.
+
+    Raises:
+        ConfigError: the run's config is unreadable or names a refused ``_target_``.
+        CheckpointError: ``checkpoint.pt`` is missing, unsafe, corrupt or not this policy's.
+    """
     run_dir = Path(run_dir)
-    cfg = OmegaConf.load(run_dir / ".hydra" / "config.yaml")
+    cfg = read_run_config(run_dir)
+    path = run_dir / "checkpoint.pt"
+    state = load_torch_file(path, what="checkpoint")
+    if not isinstance(state, dict) or "policy" not in state:
+        raise CheckpointError(f"checkpoint {path} has no 'policy' entry: it is not a BC checkpoint")
     env = make_env(cfg.env.name)
     policy = policy_from_config(cfg, env.observation_spec[keys.OBSERVATION], env.action_spec)
-    state = torch.load(run_dir / "checkpoint.pt", weights_only=True)
-    policy.load_state_dict(state["policy"])
     env.close()
+    load_policy_weights(policy, path, state["policy"], what="checkpoint")
     return policy.eval()
 
 

@@ -10,13 +10,13 @@ its 95% Student-t confidence interval over seeds.
 
 from __future__ import annotations
 
-import json
 from dataclasses import dataclass
 from pathlib import Path
 
 from omegaconf import OmegaConf
 
 from torchrl_il.evaluation.aggregate import confidence_interval
+from torchrl_il.sweeps import read_sweep
 
 __all__ = ["Run", "Group", "backbone_label", "copycat_rows", "group_runs", "load_runs", "significant_drop"]
 
@@ -46,14 +46,16 @@ class Run:
 
 
 def load_runs(multirun_dir: str | Path) -> list[Run]:
-    """Every completed run below a folder, with its config (``.hydra/config.yaml``)."""
+    """Every completed run below a folder, with its config (``.hydra/config.yaml``).
+
+    The jobs of a partial sweep that have no results are left out
+    (:func:`torchrl_il.sweeps.read_sweep` names them).
+    """
     runs = []
-    for path in sorted(Path(multirun_dir).rglob("results.json")):
-        cfg_file = path.parent / ".hydra" / "config.yaml"
+    for run_dir, result in read_sweep(multirun_dir).runs:
+        cfg_file = run_dir / ".hydra" / "config.yaml"
         cfg = OmegaConf.to_container(OmegaConf.load(cfg_file), resolve=False) if cfg_file.exists() else {}
-        runs.append(Run(path.parent, json.loads(path.read_text()), cfg))
-    if not runs:
-        raise FileNotFoundError(f"no results.json below {multirun_dir}: no run there completed")
+        runs.append(Run(run_dir, result, cfg))
     return runs
 
 

@@ -1,6 +1,13 @@
 """Configuration: typed Hydra schemas, validation, and instantiation."""
 
-from torchrl_il.config.instantiate import ConfigError, instantiate, validate
+from torchrl_il.config.instantiate import (
+    ConfigError,
+    check_policy_target,
+    instantiate,
+    read_run_config,
+    resolve_target,
+    validate,
+)
 from torchrl_il.config.schemas import (
     AlgoConfig,
     CollectConfig,
@@ -33,7 +40,10 @@ __all__ = [
     "LoggerConfig",
     "PolicyConfig",
     "TrainConfig",
+    "check_policy_target",
     "instantiate",
+    "read_run_config",
+    "resolve_target",
     "CollectConfig",
     "register_collect_config",
     "register_train_expert_config",

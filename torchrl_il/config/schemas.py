@@ -8,6 +8,7 @@ with (see :func:`torchrl_il.config.instantiate`).
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 from hydra.core.config_store import ConfigStore
 from omegaconf import MISSING
@@ -367,24 +368,35 @@ class Config:
 
 
 def register_configs() -> None:
-    """Stores the schemas; YAML group files extend them through their ``defaults``."""
+    """Stores the schemas; YAML group files extend them through their ``defaults``.
+
+    The schemas sit at the root of the store (``schema_<group>[_<name>]``), outside the
+    config groups, so that they are no choice of a group: ``env=schema_env`` does not
+    exist, and Hydra's list of a group's options holds only the real ones. A group
+    file extends its schema with ``- /schema_env@_here_``.
+    """
     cs = ConfigStore.instance()
     cs.store(name="base_config", node=Config)
-    cs.store(group="env", name="base_env", node=EnvConfig)
-    cs.store(group="expert", name="base_expert", node=ExpertConfig)
-    cs.store(group="policy", name="base_gaussian", node=GaussianPolicyConfig)
-    cs.store(group="policy", name="base_deterministic", node=DeterministicPolicyConfig)
-    for name, node in (("mog", MoGPolicyConfig), ("cvae", CVAEPolicyConfig), ("realnvp", RealNVPPolicyConfig),
-                       ("svgd", SVGDPolicyConfig), ("autoregressive", AutoregressivePolicyConfig)):
-        cs.store(group="policy", name=f"base_{name}", node=node)
-    cs.store(group="backbone", name="base_backbone", node=BackboneConfig)
-    cs.store(group="algo", name="base_algo", node=AlgoConfig)
-    cs.store(group="algo", name="base_corrective", node=CorrectiveConfig)
-    cs.store(group="algo", name="base_dagger", node=DAggerConfig)
-    cs.store(group="algo", name="base_dart", node=DARTConfig)
-    cs.store(group="algo", name="base_hg_dagger", node=HGDAggerConfig)
-    cs.store(group="algo", name="base_gail", node=GAILConfig)
-    cs.store(group="logger", name="base_logger", node=LoggerConfig)
+    for name, node in (
+        ("schema_env", EnvConfig),
+        ("schema_expert", ExpertConfig),
+        ("schema_policy_gaussian", GaussianPolicyConfig),
+        ("schema_policy_deterministic", DeterministicPolicyConfig),
+        ("schema_policy_mog", MoGPolicyConfig),
+        ("schema_policy_cvae", CVAEPolicyConfig),
+        ("schema_policy_realnvp", RealNVPPolicyConfig),
+        ("schema_policy_svgd", SVGDPolicyConfig),
+        ("schema_policy_autoregressive", AutoregressivePolicyConfig),
+        ("schema_backbone", BackboneConfig),
+        ("schema_algo", AlgoConfig),
+        ("schema_algo_corrective", CorrectiveConfig),
+        ("schema_algo_dagger", DAggerConfig),
+        ("schema_algo_dart", DARTConfig),
+        ("schema_algo_hg_dagger", HGDAggerConfig),
+        ("schema_algo_gail", GAILConfig),
+        ("schema_logger", LoggerConfig),
+    ):
+        cs.store(name=name, node=node)
 
 
 @dataclass
@@ -433,6 +445,9 @@ class SACSettings:
     progress: bool = True
 
     def __post_init__(self) -> None:
+        for name in ("updates_per_frame", "lr", "gamma", "tau", "alpha_init"):
+            if not math.isfinite(getattr(self, name)):
+                raise ValueError(f"sac.{name} must be a finite number, got {getattr(self, name)}")
         positive = ("total_steps", "num_envs", "frames_per_batch", "batch_size", "buffer_size",
                     "eval_episodes")
         for name in positive:

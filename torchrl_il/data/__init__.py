@@ -1,8 +1,9 @@
-"""Data: demonstration datasets and their train/validation split."""
+"""Data: demonstration datasets (checked raw tensor files), their train/validation split, DAgger's rounds."""
 
 from torchrl_il.data.corrective import collect_corrective
 from torchrl_il.data.aggregation import RoundStore
 from torchrl_il.data.demonstrations import (
+    DatasetError,
     DatasetMismatchError,
     DemoDataset,
     collect_demonstrations,
@@ -14,6 +15,7 @@ from torchrl_il.data.demonstrations import (
 )
 
 __all__ = [
+    "DatasetError",
     "DatasetMismatchError",
     "DemoDataset",
     "RoundStore",

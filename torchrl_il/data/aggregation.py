@@ -6,35 +6,44 @@ place) before training on it, and the run's state (rounds finished, per-round
 records, trainer and algorithm state) is written after the round, atomically, in
 one file. A run killed at any moment therefore finds, on restart, the rounds of
 its last committed state and nothing half-written: a round folder left by a round
-that did not finish is overwritten when that round is collected again.
+that did not finish is overwritten when that round is collected again, and the
+temporary folder of a round write that was killed is removed by the next write.
+
+Round folders are dataset folders (:mod:`torchrl_il.data.demonstrations`, format 2:
+raw tensor files and JSON, no pickle) and are checked as datasets are when read.
 
 Layout of ``root``::
 
-    rounds/round_000/    buffer/ (memory-mapped TensorDict storage) + metadata.json
+    rounds/round_000/    tensors/ (one raw file per tensor) + metadata.json
     rounds/round_001/
-    state.pt             {"round": rounds finished, "records": [...], ...}
+    state.pt             {"round": rounds finished, "records": [...], ...} (read as weights only)
 """
 
 from __future__ import annotations
 
-import fcntl
-import json
-import os
-import shutil
 from pathlib import Path
 
 import torch
 from tensordict import TensorDictBase
 
 from torchrl_il import keys
-from torchrl_il.data.demonstrations import METADATA_FILE, DemoDataset, load_demonstrations, save_demonstrations
-from torchrl_il.io import atomic_torch_save
+from torchrl_il.data.demonstrations import (
+    DemoDataset,
+    check_fits,
+    read_metadata,
+    read_transitions,
+    save_demonstrations,
+)
+from torchrl_il.data.tensor_files import DatasetError
+from torchrl_il.io import atomic_torch_save, load_torch_file
+from torchrl_il.runs import RunFolder
 
 __all__ = ["RoundStore"]
 
 STATE_FILE = "state.pt"
 LOCK_FILE = "lock"
 ROUNDS_DIR = "rounds"
+ROUND_FIELDS = ("format_version", "round", "episodes", "transitions")
 
 
 class RoundStore:
@@ -58,18 +67,11 @@ class RoundStore:
         # while an orphaned worker of the old one still runs) would interleave its
         # rounds with the first's. The lock is the kernel's, so a killed run
         # releases it and can be resumed.
-        self._lock = open(self.root / LOCK_FILE, "a")  # noqa: SIM115 - held for the store's life
-        try:
-            fcntl.flock(self._lock, fcntl.LOCK_EX | fcntl.LOCK_NB)
-        except BlockingIOError:
-            self._lock.close()
-            raise RuntimeError(f"another run is writing {self.root}; stop it or use another run directory") from None
+        self._lock = RunFolder(self.root, lock_name=LOCK_FILE).acquire()
 
     def close(self) -> None:
         """Releases the folder for another run."""
-        if not self._lock.closed:
-            fcntl.flock(self._lock, fcntl.LOCK_UN)
-            self._lock.close()
+        self._lock.release()
 
     def __enter__(self) -> RoundStore:
         return self
@@ -85,36 +87,43 @@ class RoundStore:
         path = self.root / STATE_FILE
         if not path.is_file():
             return None
-        return torch.load(path, weights_only=True)
+        return load_torch_file(path, what="interactive run state")
 
     def write_round(self, index: int, transitions: TensorDictBase) -> Path:
-        """Persists round ``index``'s transitions (replacing a leftover of an unfinished try)."""
-        path = self.round_path(index)
-        if path.exists():
-            shutil.rmtree(path)
-        episodes = transitions.get(keys.EPISODE)
+        """Persists round ``index``'s transitions (replacing a leftover of an unfinished try).
+
+        A round can label nothing (a gate that never fired): its folder records that,
+        with zero transitions.
+        """
+        episodes = transitions.get(keys.EPISODE, None)
         metadata = {
             **self.metadata,
             "round": index,
             "transitions": transitions.shape[0],
-            "episodes": int(episodes.unique().numel()) if episodes.numel() else 0,
+            "episodes": int(episodes.unique().numel()) if episodes is not None and episodes.numel() else 0,
         }
-        if transitions.shape[0] == 0:
-            # A round can label nothing (a gate that never fired): its folder records that.
-            tmp = path.with_name(f".{path.name}.empty")
-            tmp.mkdir(parents=True, exist_ok=True)
-            (tmp / METADATA_FILE).write_text(json.dumps(metadata, indent=2))
-            os.replace(tmp, path)
-            return path
-        return save_demonstrations(DemoDataset(transitions, metadata), path)
+        return save_demonstrations(DemoDataset(transitions, metadata), self.round_path(index), replace=True)
 
     def read_rounds(self, count: int) -> list[TensorDictBase]:
-        """The transitions of rounds ``0 .. count - 1`` (rounds that labelled nothing left out)."""
+        """The transitions of rounds ``0 .. count - 1`` (rounds that labelled nothing left out).
+
+        Raises:
+            DatasetError: a round folder is missing, corrupt or disagrees with its metadata.
+            DatasetMismatchError: a round was collected on another task than this run's.
+        """
         parts = []
         for i in range(count):
-            metadata = json.loads((self.round_path(i) / METADATA_FILE).read_text())
+            path = self.round_path(i)
+            try:
+                metadata = read_metadata(path, required=ROUND_FIELDS)
+            except FileNotFoundError:
+                raise DatasetError(f"round folder {path} is missing or incomplete (no metadata.json)") from None
+            if metadata["round"] != i:
+                raise DatasetError(f"round folder {path} records round {metadata['round']!r}, not {i}")
+            check_fits(metadata, path, task=self.metadata.get("task"))
             if metadata["transitions"]:
-                parts.append(load_demonstrations(self.round_path(i)).data)
+                # Episode ids continue across rounds, so a round's first id is not 0.
+                parts.append(read_transitions(path, metadata, first_episode=None))
         return parts
 
     def commit(self, state: dict) -> Path:

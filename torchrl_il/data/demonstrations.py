@@ -1,18 +1,22 @@
-"""Demonstration datasets: expert episodes in a replay buffer over memory-mapped storage.
+"""Demonstration datasets: expert episodes as raw tensor files and JSON metadata.
 
-A dataset folder holds the TorchRL replay buffer (``buffer/``, memory-mapped tensors)
-and ``metadata.json`` (task, expert, specs, episode count, returns, library version).
-It is written into a temporary folder and renamed into place, so a folder that exists
-is always complete.
+A dataset folder (format 2) holds one raw file per tensor (``tensors/``) and
+``metadata.json``: task, expert, specs, episode and transition counts, returns,
+library version, and the table of the tensor files (key, shape, dtype, size,
+XXH3-128 checksum). It is written into a temporary folder and renamed into place,
+so a folder that exists is always complete; nothing in it is a pickle.
+
+Loading checks everything it reads against the metadata and refuses, in one
+line naming the file, the key and the cause, whatever disagrees: a missing field,
+a truncated or altered file, counts or shapes that differ from the tensors,
+episode ids out of order, NaN or inf in observations or labels. Folders of
+format 1 (TorchRL's replay-buffer layout) still load, from their memory-mapped
+files and JSON alone.
 """
 
 from __future__ import annotations
 
-import json
 import math
-import os
-import shutil
-import tempfile
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -20,27 +24,50 @@ import torch
 from tensordict import TensorDictBase
 from tensordict.nn import TensorDictModule, TensorDictModuleBase, TensorDictSequential
 from torchrl.collectors import Collector
-from torchrl.data import LazyMemmapStorage, TensorDictReplayBuffer
 from torchrl.envs import EnvBase
 
 from torchrl_il import keys
+from torchrl_il.data.tensor_files import (
+    DatasetError,
+    atomic_folder,
+    read_json,
+    read_tensor_table,
+    read_tensordict_storage,
+    write_tensor_table,
+)
 from torchrl_il.envs import make_env
+from torchrl_il.io import atomic_write_json
 
 __all__ = [
     "DemoDataset",
+    "DatasetError",
     "DatasetMismatchError",
+    "check_fits",
     "collect_demonstrations",
     "collect_episodes",
     "episodes_from_batch",
     "load_demonstrations",
+    "read_metadata",
+    "read_transitions",
     "save_demonstrations",
     "spec_summary",
     "split_by_episode",
 ]
 
 METADATA_FILE = "metadata.json"
+#: Where format 1 kept its TorchRL replay buffer.
 BUFFER_DIR = "buffer"
-FORMAT_VERSION = 1
+#: Where format 2 keeps its tensor files.
+TENSORS_DIR = "tensors"
+#: The metadata field holding the table of tensor files.
+TABLE_FIELD = "tensors"
+FORMAT_VERSION = 2
+FORMAT_VERSIONS = (1, 2)
+REQUIRED_FIELDS = ("format_version", "task", "specs", "episodes", "transitions")
+SPEC_SHAPES = ("observation_shape", "action_shape")
+REQUIRED_KEYS = (keys.OBSERVATION, keys.EPISODE)
+#: What a learner reads: a NaN or inf here would poison training silently.
+FINITE_KEYS = (keys.OBSERVATION, keys.ACTION, keys.EXPERT_ACTION, (keys.NEXT, keys.OBSERVATION))
 
 
 class DatasetMismatchError(ValueError):
@@ -149,29 +176,191 @@ def episodes_from_batch(data: TensorDictBase, num_episodes: int, *, max_steps: i
     return data[torch.argsort(data.get(keys.EPISODE), stable=True)]
 
 
-def save_demonstrations(dataset: DemoDataset, path: str | Path) -> Path:
-    """Writes a dataset folder atomically (temporary folder renamed into place)."""
+def save_demonstrations(dataset: DemoDataset, path: str | Path, *, replace: bool = False) -> Path:
+    """Writes a dataset folder (format 2) atomically: a temporary folder renamed into place.
+
+    Each tensor is a raw file under ``tensors/``; ``metadata.json`` holds the
+    dataset's metadata, ``format_version`` 2 and the table of the tensors (key,
+    shape, dtype, size, checksum). Nothing is pickled. The leftover of a write to
+    the same folder that was killed is removed first.
+
+    Args:
+        dataset: the transitions and their metadata.
+        path: the folder to create.
+        replace: replace an existing folder instead of refusing it.
+
+    Raises:
+        FileExistsError: ``path`` exists (and ``replace`` is false).
+    """
     path = Path(path)
-    if path.exists():
+    if path.exists() and not replace:
         raise FileExistsError(f"dataset folder {path} already exists; remove it or choose another")
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = Path(tempfile.mkdtemp(prefix=f".{path.name}.", dir=path.parent))
-    try:
-        storage = LazyMemmapStorage(len(dataset), scratch_dir=tmp / BUFFER_DIR / "storage")
-        buffer = TensorDictReplayBuffer(storage=storage)
-        buffer.extend(dataset.data)
-        buffer.dumps(tmp / BUFFER_DIR)
-        with open(tmp / METADATA_FILE, "w") as f:
-            json.dump(dataset.metadata, f, indent=2)
-        os.replace(tmp, path)
-    except BaseException:
-        shutil.rmtree(tmp, ignore_errors=True)
-        raise
+    with atomic_folder(path, replace=replace) as tmp:
+        table = write_tensor_table(dataset.data, tmp / TENSORS_DIR)
+        metadata = {k: v for k, v in dataset.metadata.items() if k != TABLE_FIELD}
+        metadata.update(format_version=FORMAT_VERSION, transitions=len(dataset), **{TABLE_FIELD: table})
+        atomic_write_json(metadata, tmp / METADATA_FILE)
     return path
 
 
+def _integer(metadata: dict, name: str, where: Path) -> int:
+    value = metadata[name]
+    if not isinstance(value, int) or isinstance(value, bool) or value < 0:
+        raise DatasetError(f"{where}: field {name!r} must be a non-negative integer, got {value!r}")
+    return value
+
+
+def read_metadata(path: str | Path, *, required: tuple[str, ...] = REQUIRED_FIELDS) -> dict:
+    """A dataset folder's ``metadata.json``, with its required fields and their types checked.
+
+    Raises:
+        FileNotFoundError: ``path`` is not a dataset folder (no ``metadata.json``).
+        DatasetError: the file is not a JSON object, lacks a required field, or a
+            field has the wrong type or an unknown format version.
+    """
+    path = Path(path)
+    meta_file = path / METADATA_FILE
+    if not meta_file.is_file():
+        raise FileNotFoundError(f"{path} is not a demonstration dataset (no {METADATA_FILE})")
+    metadata = read_json(meta_file, what="dataset metadata")
+    missing = [name for name in required if name not in metadata]
+    if missing:
+        raise DatasetError(f"{meta_file} lacks the field{'s' * (len(missing) > 1)} {', '.join(missing)}")
+    version = metadata["format_version"]
+    if version not in FORMAT_VERSIONS or isinstance(version, bool):
+        raise DatasetError(f"{meta_file}: format_version {version!r} is not one of "
+                           f"{', '.join(map(str, FORMAT_VERSIONS))} (written by a newer version?)")
+    if version >= 2 and TABLE_FIELD not in metadata:
+        raise DatasetError(f"{meta_file} lacks the field {TABLE_FIELD} (the table of its tensor files)")
+    for name in ("episodes", "transitions"):
+        if name in metadata:
+            _integer(metadata, name, meta_file)
+    if "task" in metadata and not isinstance(metadata["task"], str):
+        raise DatasetError(f"{meta_file}: field 'task' must be a string, got {metadata['task']!r}")
+    if "specs" in metadata:
+        specs = metadata["specs"]
+        if not isinstance(specs, dict) or not all(
+            isinstance(specs.get(n), list) and all(isinstance(d, int) for d in specs[n]) for n in SPEC_SHAPES
+        ):
+            raise DatasetError(f"{meta_file}: field 'specs' must hold {' and '.join(SPEC_SHAPES)} as lists "
+                               f"of integers, got {specs!r}")
+    return metadata
+
+
+def check_fits(metadata: dict, path: Path, *, task: str | None = None, env: EnvBase | None = None) -> None:
+    """Refuses a dataset from another task, or whose specs differ from ``env``'s."""
+    if task is not None and metadata.get("task") != task:
+        raise DatasetMismatchError(
+            f"dataset {path} was collected on task {metadata.get('task')!r}, not {task!r}"
+        )
+    if env is not None:
+        expected = spec_summary(env)
+        for name, value in expected.items():
+            if metadata.get("specs", {}).get(name) != value:
+                raise DatasetMismatchError(
+                    f"dataset {path} has {name}={metadata.get('specs', {}).get(name)}, "
+                    f"the task has {value}"
+                )
+
+
+def read_transitions(path: str | Path, metadata: dict, *, first_episode: int | None = 0) -> TensorDictBase:
+    """The transitions of a dataset folder whose metadata :func:`read_metadata` returned, checked.
+
+    Format 2 is read from its tensor table (sizes and checksums verified); format 1
+    (TorchRL's replay-buffer layout) from its memory-mapped files and ``meta.json``
+    only, without opening any pickle.
+
+    Args:
+        path: the dataset folder.
+        metadata: its metadata.
+        first_episode: the first episode id; ``None`` allows any (dense) range.
+
+    Raises:
+        DatasetError: a refused file, or tensors that disagree with the metadata:
+            another number of transitions or episodes, episode ids that are not
+            contiguous or not ``first_episode ..``, an observation or action size
+            other than the specs', or non-finite observations or labels.
+    """
+    path = Path(path)
+    meta_file = path / METADATA_FILE
+    n = metadata["transitions"]
+    if metadata["format_version"] >= 2:
+        folder = path / TENSORS_DIR
+        data = read_tensor_table(folder, metadata[TABLE_FIELD], length=n, where=str(meta_file))
+        files = {tuple(e["key"]): folder / e["file"] for e in metadata[TABLE_FIELD]}
+    else:
+        storage = path / BUFFER_DIR / "storage"
+        stored = read_json(storage / "storage_metadata.json", what="storage metadata").get("len")
+        if stored != n:
+            raise DatasetError(f"{meta_file} says {n} transitions, {storage / 'storage_metadata.json'} "
+                               f"holds {stored!r}")
+        data = read_tensordict_storage(storage, length=n, skip=("index",))
+        files = {k: storage.joinpath(*k[:-1], f"{k[-1]}.memmap")
+                 for k in map(_key_tuple, data.keys(include_nested=True, leaves_only=True))}
+    for key in REQUIRED_KEYS:
+        if key not in data.keys(include_nested=True):
+            raise DatasetError(f"{meta_file}: the dataset has no {_dotted(key)} tensor")
+    _check_specs(data, metadata, meta_file, files)
+    _check_episodes(data.get(keys.EPISODE), metadata["episodes"], files[_key_tuple(keys.EPISODE)], first_episode)
+    for key in FINITE_KEYS:
+        if key in data.keys(include_nested=True):
+            bad = int((~torch.isfinite(data.get(key))).sum())
+            if bad:
+                raise DatasetError(f"tensor file {files[_key_tuple(key)]} (key {_dotted(key)}) holds {bad} "
+                                   f"non-finite entries (NaN or inf)")
+    return data
+
+
+def _key_tuple(key) -> tuple[str, ...]:
+    return (key,) if isinstance(key, str) else tuple(key)
+
+
+def _dotted(key) -> str:
+    return ".".join(_key_tuple(key))
+
+
+def _check_specs(data: TensorDictBase, metadata: dict, meta_file: Path, files: dict) -> None:
+    specs = metadata.get("specs")
+    if not isinstance(specs, dict):
+        return
+    for key, spec in ((keys.OBSERVATION, "observation_shape"), ((keys.NEXT, keys.OBSERVATION), "observation_shape"),
+                      (keys.ACTION, "action_shape"), (keys.EXPERT_ACTION, "action_shape")):
+        if key in data.keys(include_nested=True):
+            tensor = data.get(key)
+            if list(tensor.shape[1:]) != specs[spec] or not tensor.is_floating_point():
+                raise DatasetError(
+                    f"tensor file {files[_key_tuple(key)]} (key {_dotted(key)}) holds "
+                    f"{str(tensor.dtype).removeprefix('torch.')} of shape {list(tensor.shape[1:])} per transition, "
+                    f"{meta_file} says {spec}={specs[spec]} (floating point)"
+                )
+
+
+def _check_episodes(episode: torch.Tensor, count: int, file: Path, first: int | None) -> None:
+    where = f"tensor file {file} (key {keys.EPISODE})"
+    if episode.dim() != 1 or episode.dtype not in (torch.int64, torch.int32):
+        raise DatasetError(f"{where} must hold one integer id per transition, "
+                           f"got {str(episode.dtype).removeprefix('torch.')} of shape {list(episode.shape)}")
+    ids = torch.unique(episode)
+    if ids.numel() != count:
+        raise DatasetError(f"{where} holds {ids.numel()} episodes, the metadata says {count}")
+    if not count:
+        return
+    runs = int((episode[1:] != episode[:-1]).sum()) + 1
+    if runs != count:
+        raise DatasetError(f"{where}: episode ids are not contiguous ({count} episodes in {runs} separate runs)")
+    low, high = int(ids[0]), int(ids[-1])
+    start = low if first is None else first
+    if low != start or high != start + count - 1 or low < 0:
+        raise DatasetError(f"{where}: episode ids run from {low} to {high}, expected {start} to {start + count - 1}")
+
+
 def load_demonstrations(path: str | Path, *, task: str | None = None, env: EnvBase | None = None) -> DemoDataset:
-    """Reads a dataset folder and checks that it fits the task.
+    """Reads a dataset folder, checks that it is intact and that it fits the task.
+
+    Nothing in the folder is unpickled: format 2 holds raw tensor files and JSON,
+    and a format-1 folder (TorchRL's replay-buffer layout) is read from its
+    memory-mapped files and JSON, leaving its pickles unopened. Files are opened
+    read-only and never changed.
 
     Args:
         path: a folder written by :func:`save_demonstrations` (``scripts/collect_demos.py``).
@@ -180,29 +369,17 @@ def load_demonstrations(path: str | Path, *, task: str | None = None, env: EnvBa
 
     Raises:
         DatasetMismatchError: the dataset's task or specs differ, with both named.
+        DatasetError: the folder is incomplete, corrupt, empty or disagrees with its
+            metadata (one line naming the file, the key and the cause).
         FileNotFoundError: not a dataset folder.
     """
     path = Path(path)
-    meta_file = path / METADATA_FILE
-    if not meta_file.is_file():
-        raise FileNotFoundError(f"{path} is not a demonstration dataset (no {METADATA_FILE})")
-    metadata = json.loads(meta_file.read_text())
-    if task is not None and metadata["task"] != task:
-        raise DatasetMismatchError(
-            f"dataset {path} was collected on task {metadata['task']!r}, not {task!r}"
-        )
-    if env is not None:
-        expected = spec_summary(env)
-        for name, value in expected.items():
-            if metadata["specs"].get(name) != value:
-                raise DatasetMismatchError(
-                    f"dataset {path} has {name}={metadata['specs'].get(name)}, "
-                    f"the task has {value}"
-                )
-    storage = LazyMemmapStorage(metadata["transitions"])
-    buffer = TensorDictReplayBuffer(storage=storage)
-    buffer.loads(path / BUFFER_DIR)
-    return DemoDataset(buffer[:], metadata)
+    metadata = read_metadata(path)
+    check_fits(metadata, path, task=task, env=env)
+    if metadata["transitions"] == 0:
+        raise DatasetError(f"dataset {path} holds no transitions ({path / METADATA_FILE})")
+    data = read_transitions(path, metadata)
+    return DemoDataset(data, {k: v for k, v in metadata.items() if k != TABLE_FIELD})
 
 
 def collect_demonstrations(
@@ -228,7 +405,16 @@ def collect_demonstrations(
         expert_name: recorded in the metadata.
 
     Example:
-        >>> from torchrl_il.envs import make_env
+        >>> from torchrl_il.data.tensor_files import (
+    DatasetError,
+    atomic_folder,
+    read_json,
+    read_tensor_table,
+    read_tensordict_storage,
+    write_tensor_table,
+)
+from torchrl_il.envs import make_env
+from torchrl_il.io import atomic_write_json
         >>> from torchrl_il.experts import make_expert
         >>> env = make_env("cartpole_balance")
         >>> demos = collect_demonstrations("cartpole_balance", make_expert(

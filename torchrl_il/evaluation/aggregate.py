@@ -2,11 +2,12 @@
 
 from __future__ import annotations
 
-import json
 import math
 from collections import defaultdict
 from dataclasses import dataclass
 from pathlib import Path
+
+from torchrl_il.sweeps import read_sweep
 
 __all__ = ["Cell", "confidence_interval", "load_results", "plot_summary", "summarize", "to_markdown"]
 
@@ -28,14 +29,15 @@ def confidence_interval(values: list[float]) -> tuple[float, float]:
 
 
 def load_results(multirun_dir: str | Path) -> list[dict]:
-    """Reads every ``results.json`` below a directory (one per completed run)."""
-    root = Path(multirun_dir)
-    if not root.is_dir():
-        raise FileNotFoundError(f"{root} is not a directory")
-    files = sorted(root.rglob("results.json"))
-    if not files:
-        raise FileNotFoundError(f"no results.json below {root}: no run there completed")
-    return [json.loads(f.read_text()) for f in files]
+    """Reads every ``results.json`` below a directory (one per completed run).
+
+    A partial sweep reads too: the jobs without results are left out
+    (:func:`torchrl_il.sweeps.read_sweep` names them).
+
+    Raises:
+        FileNotFoundError: the directory does not exist, or no run below it completed.
+    """
+    return read_sweep(multirun_dir).results
 
 
 @dataclass

@@ -1,7 +1,7 @@
 """Learned experts: a SAC actor exported as a plain state dict, used as any other expert.
 
 An exported expert is two files side by side: ``<name>.pt``, the state dict of the
-actor's MLP (plain tensors, read with ``torch.load(weights_only=True)``), and
+actor's MLP (plain tensors, read as weights only by :func:`torchrl_il.io.load_torch_file`), and
 ``<name>.json``, its metadata: the task, the observation and action specs, the network
 sizes, how it was trained (steps, wall time) and how it scored (its evaluated return,
 and the returns of short episodes on fixed seeds, which a test replays). The experts
@@ -21,9 +21,10 @@ from torchrl.modules import MLP
 
 from torchrl_il.envs.registry import action_bounds
 from torchrl_il.experts.base import Expert
-from torchrl_il.io import atomic_torch_save, atomic_write_json
+from torchrl_il.io import CheckpointError, atomic_torch_save, atomic_write_json, load_torch_file
 
 __all__ = [
+    "ExpertFileError",
     "LearnedExpert",
     "actor_mlp",
     "learned_expert_path",
@@ -34,6 +35,36 @@ __all__ = [
 ]
 
 FORMAT_VERSION = 1
+
+#: What a valid expert file is, for the messages that refuse one.
+EXPERT_FORMAT = (
+    "an exported expert is <name>.pt (the actor MLP's state dict, plain tensors) with <name>.json beside "
+    "it (format_version, task, obs_dim, action_low, action_high, num_cells), as scripts/train_expert.py "
+    "writes them"
+)
+
+# metadata field -> (what it must be, check)
+_FIELDS = {
+    "task": ("a task name", lambda v: isinstance(v, str) and bool(v)),
+    "obs_dim": ("a positive integer", lambda v: isinstance(v, int) and not isinstance(v, bool) and v > 0),
+    "action_low": ("a list of numbers", lambda v: _numbers(v)),
+    "action_high": ("a list of numbers", lambda v: _numbers(v)),
+    "num_cells": ("a list of positive integers",
+                  lambda v: isinstance(v, list) and bool(v)
+                  and all(isinstance(c, int) and not isinstance(c, bool) and c > 0 for c in v)),
+}
+
+
+def _numbers(value) -> bool:
+    return (isinstance(value, list) and bool(value)
+            and all(isinstance(x, (int, float)) and not isinstance(x, bool) for x in value))
+
+
+class ExpertFileError(ValueError):
+    """``expert.path`` names a file that is not an exported expert (or its metadata is incomplete)."""
+
+    def __init__(self, path: str | Path, problem: str) -> None:
+        super().__init__(f"expert.path {path}: {problem}; {EXPERT_FORMAT}")
 
 
 def _weights_dir() -> Path:
@@ -57,11 +88,48 @@ def learned_expert_path(task: str) -> Path:
 
 
 def load_learned_metadata(path: str | Path) -> dict:
-    """Reads the metadata JSON beside an exported expert's ``.pt`` file."""
-    meta_path = Path(path).with_suffix(".json")
-    if not meta_path.exists():
-        raise FileNotFoundError(f"no metadata {meta_path} beside the expert weights {path}")
-    return json.loads(meta_path.read_text())
+    """Reads and checks the metadata JSON beside an exported expert's ``.pt`` file.
+
+    Raises:
+        FileNotFoundError: there is no JSON beside the weights.
+        ExpertFileError: the JSON is unreadable, is not an object, lacks a field, or
+            holds a field of the wrong type or a format version this library cannot read.
+    """
+    path = Path(path)
+    meta_path = path.with_suffix(".json")
+    if not meta_path.is_file():
+        raise FileNotFoundError(f"expert.path {path}: no metadata {meta_path.name} beside the expert weights; "
+                                f"{EXPERT_FORMAT}")
+    try:
+        meta = json.loads(meta_path.read_text())
+    except (UnicodeDecodeError, json.JSONDecodeError) as err:
+        raise ExpertFileError(path, f"its metadata {meta_path.name} is not valid JSON ({err})") from None
+    if not isinstance(meta, dict):
+        raise ExpertFileError(path, f"its metadata {meta_path.name} is not a JSON object")
+    missing = [k for k in ("format_version", *_FIELDS) if k not in meta]
+    if missing:
+        raise ExpertFileError(path, f"its metadata {meta_path.name} lacks {', '.join(missing)}")
+    if meta["format_version"] != FORMAT_VERSION:
+        raise ExpertFileError(path, f"its metadata {meta_path.name} has format_version "
+                                    f"{meta['format_version']!r}, this library reads {FORMAT_VERSION}")
+    for key, (kind, check) in _FIELDS.items():
+        if not check(meta[key]):
+            raise ExpertFileError(path, f"{key} in {meta_path.name} must be {kind}, got {meta[key]!r}")
+    if len(meta["action_low"]) != len(meta["action_high"]):
+        raise ExpertFileError(path, f"action_low and action_high in {meta_path.name} differ in length")
+    return meta
+
+
+def _load_weights(path: Path) -> dict:
+    try:
+        state = load_torch_file(path, what="expert weights")
+    except CheckpointError as err:
+        raise ExpertFileError(path, str(err).removeprefix(f"expert weights {path} ")) from None
+    if not isinstance(state, dict) or not state or not all(
+            isinstance(k, str) and isinstance(v, torch.Tensor) for k, v in state.items()):
+        raise ExpertFileError(path, "it is a torch file but not an actor's state dict of tensors "
+                                    "(a training checkpoint is not an exported expert)")
+    return state
 
 
 def actor_mlp(obs_dim: int, action_dim: int, num_cells) -> MLP:
@@ -138,10 +206,16 @@ class LearnedExpert(Expert):
         super().__init__(action_spec, **kwargs)
         path = Path(path) if path is not None else learned_expert_path(task)
         if not path.exists():
-            raise FileNotFoundError(f"no expert weights at {path}")
+            raise FileNotFoundError(f"no expert weights at {path} (expert.path)")
+        if not path.is_file():
+            raise ExpertFileError(path, "it is not a file")
+        if path.suffix != ".pt":
+            raise ExpertFileError(path, "it is not a .pt file")
         meta = load_learned_metadata(path)
-        if meta.get("task") != task:
-            raise ValueError(f"expert {path} was trained on task {meta.get('task')!r}, not {task!r}")
+        if meta["task"] != task:
+            raise ValueError(f"expert.path {path} was trained on task {meta['task']!r}, not {task!r}; "
+                             f"pass an expert of {task!r} (tasks with a shipped one: "
+                             f"{', '.join(shipped_experts()) or 'none'})")
         low = torch.as_tensor(meta["action_low"], dtype=torch.float32)
         high = torch.as_tensor(meta["action_high"], dtype=torch.float32)
         task_low, task_high = action_bounds(action_spec)
@@ -159,7 +233,7 @@ class LearnedExpert(Expert):
         self.metadata = meta
         self.path = path
         self.net = actor_mlp(meta["obs_dim"], act_dim, meta["num_cells"])
-        state = torch.load(path, weights_only=True)
+        state = _load_weights(path)
         try:
             self.net.load_state_dict(state)
         except RuntimeError as err:

@@ -1,0 +1,267 @@
+"""What keeps a run's finished work: output paths checked first, one writer per folder, one identity.
+
+A run writes its results at the very end, after minutes or hours of work: so the
+places it will write are checked before any work starts (:func:`check_output_dir`),
+a second run cannot write the same folder at the same time (:class:`RunFolder`,
+the kernel's ``flock``, released when the process dies, so a killed run can be
+resumed), a resumed run must be the run that saved the folder's state
+(:func:`check_identity`), and training that stops being finite stops at once
+(:class:`DivergenceError`) rather than overwriting a good checkpoint with NaN weights.
+
+Example:
+    >>> import tempfile
+    >>> folder = check_output_dir(tempfile.mkdtemp(), files=("results.json",))
+    >>> with RunFolder(folder):
+    ...     pass
+"""
+
+from __future__ import annotations
+
+import fcntl
+import json
+import math
+import os
+import sys
+from collections.abc import Iterable, Mapping
+from pathlib import Path
+from typing import Any
+
+from hydra.experimental.callback import Callback
+from omegaconf import DictConfig, OmegaConf
+
+from torchrl_il.io import atomic_write_json, json_safe
+
+__all__ = [
+    "IDENTITY_FILE",
+    "LOCK_FILE",
+    "RESUMABLE_KEYS",
+    "DivergenceError",
+    "OutputPathError",
+    "RunDirCheck",
+    "RunFolder",
+    "RunFolderBusy",
+    "RunIdentityError",
+    "check_identity",
+    "check_output_dir",
+    "identity_differences",
+    "nonfinite_value",
+    "run_identity",
+]
+
+LOCK_FILE = ".lock"
+IDENTITY_FILE = "identity.json"
+#: what may change when a run is resumed: its length, its parallelism, its progress bar
+RESUMABLE_KEYS = ("algo.rounds", "algo.env_steps", "algo.workers", "train.threads", "train.progress")
+
+
+class OutputPathError(ValueError):
+    """A place the run will write cannot be written (a regular file in the way, no permission)."""
+
+
+class RunFolderBusy(ValueError):
+    """Another live process holds the folder's lock."""
+
+
+class RunIdentityError(ValueError):
+    """A run folder holds the saved state of a run with other settings."""
+
+
+class DivergenceError(ValueError):
+    """Training produced a non-finite loss, gradient or parameter."""
+
+
+def nonfinite_value(value: float) -> str:
+    """``"nan"``, ``"inf"`` or ``"-inf"``, as a message names a value."""
+    return "nan" if math.isnan(value) else ("inf" if value > 0 else "-inf")
+
+
+def check_output_dir(path: str | Path, *, files: Iterable[str] = (), label: str = "run folder") -> Path:
+    """Checks that ``path`` is (or can be created as) a writable folder, before any work starts.
+
+    Args:
+        path: the folder the run writes.
+        files: names of files the run will write in it; none may be a folder.
+        label: how the message names the folder (``"run folder"``; an option such as
+            ``"out="`` is followed by the path without a space).
+
+    Returns:
+        ``path`` as a :class:`~pathlib.Path` (not created).
+
+    Raises:
+        OutputPathError: a component of ``path`` is a regular file, the folder or its
+            first existing parent is not writable, or one of ``files`` is a folder.
+    """
+    path = Path(path)
+    named = f"{label}{path}" if label.endswith("=") else f"{label} {path}"
+    existing = path
+    while not existing.exists():
+        if existing.is_symlink():  # a dangling link: mkdir would fail on it
+            raise OutputPathError(f"{named} cannot be created: {existing} is a broken link")
+        existing = existing.parent
+    if not existing.is_dir():
+        raise OutputPathError(f"{named} cannot be created: {existing} is a regular file, not a folder")
+    if not os.access(existing, os.W_OK | os.X_OK):
+        what = "is not writable" if existing == path else "is not writable, so the folder cannot be created"
+        raise OutputPathError(f"{named} cannot be written: {existing} {what}")
+    for name in files:
+        target = path / name
+        if target.is_dir():
+            raise OutputPathError(
+                f"{target} is a folder; the run writes its {name} there: remove it or choose another {label.rstrip('=')}"
+            )
+    return path
+
+
+class RunFolder:
+    """The one writer of a folder: the kernel's exclusive ``flock`` on a lock file in it.
+
+    The lock is released by :meth:`release` or when the process dies (a killed run
+    leaves no stale lock behind), so the next run can resume the folder.
+
+    Args:
+        path: the folder (created if missing).
+        lock_name: the lock file's name in it.
+
+    Raises:
+        RunFolderBusy: (on :meth:`acquire`) another live process holds the lock.
+
+    Example:
+        >>> import tempfile
+        >>> with RunFolder(tempfile.mkdtemp()) as folder:
+        ...     folder.held
+        True
+    """
+
+    def __init__(self, path: str | Path, *, lock_name: str = LOCK_FILE) -> None:
+        self.path = Path(path)
+        self.lock_name = lock_name
+        self._file = None
+
+    @property
+    def held(self) -> bool:
+        return self._file is not None
+
+    def acquire(self) -> RunFolder:
+        """Takes the lock without waiting; returns ``self``."""
+        if self._file is not None:
+            return self
+        self.path.mkdir(parents=True, exist_ok=True)
+        lock = open(self.path / self.lock_name, "a")  # noqa: SIM115 - held until release
+        try:
+            fcntl.flock(lock, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            lock.close()
+            raise RunFolderBusy(
+                f"another run is writing {self.path}; stop it or use another run directory"
+            ) from None
+        self._file = lock
+        return self
+
+    def release(self) -> None:
+        """Releases the lock for another run."""
+        if self._file is not None:
+            fcntl.flock(self._file, fcntl.LOCK_UN)
+            self._file.close()
+            self._file = None
+
+    def __enter__(self) -> RunFolder:
+        return self.acquire()
+
+    def __exit__(self, *exc) -> None:
+        self.release()
+
+
+def _flatten(obj: Any, prefix: str = "") -> dict[str, Any]:
+    if isinstance(obj, Mapping) and obj:
+        flat = {}
+        for key, value in obj.items():
+            flat.update(_flatten(value, f"{prefix}.{key}" if prefix else str(key)))
+        return flat
+    return {prefix: obj}
+
+
+def identity_differences(saved: Mapping, current: Mapping) -> list[str]:
+    """``"key (saved saved, now now)"`` for each dotted key whose value differs, in ``current``'s order."""
+    a, b = _flatten(saved), _flatten(current)
+    missing = object()
+    keys = list(b) + [k for k in a if k not in b]
+    out = []
+    for key in keys:
+        old, new = a.get(key, missing), b.get(key, missing)
+        if old != new:
+            old_text = "unset" if old is missing else repr(old)
+            new_text = "unset" if new is missing else repr(new)
+            out.append(f"{key} ({old_text} saved, {new_text} now)")
+    return out
+
+
+def run_identity(cfg: DictConfig) -> dict:
+    """What makes a resumed run the run that saved its folder: task, expert, algorithm,
+    policy, backbone, seed, data and training settings (the per-round budget among the
+    algorithm's), less :data:`RESUMABLE_KEYS`, the logger and the evaluation."""
+
+    def part(name: str):
+        node = OmegaConf.select(cfg, name)
+        return OmegaConf.to_container(node, resolve=True) if isinstance(node, DictConfig) else node
+
+    identity = {"task": cfg.env.name, "expert": part("expert"), "algo": part("algo"), "policy": part("policy"),
+                "backbone": part("backbone"), "seed": cfg.seed, "data": part("data"), "train": part("train")}
+    for key in RESUMABLE_KEYS:
+        group, name = key.split(".")
+        if isinstance(identity.get(group), dict):
+            identity[group].pop(name, None)
+    return identity
+
+
+def check_identity(folder: str | Path, identity: Mapping, *, resuming: bool, holds: str = "the saved rounds") -> None:
+    """Refuses to resume ``folder`` under another identity; records ``identity`` otherwise.
+
+    Args:
+        folder: the run folder (``identity.json`` lives there).
+        identity: what makes the run the same run (JSON-able, nested).
+        resuming: whether the folder holds saved progress that the run will continue;
+            without it the identity is simply (re)written.
+        holds: what the folder holds, for the message.
+
+    Raises:
+        RunIdentityError: the saved identity differs; the message names each key with
+            both values.
+    """
+    path = Path(folder) / IDENTITY_FILE
+    current = json.loads(json.dumps(json_safe(dict(identity))))
+    if resuming and path.is_file():
+        try:
+            saved = json.loads(path.read_text())
+        except (OSError, ValueError) as err:
+            raise RunIdentityError(f"{path} cannot be read ({err}); remove the run folder or choose another") from None
+        differences = identity_differences(saved, current)
+        if differences:
+            raise RunIdentityError(
+                f"run folder {folder} holds {holds} of another run: {'; '.join(differences)}"
+            )
+        return
+    # A folder saved before identities were recorded is resumed as it is, and gets one.
+    atomic_write_json(current, path)
+
+
+class RunDirCheck(Callback):
+    """Hydra callback: refuses a run or sweep folder that cannot be created, in one line.
+
+    Hydra creates the run folder before the task function runs; where a regular file
+    stands in its path, or its parent is not writable, it would fail with a traceback.
+    Registered in ``conf/config.yaml`` under ``hydra.callbacks``.
+    """
+
+    @staticmethod
+    def _check(path: str, option: str) -> None:
+        try:
+            check_output_dir(path, label=option)
+        except OutputPathError as err:
+            sys.stderr.write(f"error: {err}\n")
+            sys.exit(2)
+
+    def on_run_start(self, config, **kwargs) -> None:
+        self._check(str(config.hydra.run.dir), "hydra.run.dir=")
+
+    def on_multirun_start(self, config, **kwargs) -> None:
+        self._check(str(config.hydra.sweep.dir), "hydra.sweep.dir=")
