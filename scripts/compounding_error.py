@@ -361,7 +361,11 @@ def dmcontrol(argv: list[str]) -> None:
 def main() -> None:
     argv = sys.argv[1:]
     command = argv.pop(0) if argv and argv[0] in ("chain", "dmcontrol") else "chain"
-    (chain if command == "chain" else dmcontrol)(argv)
+    try:
+        (chain if command == "chain" else dmcontrol)(argv)
+    except (ValueError, FileNotFoundError) as err:  # a refused checkpoint or run folder: one line
+        print(f"error: {err}", file=sys.stderr)
+        sys.exit(2)
 
 
 if __name__ == "__main__":

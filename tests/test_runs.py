@@ -98,7 +98,6 @@ def test_hydra_run_dir_below_a_regular_file_is_one_line(tmp_path):
     assert (tmp_path / "file").read_text() == "x"
 
 
-@pytest.mark.slow
 def test_a_multirun_sweep_dir_below_a_regular_file_is_one_line(tmp_path):
     (tmp_path / "file").write_text("x")
     res = _script("train.py", "-m", f"hydra.sweep.dir={tmp_path / 'file' / 'sweep'}", "seed=0,1", "logger=none",

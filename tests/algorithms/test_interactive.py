@@ -200,6 +200,7 @@ def test_a_round_that_labels_nothing(tmp_path):
     assert store.aggregate(3).shape == (100,)
 
 
+@pytest.mark.slow
 def test_a_resume_under_another_identity_or_with_fewer_rounds_is_refused(tmp_path):
     run(_cfg("env=point_mass_easy", "algo=dagger", "algo.rounds=2"), tmp_path)
     identity = json.loads((tmp_path / IDENTITY_FILE).read_text())

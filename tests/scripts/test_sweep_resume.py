@@ -114,6 +114,7 @@ def test_killed_dagger_sweep_resumes_after_its_first_round(tmp_path):
     assert status["status"] == "finished" and status["resumed"] is True
 
 
+@pytest.mark.slow
 def test_a_failed_job_lets_the_others_run_and_the_sweep_exits_2(tmp_path):
     """A job's bad input is its one line; the sweep runs the rest, names it, and exits 2."""
     sweep = tmp_path / "sweep"

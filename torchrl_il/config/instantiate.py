@@ -280,7 +280,8 @@ def validate(cfg: DictConfig) -> None:
     from torchrl_il.policies import POLICIES
     from torchrl_il.policies.backbones import BACKBONES
 
-    hit = _non_finite(OmegaConf.to_container(cfg, resolve=False))
+    container = OmegaConf.to_container(cfg, resolve=False)
+    hit = _non_finite(container)
     if hit:
         raise ConfigError(f"{hit[0]} must be a finite number, got {hit[1]}")
     for key, lowest in _MINIMA.items():
@@ -350,7 +351,9 @@ def validate(cfg: DictConfig) -> None:
     ):
         if value not in valid:
             raise ConfigError(f"unknown {key} {value!r}; valid choices: {', '.join(valid)}")
-    stray = [where for where in find_targets(cfg) if where != "policy._target_"]
+    # Hydra's own node (present when composed with it) configures Hydra, not the run.
+    stray = [where for where in find_targets({k: v for k, v in container.items() if k != "hydra"})
+             if where != "policy._target_"]
     if stray:
         raise ConfigError(f"{stray[0]} is refused: only policy._target_ names a callable")
     check_policy_target(cfg)
