@@ -60,11 +60,11 @@ def run(cfg: DictConfig, output_dir: str | Path, *, group: str | None = None) ->
         RunFolderBusy: another run is writing the folder.
     """
     validate(cfg)
-    finished = skip_if_finished(cfg, output_dir)  # a finished job of a restarted sweep
-    if finished is not None:
-        return finished
     output_dir = check_output_dir(output_dir, files=(RESULTS_FILE, CHECKPOINT_FILE))
     with RunFolder(output_dir):
+        finished = skip_if_finished(cfg, output_dir)  # a finished job of a restarted sweep
+        if finished is not None:
+            return finished
         return _run(cfg, output_dir, group=group)
 
 

@@ -1,5 +1,7 @@
 """Every bad input gets one line: the cheap cases of the reliability table, run as a user runs them."""
 
+import re
+
 import pytest
 
 from torchrl_il.testing.bad_inputs import (
@@ -51,8 +53,8 @@ def test_classify_reads_hydra_and_warnings():
     assert classify(nope, 1, "", HYDRA_ERROR) == ("hydra", "In 'config': Could not find 'env/nope'")
     other = Case("Config", "x", "train.py", ("env=nope",), ("train.lr",), accept=("hydra",))
     assert classify(other, 1, "", HYDRA_ERROR)[0] == "unclear"
-    assert classify(PROCEED, 0, "[WARNING] train.steps=0: the policy is untrained\n", "") == (
-        "proceeded", "[WARNING] train.steps=0: the policy is untrained")
+    said = "[2026-01-01 10:00:00,000][torchrl_il.config][WARNING] - train.steps=0: the policy is untrained\n"
+    assert classify(PROCEED, 0, said, "") == ("proceeded", "train.steps=0: the policy is untrained")
     assert classify(PROCEED, 0, "[INFO] done\n", "")[0] == "silent"
     # The last line counts, after tqdm's carriage returns.
     assert classify(REFUSE, 2, "", "bc: 10%\rbc: 20%\rerror: train.lr is inf\n")[1] == "error: train.lr is inf"
@@ -75,7 +77,7 @@ def fixtures(tmp_path_factory):
     return Fixtures(tmp_path_factory.mktemp("fixtures"))
 
 
-@pytest.mark.parametrize("case", cheap_cases(), ids=lambda c: c.name.replace(" ", "_"))
+@pytest.mark.parametrize("case", cheap_cases(), ids=lambda c: re.sub(r"\W+", "_", c.name).strip("_"))
 def test_cheap_bad_input_is_refused_in_one_line(case, fixtures, tmp_path):
     result = run_case(case, fixtures, base=tmp_path, timeout=180)
     assert result.outcome in case.accept, f"{case.command()}: {result.outcome}: {result.message}"

@@ -456,7 +456,7 @@ class BCTrainer:
             out = self._update()
             self.step += 1
             if terms is None:
-                terms = [k for k in out if k.startswith("loss_")]
+                terms = [k for k in out.keys() if k.startswith("loss_")]
             recent.extend([out[k].detach() for k in terms])
             bar.update(1)
             if self.step % 100 == 0 or self.step == steps:

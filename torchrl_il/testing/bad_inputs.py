@@ -15,7 +15,7 @@ the outcome from the exit status, the output and the folder:
 - ``traceback``: a Python traceback in the output;
 - ``silent``: exit 0 where a refusal (or a warning) was expected;
 - ``payload``: the marker file a planted pickle creates appeared;
-- ``skipped``: the case cannot be staged here (permissions do not bind root).
+- ``skipped``: the case cannot be staged here (a permission case, as root without ``setpriv``).
 
 ``scripts/reliability.py`` runs every case and writes ``docs/reliability.md``;
 ``tests/scripts/test_bad_inputs.py`` runs the cheap ones.
@@ -27,6 +27,7 @@ import hashlib
 import json
 import os
 import random
+import re
 import shutil
 import signal
 import subprocess
@@ -58,6 +59,9 @@ __all__ = [
 
 ROOT = Path(__file__).resolve().parents[2]
 WEIGHTS = ROOT / "torchrl_il" / "experts" / "weights"
+#: the user a permission case runs as when the harness runs as root, and how it is run
+NOBODY = 65534
+UNPRIVILEGED = ("setpriv", f"--reuid={NOBODY}", f"--regid={NOBODY}", "--clear-groups")
 OUTCOMES = ("refused", "hydra", "proceeded", "unclear", "half_written", "traceback", "silent", "payload",
             "skipped")
 GOOD_OUTCOMES = ("refused", "hydra", "proceeded")
@@ -70,6 +74,8 @@ DAGGER_ARGS = ("algo=dagger", "algo.rounds=2", "algo.labels_per_round=100", "alg
                "algo.steps_per_round=5", "env.num_envs=2", "policy.num_cells=[32,32]")
 HYDRA_MARK = "HYDRA_FULL_ERROR=1"
 TRACEBACK_MARK = "Traceback (most recent call last)"
+# Hydra's log lines start with "[time][logger][LEVEL] - ".
+_LOG_PREFIX = re.compile(r"^\[[^\]]*\]\[[^\]]*\]\[(\w+)\] - ")
 
 
 class _Payload:
@@ -197,8 +203,8 @@ def classify(case: Case, returncode: int | None, stdout: str, stderr: str, *, pa
             return "silent", _lines(output)[-1] if _lines(output) else ""
         if case.notice and not _contains(output, case.notice):
             return "silent", "no line says " + " or ".join(repr(n) for n in case.notice)
-        said = [line for line in _lines(output) if case.notice and _contains(line, case.notice)]
-        return "proceeded", said[0] if said else "finished"
+        said = [_LOG_PREFIX.sub("", line) for line in _lines(output) if case.notice and _contains(line, case.notice)]
+        return "proceeded", said[0] if said else "finished (exit 0), nothing from the file ran"
     if returncode < 0:
         return "unclear", f"killed by signal {-returncode}"
     if HYDRA_MARK in stderr:
@@ -225,11 +231,17 @@ class Fixtures:
         self.root = Path(root)
         self._locks = {name: threading.Lock() for name in ("dataset", "bc_run", "dagger_run")}
 
-    def script(self, name: str, *args: str, cwd: Path, timeout: float = 300) -> subprocess.CompletedProcess:
+    def script(self, name: str, *args: str, cwd: Path, timeout: float = 300,
+               unprivileged: bool = False) -> subprocess.CompletedProcess:
+        """Runs a script of the repository; ``unprivileged``: as the user ``nobody`` (from root)."""
         env = {k: v for k, v in os.environ.items() if k != "HYDRA_FULL_ERROR"}
         env.update(OMP_NUM_THREADS="1", WANDB_MODE="offline", WANDB_SILENT="true")
-        return subprocess.run([sys.executable, str(self.root / "scripts" / name), *args], cwd=cwd, env=env,
-                              capture_output=True, text=True, timeout=timeout)
+        command = [sys.executable, str(self.root / "scripts" / name), *args]
+        if unprivileged:
+            # File permissions do not bind root: the case runs as nobody, at home in its case folder.
+            command = [*UNPRIVILEGED, *command]
+            env.update(HOME=str(cwd), MPLCONFIGDIR=str(cwd / ".matplotlib"))
+        return subprocess.run(command, cwd=cwd, env=env, capture_output=True, text=True, timeout=timeout)
 
     def _make(self, name: str, script: str, args: Sequence[str]) -> Path:
         path = self.cache / name
@@ -410,9 +422,12 @@ def run_case(case: Case, fixtures: Fixtures, *, base: str | Path | None = None, 
         The :class:`CaseResult`; its message has the case folder written as ``TMP``.
     """
     t0 = time.perf_counter()
-    if case.needs_permissions and os.geteuid() == 0:
-        return CaseResult(case, "skipped", "file permissions do not bind root; run as a regular user")
+    unprivileged = case.needs_permissions and os.geteuid() == 0
+    if unprivileged and shutil.which(UNPRIVILEGED[0]) is None:
+        return CaseResult(case, "skipped", "file permissions do not bind root, and setpriv is missing")
     root = Path(tempfile.mkdtemp(prefix="case.", dir=base))
+    if unprivileged:
+        os.chown(root, NOBODY, NOBODY)
     ws = Workspace(root, fixtures)
     first = None
     try:
@@ -434,7 +449,7 @@ def run_case(case: Case, fixtures: Fixtures, *, base: str | Path | None = None, 
                 return CaseResult(case, "unclear", "the first run never got going: "
                                   + (_lines(log.read_text(errors="replace")) or [""])[-1][:200])
         try:
-            proc = fixtures.script(case.script, *args, cwd=root, timeout=timeout)
+            proc = fixtures.script(case.script, *args, cwd=root, timeout=timeout, unprivileged=unprivileged)
             returncode, stdout, stderr = proc.returncode, proc.stdout, proc.stderr
         except subprocess.TimeoutExpired as err:
             returncode = None
@@ -500,6 +515,8 @@ def run_cases(cases: Sequence[Case], *, jobs: int = 2, base: str | Path | None =
     """
     own = base is None
     base = Path(tempfile.mkdtemp(prefix="bad_inputs.")) if own else Path(base)
+    if own:
+        base.chmod(0o711)  # the permission cases' user must reach its case folder
     fixtures = Fixtures(base / "fixtures")
     lock = threading.Lock()
 
