@@ -214,3 +214,29 @@ def test_checkpoint_replaced_by_a_pickle_is_refused_unread(tmp_path, marker, mak
     with pytest.raises(CheckpointError, match=r"SAC checkpoint .*checkpoint.pt cannot be read safely.*"
                                               r"remove .*to start afresh"):
         make(tmp_path / "run").load()
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("planted", ["checkpoint.pt", "replay_buffer/prefetch.pkl"])
+def test_gail_resume_through_the_train_script_never_unpickles(tmp_path, marker, planted):
+    """``scripts/train.py algo=gail`` resuming a run folder with a planted pickle: one line or a clean run."""
+    run_dir = tmp_path / "run"
+    args = ["env=pendulum_swingup", "algo=gail", "algo.env_steps=64", "algo.init_random_steps=32",
+            "algo.frames_per_batch=32", "algo.eval_every=64", "algo.checkpoint_every=32", "env.num_envs=2",
+            "data.num_demos=1", "data.val_episodes=0", "eval.episodes=1", "eval.sample=false", "logger=none",
+            "train.batch_size=16", "policy.num_cells=[16,16]", "algo.critic_num_cells=[16,16]",
+            "algo.disc_num_cells=[16,16]", "algo.buffer_size=200", f"hydra.run.dir={run_dir}"]
+    env = {k: v for k, v in os.environ.items() if k != "HYDRA_FULL_ERROR"} | {"OMP_NUM_THREADS": "1"}
+    script = [sys.executable, str(ROOT / "scripts" / "train.py"), *args]
+    first = subprocess.run([*script, "algo.env_steps=32"], cwd=tmp_path, env=env, capture_output=True,
+                           text=True, timeout=300)
+    assert first.returncode == 0, first.stderr[-2000:]
+    (run_dir / "results.json").unlink()  # as if killed after its checkpoint
+    _plant(run_dir / "gail" / planted, marker)
+    proc = subprocess.run(script, cwd=tmp_path, env=env, capture_output=True, text=True, timeout=300)
+    assert "Traceback" not in proc.stderr, proc.stderr[-2000:]
+    if proc.returncode:
+        lines = [line for line in proc.stderr.splitlines() if line.strip()]
+        assert proc.returncode == 2 and len(lines) == 1 and "gail" in lines[0], proc.stderr[-2000:]
+        assert not (run_dir / "results.json").exists()
+    assert not marker.exists()

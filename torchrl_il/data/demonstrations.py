@@ -405,16 +405,7 @@ def collect_demonstrations(
         expert_name: recorded in the metadata.
 
     Example:
-        >>> from torchrl_il.data.tensor_files import (
-    DatasetError,
-    atomic_folder,
-    read_json,
-    read_tensor_table,
-    read_tensordict_storage,
-    write_tensor_table,
-)
-from torchrl_il.envs import make_env
-from torchrl_il.io import atomic_write_json
+        >>> from torchrl_il.envs import make_env
         >>> from torchrl_il.experts import make_expert
         >>> env = make_env("cartpole_balance")
         >>> demos = collect_demonstrations("cartpole_balance", make_expert(
