@@ -1,9 +1,13 @@
 import json
+import os
+import random
+import stat
+from fractions import Fraction
 
 import pytest
 import torch
 
-from torchrl_il.io import atomic_torch_save, atomic_write_json
+from torchrl_il.io import CheckpointError, atomic_torch_save, atomic_write_json, load_torch_file
 
 
 def test_atomic_json_replaces_whole_file(tmp_path):
@@ -33,3 +37,42 @@ def test_torch_save_loads_weights_only(tmp_path):
     atomic_torch_save({"w": torch.ones(2), "step": 3}, tmp_path / "c.pt")
     state = torch.load(tmp_path / "c.pt", weights_only=True)
     assert state["step"] == 3 and torch.equal(state["w"], torch.ones(2))
+
+
+def test_json_is_strict_and_takes_numpy_and_torch_scalars(tmp_path):
+    import numpy as np
+
+    path = atomic_write_json({"nan": float("nan"), "inf": [float("inf")], "np": np.float32(0.5),
+                              "t": torch.tensor(3), "ok": 1.5}, tmp_path / "r.json")
+    text = path.read_text()
+    assert "NaN" not in text and "Infinity" not in text
+    assert json.loads(text) == {"nan": None, "inf": [None], "np": 0.5, "t": 3, "ok": 1.5}
+
+
+@pytest.mark.parametrize("umask", [0o022, 0o027])
+def test_files_get_the_users_umask(tmp_path, umask):
+    previous = os.umask(umask)
+    try:
+        json_file = atomic_write_json({"a": 1}, tmp_path / "r.json")
+        torch_file = atomic_torch_save({"w": torch.ones(1)}, tmp_path / "c.pt")
+    finally:
+        os.umask(previous)
+    for path in (json_file, torch_file):
+        assert stat.S_IMODE(path.stat().st_mode) == 0o666 & ~umask
+
+
+def test_load_torch_file_refuses_anything_but_plain_tensors_in_one_line(tmp_path):
+    atomic_torch_save({"w": torch.ones(2), "step": 3}, tmp_path / "ok.pt")
+    assert load_torch_file(tmp_path / "ok.pt")["step"] == 3
+    with pytest.raises(CheckpointError, match=r"^checkpoint .*missing.pt does not exist or is not a file$"):
+        load_torch_file(tmp_path / "missing.pt")
+    torch.save({"f": Fraction(1, 2)}, tmp_path / "object.pt")
+    with pytest.raises(CheckpointError, match="holds objects other than tensors and numbers"):
+        load_torch_file(tmp_path / "object.pt")
+    rng = random.Random(0)
+    for i in range(200):  # whatever random bytes a torch parser meets, one line
+        path = tmp_path / f"random{i}.pt"
+        path.write_bytes(bytes(rng.randrange(256) for _ in range(rng.randrange(1, 400))))
+        with pytest.raises(CheckpointError) as err:
+            load_torch_file(path, what="expert")
+        assert "\n" not in str(err.value) and str(err.value).startswith(f"expert {path} cannot be read safely")

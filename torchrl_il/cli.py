@@ -91,7 +91,7 @@ def hydra_entry(cfg: DictConfig) -> dict:
             return _job_failed(output_dir, hc.job.num, error_line(err))
         fail(error_line(err))
     except Exception as err:
-        if not multirun or os.environ.get("HYDRA_FULL_ERROR") == "1":
+        if not multirun or _full_error():
             raise
         return _job_failed(output_dir, hc.job.num, f"{type(err).__name__}: {err}", with_traceback=True)
 
@@ -128,8 +128,10 @@ def collect_entry(cfg: DictConfig) -> None:
             num_envs=cfg.env.num_envs, expert_name=cfg.expert.kind,
         )
         path = save_demonstrations(dataset, cfg.out)
-    except (ValueError, FileNotFoundError, FileExistsError) as err:
-        fail(str(err))
+    except EXPLAINED_ERRORS as err:
+        if _full_error():
+            raise
+        fail(error_line(err))
     log.info(
         "wrote %s: %d episodes, %d transitions, expert return %.1f",
         path, dataset.num_episodes, len(dataset), dataset.metadata["return_mean"],

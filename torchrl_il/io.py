@@ -105,9 +105,11 @@ def load_torch_file(path: str | Path, *, what: str = "checkpoint") -> Any:
     try:
         return torch.load(path, weights_only=True, map_location="cpu")
     except Exception as err:  # noqa: BLE001 - any parse failure of a received file is one refusal
-        reason = str(err).strip().splitlines()[0] if str(err).strip() else type(err).__name__
         if "Weights only load failed" in str(err) or "Unsupported global" in str(err):
             reason = "it holds objects other than tensors and numbers (refused unread)"
+        else:
+            detail = str(err).strip().splitlines()[0] if str(err).strip() else type(err).__name__
+            reason = f"it is not a file written by torch.save ({detail})"
         raise CheckpointError(f"{what} {path} cannot be read safely: {reason}") from None
 
 

@@ -34,7 +34,7 @@ from torchrl_il.io import atomic_write_json, json_safe
 __all__ = [
     "IDENTITY_FILE",
     "LOCK_FILE",
-    "RESUMABLE_KEYS",
+    "UNCHECKED_ON_RESUME",
     "DivergenceError",
     "OutputPathError",
     "RunDirCheck",
@@ -51,7 +51,7 @@ __all__ = [
 LOCK_FILE = ".lock"
 IDENTITY_FILE = "identity.json"
 #: what may change when a run is resumed: its length, its parallelism, its progress bar
-RESUMABLE_KEYS = ("algo.rounds", "algo.env_steps", "algo.workers", "train.threads", "train.progress")
+UNCHECKED_ON_RESUME = ("algo.rounds", "algo.env_steps", "algo.workers", "train.threads", "train.progress")
 
 
 class OutputPathError(ValueError):
@@ -198,7 +198,7 @@ def identity_differences(saved: Mapping, current: Mapping) -> list[str]:
 def run_identity(cfg: DictConfig) -> dict:
     """What makes a resumed run the run that saved its folder: task, expert, algorithm,
     policy, backbone, seed, data and training settings (the per-round budget among the
-    algorithm's), less :data:`RESUMABLE_KEYS`, the logger and the evaluation."""
+    algorithm's), less :data:`UNCHECKED_ON_RESUME`, the logger and the evaluation."""
 
     def part(name: str):
         node = OmegaConf.select(cfg, name)
@@ -206,7 +206,7 @@ def run_identity(cfg: DictConfig) -> dict:
 
     identity = {"task": cfg.env.name, "expert": part("expert"), "algo": part("algo"), "policy": part("policy"),
                 "backbone": part("backbone"), "seed": cfg.seed, "data": part("data"), "train": part("train")}
-    for key in RESUMABLE_KEYS:
+    for key in UNCHECKED_ON_RESUME:
         group, name = key.split(".")
         if isinstance(identity.get(group), dict):
             identity[group].pop(name, None)

@@ -40,7 +40,7 @@ __all__ = [
     "IGNORED_KEYS",
     "Job",
     "NoFinishedRunError",
-    "RESUMABLE_KEYS",
+    "BUDGET_KEYS",
     "RESUMABLE_STATE",
     "RESULTS_FILE",
     "STATUS_FILE",
@@ -66,7 +66,7 @@ STATUS_FILE = "status.json"
 #: config keys that do not change a run's results: left out of its ``config_hash``
 IGNORED_KEYS = ("logger", "train.progress", "train.threads")
 #: budget keys an algorithm that resumes may raise on a finished run: it continues from its saved state
-RESUMABLE_KEYS = ("algo.rounds", "algo.env_steps")
+BUDGET_KEYS = ("algo.rounds", "algo.env_steps")
 #: the saved state from which interactive runs (rounds) and GAIL runs (checkpoint) resume
 RESUMABLE_STATE = ("interactive/state.pt", "gail/checkpoint.pt")
 #: the job statuses a sweep's summary counts
@@ -169,7 +169,7 @@ def skip_if_finished(cfg: DictConfig, output_dir: str | Path) -> dict | None:
     Raises:
         SweepConfigError: the folder's ``results.json`` holds another config's results
             (the message names the keys that differ), or cannot be read. A run that
-            resumes (:data:`RESUMABLE_STATE`) may differ in :data:`RESUMABLE_KEYS` only:
+            resumes (:data:`RESUMABLE_STATE`) may differ in :data:`BUDGET_KEYS` only:
             it continues with the larger budget.
     """
     output_dir = Path(output_dir)
@@ -192,7 +192,7 @@ def skip_if_finished(cfg: DictConfig, output_dir: str | Path) -> dict | None:
                  results_file, digest[:12])
         return saved
     keys = differing_keys(saved["config"], cfg)
-    if keys and set(keys) <= set(RESUMABLE_KEYS) and _resumable(output_dir):
+    if keys and set(keys) <= set(BUDGET_KEYS) and _resumable(output_dir):
         return None
     raise SweepConfigError(
         f"{output_dir} holds the results of another config (differs in {', '.join(keys) or 'config_hash'}): "
