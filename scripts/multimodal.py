@@ -139,7 +139,10 @@ def _sample_actions(policy, observation: torch.Tensor, n: int) -> torch.Tensor:
 
 
 def obstacle(args) -> str:
-    runs = read_results(args.multirun_dir)
+    sweep = read_results(args.multirun_dir)
+    if sweep.missing:
+        print(sweep.missing_line(), file=sys.stderr)
+    runs = sweep.runs
     results = [res for _, res in runs if res["task"] == TASK]
     if not results:
         raise SystemExit(f"error: no {TASK} runs below {args.multirun_dir}")
@@ -287,7 +290,10 @@ def reevaluate(runs: list, episodes: int, jobs: int = 1) -> list[dict]:
 
 
 def unimodal(args) -> str:
-    runs = read_results(args.multirun_dir)
+    sweep = read_results(args.multirun_dir)
+    if sweep.missing:
+        print(sweep.missing_line(), file=sys.stderr)
+    runs = sweep.runs
     results = reevaluate(runs, args.episodes, args.jobs) if args.episodes else [res for _, res in runs]
     rows = unimodal_rows(results)
     groups = {(r["task"], r["algo"]) for r in rows}

@@ -10,7 +10,6 @@ head samples at a start state beside the expert's, and rollouts drawn over the a
 
 from __future__ import annotations
 
-import json
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -21,6 +20,7 @@ from torchrl_il.analysis.checkpoints import load_policy_weights
 from torchrl_il.config import read_run_config
 from torchrl_il.io import CheckpointError, load_torch_file
 from torchrl_il.policies.backbones import policy_from_config
+from torchrl_il.sweeps import SweepContents, read_sweep
 from torchrl_il.envs import make_env
 from torchrl_il.evaluation.aggregate import confidence_interval
 from torchrl_il.evaluation.evaluate import labelled_rollout
@@ -149,11 +149,10 @@ def rollout_positions(policy, task: str, *, episodes: int, seed: int, interactio
     return torch.cat([first, data.get((keys.NEXT, keys.OBSERVATION))[..., :2]], 1)
 
 
-def read_results(multirun_dir: str | Path) -> list[tuple[Path, dict]]:
-    """``(run folder, results)`` of every completed run below a folder."""
-    out = []
-    for path in sorted(Path(multirun_dir).rglob("results.json")):
-        out.append((path.parent, json.loads(path.read_text())))
-    if not out:
-        raise FileNotFoundError(f"no results.json below {multirun_dir}: no run there completed")
-    return out
+def read_results(multirun_dir: str | Path) -> SweepContents:
+    """The completed runs ``(run folder, results)`` below a folder, and the jobs without results.
+
+    Raises:
+        NoFinishedRunError: no run below the folder completed.
+    """
+    return read_sweep(multirun_dir)
