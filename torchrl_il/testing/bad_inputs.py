@@ -561,7 +561,7 @@ FIGURES = (
     ("traceback", "ended in a Python traceback"),
     ("silent", "silently accepted"),
     ("payload", "payloads executed"),
-    ("skipped", "not staged here (file permissions do not bind root)"),
+    ("skipped", "not staged here (a permission case run as root without setpriv)"),
 )
 
 
