@@ -4,7 +4,7 @@ VENV ?= .venv
 PY := $(VENV)/bin/python
 PYTEST_ARGS ?= -n 2 --durations=15
 
-.PHONY: setup demo test bench bench-docs results interactive-results compounding-results multimodal-results nonmarkov-results learned-experts locomotion-results adversarial-results experts-doc reliability clean
+.PHONY: setup demo test behaviour reliability bench bench-docs results interactive-results compounding-results multimodal-results nonmarkov-results learned-experts locomotion-results adversarial-results experts-doc clean
 
 $(VENV)/.installed: pyproject.toml constraints.txt
 	python3 -m venv $(VENV)
@@ -152,3 +152,8 @@ adversarial-results: setup
 
 clean:
 	rm -rf outputs multirun wandb
+
+# The behaviour record (tests/behaviour/recorded.json): rerun every tiny case and compare
+# (a few minutes on 2 cores); exits 1 when a case differs from the record.
+behaviour: setup
+	OMP_NUM_THREADS=1 $(PY) scripts/behaviour.py compare --jobs 2

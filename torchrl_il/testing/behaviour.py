@@ -1,0 +1,427 @@
+"""A fixed set of tiny runs whose metrics are recorded, so that a later tree can be checked against them.
+
+Each :class:`Case` runs a real entry point (``scripts/train.py``, ``scripts/collect_demos.py``,
+``scripts/aggregate.py``) in a fresh folder with tiny budgets and one thread. :func:`run_case`
+returns its metrics as a flat mapping from a slash-joined key path to a number (or a boolean, a
+``None``, a hash): everything in ``results.json`` except timings and the config echo. A record
+(``tests/behaviour/recorded.json``) holds these mappings; :func:`compare_metrics` classifies a
+rerun against it as ``same`` (bit-identical), ``close`` (within round-off) or ``DIFFERS``, and
+:data:`EXPECTED` names the cases whose difference is intended.
+
+Example:
+    >>> from torchrl_il.testing.behaviour import compare_metrics, extract_metrics
+    >>> old = extract_metrics({"eval": {"return_mean": 1.0}, "time": {"total_s": 3.0}})
+    >>> old
+    {'eval/return_mean': 1.0}
+    >>> compare_metrics(old, {"eval/return_mean": 1.0 + 1e-12}).status
+    'close'
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import math
+import os
+import signal
+import subprocess
+import sys
+import tempfile
+import time
+from collections.abc import Iterable, Mapping
+from concurrent.futures import ThreadPoolExecutor
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Literal
+
+__all__ = [
+    "CASES",
+    "CONFIG_KEYS",
+    "EXPECTED",
+    "RTOL",
+    "ATOL",
+    "Case",
+    "Comparison",
+    "BehaviourError",
+    "extract_metrics",
+    "compare_metrics",
+    "classify",
+    "run_case",
+    "run_cases",
+    "select_cases",
+    "load_record",
+    "record_payload",
+    "default_record_path",
+]
+
+ROOT = Path(__file__).resolve().parents[2]
+SCRIPTS = ROOT / "scripts"
+
+RTOL = 1e-6
+"""Relative tolerance under which two floats count as the same up to round-off."""
+ATOL = 1e-12
+"""Absolute tolerance for values at zero (a return of 1e-39 against 0.0)."""
+
+Status = Literal["same", "close", "DIFFERS", "expected difference", "missing"]
+
+# Top-level keys of results.json that echo the configuration (the whole config, its hash, the
+# backbone's and the algorithm's options): options move between nodes in a refactor while the
+# metrics must not.
+CONFIG_KEYS = frozenset({"config", "config_hash", "backbone", "algo_settings"})
+
+EXPECTED: dict[str, str] = {}
+"""Case name -> why its metrics are meant to change; such a case shows ``expected difference``."""
+
+
+class BehaviourError(ValueError):
+    """A case that cannot run or be read, or a record that cannot be used."""
+
+
+def _is_timing(key: str) -> bool:
+    return key == "time" or "time" in key or key.endswith("_s") or key == "updates_per_s"
+
+
+def extract_metrics(results: Any, *, prefix: str = "") -> dict[str, Any]:
+    """The metrics of a ``results.json``, flattened, without timings or the config echo.
+
+    Kept: every number, boolean and ``None`` at any depth (lists indexed by position),
+    under keys like ``"rounds/1/eval/return_mean"``. Dropped: strings (names echo the
+    command), the top-level echoes of the configuration (:data:`CONFIG_KEYS`), and every
+    subtree whose key is ``time``, contains ``time`` or ends in ``_s``.
+
+    Args:
+        results: the parsed JSON.
+        prefix: key path of ``results`` itself.
+
+    Returns:
+        A flat mapping, keys sorted.
+    """
+    out: dict[str, Any] = {}
+    if isinstance(results, Mapping):
+        items: Iterable[tuple[str, Any]] = ((str(k), v) for k, v in results.items())
+    elif isinstance(results, list):
+        items = ((str(i), v) for i, v in enumerate(results))
+    else:
+        if results is None or isinstance(results, (bool, int, float)):
+            out[prefix] = results
+        return out
+    for key, value in items:
+        if isinstance(results, Mapping) and (_is_timing(key) or (not prefix and key in CONFIG_KEYS)):
+            continue
+        out.update(extract_metrics(value, prefix=f"{prefix}/{key}" if prefix else key))
+    return dict(sorted(out.items()))
+
+
+@dataclass(frozen=True)
+class Comparison:
+    """How a rerun's metrics stand against the record.
+
+    Attributes:
+        status: ``same``, ``close``, ``DIFFERS``, ``expected difference`` or ``missing``.
+        differences: ``(key, recorded, now)`` for each differing key, in key order.
+        reason: for an expected difference, why.
+    """
+
+    status: Status
+    differences: tuple[tuple[str, Any, Any], ...] = ()
+    reason: str = ""
+
+    def line(self, name: str, *, shown: int = 3) -> str:
+        """One line for a report: the case, its status and the first differing keys."""
+        text = f"{name}: {self.status}"
+        if self.reason:
+            text += f" ({self.reason})"
+        if self.differences:
+            parts = [f"{k} recorded {a!r} now {b!r}" for k, a, b in self.differences[:shown]]
+            more = len(self.differences) - shown
+            text += ": " + "; ".join(parts) + (f"; and {more} more" if more > 0 else "")
+        return text
+
+
+_ABSENT = "<absent>"
+
+
+def _close(a: Any, b: Any) -> bool:
+    # Only floats carry round-off; a count that changes, or changes type, is a change.
+    return type(a) is float and type(b) is float and math.isclose(a, b, rel_tol=RTOL, abs_tol=ATOL)
+
+
+def compare_metrics(recorded: Mapping[str, Any], now: Mapping[str, Any]) -> Comparison:
+    """Compare two flat metric mappings.
+
+    ``same`` when every key and value is identical (``1`` and ``1.0`` are not: a type
+    change is a change); ``close`` when the keys match and each differing value is a
+    float within :data:`RTOL` (or :data:`ATOL` near zero); ``DIFFERS`` otherwise.
+
+    Args:
+        recorded: the recorded metrics.
+        now: the rerun's metrics.
+
+    Returns:
+        The :class:`Comparison`, whose ``differences`` list every key that is not identical.
+    """
+    differences = []
+    for key in sorted(set(recorded) | set(now)):
+        a, b = recorded.get(key, _ABSENT), now.get(key, _ABSENT)
+        if type(a) is not type(b) or a != b:
+            differences.append((key, a, b))
+    if not differences:
+        return Comparison("same")
+    if all(_close(a, b) for _, a, b in differences):
+        return Comparison("close", tuple(differences))
+    return Comparison("DIFFERS", tuple((k, a, b) for k, a, b in differences if not _close(a, b)))
+
+
+def classify(name: str, recorded: Mapping[str, Any] | None, now: Mapping[str, Any],
+             *, expected: Mapping[str, str] = EXPECTED) -> Comparison:
+    """Compare one case and apply the table of expected differences.
+
+    Args:
+        name: the case.
+        recorded: its recorded metrics, ``None`` when the record lacks the case.
+        now: its metrics now.
+        expected: case name -> why it is meant to differ.
+
+    Returns:
+        ``missing`` for a case the record lacks; a ``DIFFERS`` of a case in ``expected``
+        becomes ``expected difference`` with the reason; otherwise :func:`compare_metrics`.
+    """
+    if recorded is None:
+        return Comparison("missing", reason="not in the record; run record")
+    result = compare_metrics(recorded, now)
+    if result.status == "DIFFERS" and name in expected:
+        return Comparison("expected difference", result.differences, expected[name])
+    if result.status != "DIFFERS" and name in expected:
+        return Comparison(result.status, result.differences, f"a difference was expected: {expected[name]}")
+    return result
+
+
+@dataclass(frozen=True)
+class Case:
+    """One tiny run of an entry point.
+
+    Attributes:
+        name: the case's name in the record.
+        script: the script under ``scripts/``.
+        args: its command-line arguments; the runner adds the run folder.
+        kind: ``train`` (a ``results.json``), ``resume`` (a run killed by SIGKILL after its
+            first round, then run again), ``collect`` (a demonstration dataset) or
+            ``aggregate`` (a 2-job multirun summarized by ``scripts/aggregate.py``).
+    """
+
+    name: str
+    script: str
+    args: tuple[str, ...]
+    kind: Literal["train", "resume", "collect", "aggregate"] = "train"
+
+    def command(self, folder: Path) -> list[str]:
+        """The command line of the case's main run, with its output under ``folder``."""
+        if self.kind == "collect":
+            where = [f"out={folder / 'dataset'}", f"hydra.run.dir={folder / 'run'}"]
+        elif self.kind == "aggregate":
+            # Hydra reads --multirun only in front of the overrides.
+            return [sys.executable, str(SCRIPTS / self.script), "-m", *self.args,
+                    f"hydra.sweep.dir={folder / 'sweep'}"]
+        else:
+            where = [f"hydra.run.dir={folder / 'run'}"]
+        return [sys.executable, str(SCRIPTS / self.script), *self.args, *where]
+
+
+# Every run: no logger, no progress bar, one thread, two evaluation episodes, two envs, a small net.
+QUIET = ("logger=none", "train.progress=false", "train.threads=1", "eval.episodes=2", "env.num_envs=2",
+         "policy.num_cells=[32,32]")
+BC = (*QUIET, "env=point_mass_easy", "train.steps=20", "data.num_demos=1", "data.val_episodes=1")
+ROUNDS = (*QUIET, "algo.labels_per_round=100", "algo.episode_steps=50", "algo.steps_per_round=30")
+DAGGER = (*ROUNDS, "env=reacher_easy", "algo=dagger", "algo.rounds=3")
+GAIL = (*QUIET, "env=pendulum_swingup", "algo=gail", "algo.env_steps=256", "algo.init_random_steps=64",
+        "algo.frames_per_batch=32", "algo.eval_every=128", "algo.checkpoint_every=128", "data.num_demos=1",
+        "data.val_episodes=1", "eval.sample=false", "train.batch_size=32", "algo.critic_num_cells=[32,32]",
+        "algo.disc_num_cells=[32,32]", "algo.buffer_size=1000", "algo.bc_steps=20")
+HEADS = ("gaussian", "deterministic", "mog", "cvae", "realnvp", "svgd", "autoregressive")
+
+CASES: tuple[Case, ...] = (
+    *(Case(f"bc_{head}", "train.py", (*BC, f"policy={head}")) for head in HEADS),
+    *(Case(f"bc_{head}_compiled", "train.py", (*BC, f"policy={head}", "train.compile=true"))
+      for head in ("gaussian", "deterministic")),
+    Case("bc_history", "train.py", (*BC, "env=cartpole_balance", "backbone=history", "backbone.length=4")),
+    Case("bc_lstm", "train.py", (*BC, "env=cartpole_balance", "backbone=lstm", "backbone.hidden_size=32",
+                                 "backbone.sequence_length=8")),
+    Case("bc_sincos", "train.py", (*BC, "env=reacher_easy", "backbone.angles=sincos")),
+    Case("dagger_workers0", "train.py", (*DAGGER, "algo.workers=0")),
+    Case("dagger_workers2", "train.py", (*DAGGER, "algo.workers=2")),
+    Case("dagger_killed_resumed", "train.py", (*DAGGER, "algo.workers=0"), kind="resume"),
+    Case("dart", "train.py", (*ROUNDS, "env=reacher_easy", "algo=dart", "algo.rounds=2", "algo.noise_std=0.3")),
+    Case("hg_dagger_expert_gate", "train.py", (*ROUNDS, "env=point_mass_easy", "algo=hg_dagger", "algo.rounds=2",
+                                               "algo.threshold=1.0", "algo.max_steps_factor=1")),
+    Case("hg_dagger_ensemble_gate", "train.py", (*ROUNDS, "env=reacher_easy", "algo=hg_dagger_ensemble",
+                                                 "algo.rounds=2", "algo.ensemble_size=2", "algo.max_steps_factor=2")),
+    Case("hg_dagger_ensemble_sincos", "train.py", (*ROUNDS, "env=reacher_easy", "algo=hg_dagger_ensemble",
+                                                   "algo.rounds=2", "algo.ensemble_size=2",
+                                                   "algo.max_steps_factor=2", "backbone.angles=sincos")),
+    Case("bc_corrective", "train.py", (*ROUNDS, "env=cartpole_swingup", "algo=bc_corrective", "algo.rounds=2")),
+    Case("gail", "train.py", GAIL),
+    Case("collect_demos", "collect_demos.py", ("env=point_mass_easy", "episodes=2"), kind="collect"),
+    Case("aggregate", "train.py", (*BC, "env=cartpole_balance", "seed=0,1"), kind="aggregate"),
+)
+"""The recorded cases, cheapest first within each group."""
+
+
+def select_cases(only: str | None = None, cases: Iterable[Case] = CASES) -> list[Case]:
+    """The cases whose name contains ``only`` (all when ``None``).
+
+    Raises:
+        BehaviourError: when no case matches, naming the valid names.
+    """
+    cases = list(cases)
+    chosen = [c for c in cases if only is None or only in c.name]
+    if not chosen:
+        raise BehaviourError(f"--only {only!r} matches no case; cases: {', '.join(c.name for c in cases)}")
+    return chosen
+
+
+def _env() -> dict[str, str]:
+    return {**os.environ, "OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1", "WANDB_MODE": "offline",
+            "WANDB_SILENT": "true"}
+
+
+def _check(proc: subprocess.CompletedProcess, case: Case) -> None:
+    if proc.returncode != 0:
+        tail = (proc.stderr or "").strip().splitlines()[-1:] or ["no output"]
+        raise BehaviourError(f"case {case.name}: {case.script} exited {proc.returncode}: {tail[0]}")
+
+
+def _run(cmd: list[str], case: Case, cwd: Path, timeout: float) -> None:
+    proc = subprocess.run(cmd, cwd=cwd, env=_env(), capture_output=True, text=True, timeout=timeout)
+    _check(proc, case)
+
+
+def _read_json(path: Path, case: Case) -> Any:
+    try:
+        return json.loads(path.read_text())
+    except (OSError, json.JSONDecodeError) as exc:
+        raise BehaviourError(f"case {case.name}: cannot read {path.name}: {exc}") from None
+
+
+def _kill_after_first_round(cmd: list[str], case: Case, folder: Path, timeout: float) -> None:
+    state = folder / "run" / "interactive" / "state.pt"
+    proc = subprocess.Popen(cmd, cwd=folder, env=_env(), stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    deadline = time.monotonic() + timeout
+    try:
+        while proc.poll() is None and not state.is_file() and time.monotonic() < deadline:
+            time.sleep(0.02)
+    finally:
+        if proc.poll() is None:
+            proc.send_signal(signal.SIGKILL)
+        proc.wait()
+    if (folder / "run" / "results.json").exists() or not state.is_file():
+        raise BehaviourError(f"case {case.name}: the run ended or stalled before it could be killed")
+
+
+def _collect_metrics(folder: Path, case: Case) -> dict[str, Any]:
+    data = folder / "dataset"
+    meta = _read_json(data / "metadata.json", case)
+    metrics = extract_metrics({k: v for k, v in meta.items() if k != "tensors"})
+    for entry in meta.get("tensors", []):
+        name = ".".join(entry["key"])
+        metrics[f"tensors/{name}/sha256"] = hashlib.sha256((data / "tensors" / entry["file"]).read_bytes()).hexdigest()
+        metrics[f"tensors/{name}/shape"] = "x".join(map(str, entry["shape"]))
+        metrics[f"tensors/{name}/dtype"] = entry["dtype"]
+    return dict(sorted(metrics.items()))
+
+
+def _aggregate_metrics(folder: Path, case: Case, timeout: float) -> dict[str, Any]:
+    sweep = folder / "sweep"
+    metrics: dict[str, Any] = {}
+    for path in sorted(sweep.rglob("results.json")):
+        job = path.parent.relative_to(sweep).as_posix()
+        metrics.update({f"jobs/{job}/{k}": v for k, v in extract_metrics(_read_json(path, case)).items()})
+    _run([sys.executable, str(SCRIPTS / "aggregate.py"), str(sweep), "--out", str(folder / "summary")],
+         case, folder, timeout)
+    summary = folder / "summary"
+    if not (summary / "summary.md").is_file():
+        raise BehaviourError(f"case {case.name}: aggregate.py wrote no summary.md")
+    metrics.update(extract_metrics(_read_json(summary / "summary.json", case), prefix="summary"))
+    # The printed table too, row by row, exactly as written.
+    rows = [line for line in (summary / "summary.md").read_text().splitlines()
+            if line.startswith("|") and "---" not in line]
+    for i, row in enumerate(rows):
+        metrics[f"summary_table/{i}"] = row
+    return dict(sorted(metrics.items()))
+
+
+def run_case(case: Case, *, timeout: float = 600.0) -> dict[str, Any]:
+    """Run one case in a fresh temporary folder and return its metrics.
+
+    Args:
+        case: the case.
+        timeout: seconds allowed to each subprocess.
+
+    Returns:
+        The flat metrics (:func:`extract_metrics` of its ``results.json``; for ``collect``
+        the dataset's metadata numbers and a SHA-256 of each tensor file; for ``aggregate``
+        each job's metrics and the rows of the summary table).
+
+    Raises:
+        BehaviourError: when a subprocess fails, in one line naming the case.
+    """
+    with tempfile.TemporaryDirectory(prefix=f"behaviour_{case.name}_") as tmp:
+        folder = Path(tmp)
+        cmd = case.command(folder)
+        try:
+            if case.kind == "resume":
+                _kill_after_first_round(cmd, case, folder, timeout)
+            _run(cmd, case, folder, timeout)
+        except subprocess.TimeoutExpired:
+            raise BehaviourError(f"case {case.name}: {case.script} ran past {timeout:.0f} s") from None
+        if case.kind == "collect":
+            return _collect_metrics(folder, case)
+        if case.kind == "aggregate":
+            return _aggregate_metrics(folder, case, timeout)
+        return extract_metrics(_read_json(folder / "run" / "results.json", case))
+
+
+def run_cases(cases: Iterable[Case], *, jobs: int = 1, timeout: float = 600.0):
+    """Run cases ``jobs`` at a time; yield ``(case, metrics or BehaviourError, seconds)`` in order."""
+
+    def one(case: Case):
+        start = time.perf_counter()
+        try:
+            result: dict[str, Any] | BehaviourError = run_case(case, timeout=timeout)
+        except BehaviourError as exc:
+            result = exc
+        return case, result, time.perf_counter() - start
+
+    with ThreadPoolExecutor(max_workers=max(1, jobs)) as pool:
+        yield from pool.map(one, cases)
+
+
+def default_record_path() -> Path:
+    """``tests/behaviour/recorded.json`` of this checkout."""
+    return ROOT / "tests" / "behaviour" / "recorded.json"
+
+
+def record_payload(metrics: Mapping[str, Mapping[str, Any]], cases: Iterable[Case] = CASES) -> dict[str, Any]:
+    """The JSON document of a record: each case's command (without folders) and metrics."""
+    by_name = {c.name: c for c in cases}
+    return {
+        "format": 1,
+        "tolerance": {"rtol": RTOL, "atol": ATOL},
+        "cases": {name: {"script": by_name[name].script, "kind": by_name[name].kind,
+                         "args": list(by_name[name].args), "metrics": dict(values)}
+                  for name, values in metrics.items()},
+    }
+
+
+def load_record(path: Path) -> dict[str, dict[str, Any]]:
+    """Case name -> recorded metrics, from a record file.
+
+    Raises:
+        BehaviourError: for a missing or malformed record, in one line naming the file.
+    """
+    try:
+        doc = json.loads(Path(path).read_text())
+        return {name: dict(entry["metrics"]) for name, entry in doc["cases"].items()}
+    except FileNotFoundError:
+        raise BehaviourError(f"record {path} does not exist; run: python scripts/behaviour.py record") from None
+    except (OSError, json.JSONDecodeError, KeyError, TypeError, AttributeError) as exc:
+        raise BehaviourError(f"record {path} is not a behaviour record: {exc}") from None
