@@ -10,6 +10,8 @@ and for interactive imitation (DAgger and its relatives)::
     from torchrl_il import MixturePolicy, collect_rollouts, make_beta_schedule, RoundStore
 """
 
+import importlib
+import importlib.util
 import os
 
 __version__ = "0.1.0"
@@ -20,22 +22,47 @@ __version__ = "0.1.0"
 if "MUJOCO_GL" not in os.environ and not (os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY")):
     os.environ["MUJOCO_GL"] = "disable"
 
-from torchrl_il.algorithms import BCTrainer
-from torchrl_il.collectors import MixturePolicy, collect_rollouts, make_beta_schedule
-from torchrl_il.data import (
-    RoundStore,
-    collect_corrective,
-    collect_demonstrations,
-    load_demonstrations,
-    save_demonstrations,
-    split_by_episode,
-)
-from torchrl_il.envs import list_tasks, make_env, register_task
-from torchrl_il.evaluation import evaluate, normalized_return
-from torchrl_il.experts import make_expert
-from torchrl_il.objectives import BehaviorCloningLoss, make_loss
-from torchrl_il.policies import make_policy
-from torchrl_il.policies.backbones import build_policy
+# The public names, imported on first use (PEP 562): ``import torchrl_il.io`` does not
+# load the whole stack, and ``from torchrl_il import make_env`` loads only what it needs.
+_PUBLIC = {
+    "BCTrainer": "torchrl_il.algorithms",
+    "MixturePolicy": "torchrl_il.collectors",
+    "collect_rollouts": "torchrl_il.collectors",
+    "make_beta_schedule": "torchrl_il.collectors",
+    "RoundStore": "torchrl_il.data",
+    "collect_corrective": "torchrl_il.data",
+    "collect_demonstrations": "torchrl_il.data",
+    "load_demonstrations": "torchrl_il.data",
+    "save_demonstrations": "torchrl_il.data",
+    "split_by_episode": "torchrl_il.data",
+    "list_tasks": "torchrl_il.envs",
+    "make_env": "torchrl_il.envs",
+    "register_task": "torchrl_il.envs",
+    "evaluate": "torchrl_il.evaluation",
+    "normalized_return": "torchrl_il.evaluation",
+    "make_expert": "torchrl_il.experts",
+    "BehaviorCloningLoss": "torchrl_il.objectives",
+    "make_loss": "torchrl_il.objectives",
+    "make_policy": "torchrl_il.policies",
+    "build_policy": "torchrl_il.policies.backbones",
+}
+
+
+def __getattr__(name: str):
+    module = _PUBLIC.get(name)
+    if module is None:
+        # A subpackage, as ``torchrl_il.envs`` after ``import torchrl_il``.
+        if not name.startswith("_") and importlib.util.find_spec(f"{__name__}.{name}") is not None:
+            return importlib.import_module(f"{__name__}.{name}")
+        raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+    value = getattr(importlib.import_module(module), name)
+    globals()[name] = value  # later lookups skip this function
+    return value
+
+
+def __dir__() -> list[str]:
+    return sorted([*globals(), *_PUBLIC])
+
 
 __all__ = [
     "BCTrainer",
