@@ -15,6 +15,7 @@ from torchrl_il.testing.behaviour import (
     load_record,
     record_payload,
     run_case,
+    section_metrics,
     select_cases,
 )
 
@@ -127,6 +128,62 @@ def test_the_record_covers_every_case_and_round_trips(tmp_path):
 
 def test_cheapest_case_matches_the_record():
     (case,) = [c for c in CASES if c.name == "bc_gaussian"]
+    recorded = load_record(default_record_path())[case.name]
+    result = classify(case.name, recorded, run_case(case, timeout=120))
+    assert result.status in ("same", "close"), result.line(case.name)
+
+
+PAGE = """## A study
+
+Produced by:
+
+```bash
+python scripts/study.py 12 runs --doc docs/results.md
+```
+
+From 10 demonstrations, in 3.5 minutes per run.
+
+| task | backbone | return | per seed | minutes per run | share |
+|---|---|---|---|---|---|
+| cartpole_balance | history k=4 | 0.510 ± 0.025 | 0.50, 0.52 | 2.0 | 100% (1 of 1) |
+| cartpole_balance | mlp | 1,250 | nan | 1.5 | 40% |
+
+- lstm: success 95%, at least 90%: yes.
+![figure](study.png)
+"""
+
+
+def test_section_metrics_read_numbers_and_labels_not_commands_or_timings():
+    assert section_metrics(PAGE) == {
+        "table0/0/task": "cartpole_balance",
+        "table0/0/backbone": "history k=4",
+        "table0/0/return/0": 0.51,
+        "table0/0/return/1": 0.025,
+        "table0/0/per seed/0": 0.5,
+        "table0/0/per seed/1": 0.52,
+        "table0/0/share": "100% (1 of 1)",
+        "table0/1/task": "cartpole_balance",
+        "table0/1/backbone": "mlp",
+        "table0/1/return": 1250.0,
+        "table0/1/per seed": pytest.approx(float("nan"), nan_ok=True),
+        "table0/1/share": 40.0,
+        "text/15/0": 95.0,
+        "text/15/1": 90.0,
+    }
+
+
+def test_analysis_cases_name_their_folders_by_placeholder():
+    analysis = [c for c in CASES if c.kind == "analysis"]
+    assert {c.script for c in analysis} == {"compounding_error.py", "multimodal.py", "nonmarkov.py", "adversarial.py"}
+    for case in analysis:
+        assert bool(case.runs) + (case.inputs is not None) <= 1
+        assert "{doc}" in case.args
+        if case.runs or case.inputs:
+            assert "{runs}" in case.args
+
+
+def test_cheapest_analysis_case_matches_the_record():
+    (case,) = [c for c in CASES if c.name == "analysis_nonmarkov_copycat"]
     recorded = load_record(default_record_path())[case.name]
     result = classify(case.name, recorded, run_case(case, timeout=120))
     assert result.status in ("same", "close"), result.line(case.name)

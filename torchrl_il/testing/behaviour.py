@@ -1,9 +1,10 @@
 """A fixed set of tiny runs whose metrics are recorded, so that a later tree can be checked against them.
 
 Each :class:`Case` runs a real entry point (``scripts/train.py``, ``scripts/collect_demos.py``,
-``scripts/aggregate.py``) in a fresh folder with tiny budgets and one thread. :func:`run_case`
-returns its metrics as a flat mapping from a slash-joined key path to a number (or a boolean, a
-``None``, a hash): everything in ``results.json`` except timings and the config echo. A record
+``scripts/aggregate.py`` and the analysis scripts) in a fresh folder with tiny budgets and one
+thread. :func:`run_case` returns its metrics as a flat mapping from a slash-joined key path to a
+number (or a boolean, a ``None``, a hash, a label): everything in ``results.json`` except timings
+and the config echo, or for an analysis script the numbers of the page section it writes. A record
 (``tests/behaviour/recorded.json``) holds these mappings; :func:`compare_metrics` classifies a
 rerun against it as ``same`` (bit-identical), ``close`` (within round-off) or ``DIFFERS``, and
 :data:`EXPECTED` names the cases whose difference is intended.
@@ -23,6 +24,7 @@ import hashlib
 import json
 import math
 import os
+import re
 import signal
 import subprocess
 import sys
@@ -36,6 +38,8 @@ from typing import Any, Literal
 
 __all__ = [
     "CASES",
+    "ANALYSIS_CASES",
+    "SYNTHETIC_RUNS",
     "CONFIG_KEYS",
     "EXPECTED",
     "RTOL",
@@ -44,6 +48,7 @@ __all__ = [
     "Comparison",
     "BehaviourError",
     "extract_metrics",
+    "section_metrics",
     "compare_metrics",
     "classify",
     "run_case",
@@ -206,16 +211,28 @@ class Case:
         args: its command-line arguments; the runner adds the run folder.
         kind: ``train`` (a ``results.json``), ``resume`` (a run killed by SIGKILL after its
             first round, then run again), ``collect`` (a demonstration dataset) or
-            ``aggregate`` (a 2-job multirun summarized by ``scripts/aggregate.py``).
+            ``aggregate`` (a 2-job multirun summarized by ``scripts/aggregate.py``) or
+            ``analysis`` (an analysis script over a folder of runs, read from the section of
+            the results page it writes); its ``args`` name the runs folder, the page and the
+            figure as ``{runs}``, ``{doc}`` and ``{png}``.
+        runs: for ``analysis``, the overrides of a ``scripts/train.py`` multirun that makes
+            the runs folder.
+        inputs: for ``analysis``, the name of a fixed set of run folders in
+            :data:`SYNTHETIC_RUNS` written as the runs folder instead.
     """
 
     name: str
     script: str
     args: tuple[str, ...]
-    kind: Literal["train", "resume", "collect", "aggregate"] = "train"
+    kind: Literal["train", "resume", "collect", "aggregate", "analysis"] = "train"
+    runs: tuple[str, ...] = ()
+    inputs: str | None = None
 
     def command(self, folder: Path) -> list[str]:
         """The command line of the case's main run, with its output under ``folder``."""
+        if self.kind == "analysis":
+            places = {"runs": str(folder / "runs"), "doc": str(folder / "page.md"), "png": str(folder / "figure.png")}
+            return [sys.executable, str(SCRIPTS / self.script), *(a.format(**places) for a in self.args)]
         if self.kind == "collect":
             where = [f"out={folder / 'dataset'}", f"hydra.run.dir={folder / 'run'}"]
         elif self.kind == "aggregate":
@@ -264,6 +281,113 @@ CASES: tuple[Case, ...] = (
     Case("aggregate", "train.py", (*BC, "env=cartpole_balance", "seed=0,1"), kind="aggregate"),
 )
 """The recorded cases, cheapest first within each group."""
+
+
+def _write_run(root: Path, name: str, result: dict[str, Any], cfg: dict[str, Any]) -> None:
+    run = root / name
+    (run / ".hydra").mkdir(parents=True)
+    (run / "results.json").write_text(json.dumps(result))
+    # JSON is YAML, so the config needs no YAML writer.
+    (run / ".hydra" / "config.yaml").write_text(json.dumps(cfg))
+
+
+def _bc_run(root: Path, name: str, *, task: str, seed: int, backbone: dict[str, Any], value: float,
+            success: float | None = None, val_loss: float = -1.0, val_error: float = 0.1, expert: str = "scripted",
+            algo: str = "bc") -> None:
+    result = {"task": task, "algo": algo, "policy": "gaussian", "backbone": backbone, "seed": seed,
+              "eval": {"normalized_return": value, "success_rate": success, "val_loss": val_loss,
+                       "val_action_error": val_error, "episodes": 10},
+              "data": {"demo_episodes": 10, "expert_labels": 10000}, "time": {"total_s": 60.0}}
+    cfg = {"expert": {"kind": expert}, "algo": {"name": algo, "mix_mode": "episode"}, "backbone": backbone,
+           "train": {"steps": 100, "batch_size": 64}, "seed": seed}
+    _write_run(root, name, result, cfg)
+
+
+def _nonmarkov_memory(root: Path) -> None:
+    for seed in range(3):
+        for label, backbone, success in (("mlp", {"name": "mlp"}, 0.4 + 0.1 * seed),
+                                         ("history", {"name": "history", "length": 4}, 0.6 + 0.05 * seed),
+                                         ("lstm", {"name": "lstm"}, 1.0 - 0.05 * seed)):
+            _bc_run(root, f"{label}{seed}", task="point_mass_cue", seed=seed, backbone=backbone,
+                    value=0.3 + success / 2, success=success)
+
+
+def _nonmarkov_history(root: Path) -> None:
+    for seed in range(3):
+        for expert in ("delayed", "smoothed"):
+            for label, backbone, gain in (("mlp", {"name": "mlp"}, 0.0),
+                                          ("history4", {"name": "history", "length": 4}, 0.3),
+                                          ("history8", {"name": "history", "length": 8}, 0.35),
+                                          ("lstm", {"name": "lstm"}, 0.4)):
+                _bc_run(root, f"{expert}_{label}{seed}", task="cartpole_balance", seed=seed, backbone=backbone,
+                        expert=expert, value=0.5 + gain + 0.01 * seed, val_loss=-1.0 - gain - 0.02 * seed,
+                        val_error=0.2 - gain / 4 + 0.005 * seed)
+
+
+def _nonmarkov_copycat(root: Path) -> None:
+    copy = {"name": "mlp", "previous_action": True}
+    for seed, (clean, copied, dropped, dagger) in enumerate([(1.0, 0.3, 0.95, 0.6), (0.98, 0.35, 0.97, 0.7),
+                                                             (0.99, 0.25, 0.9, 0.65)]):
+        _bc_run(root, f"clean{seed}", task="cartpole_balance", seed=seed, backbone={"name": "mlp"}, value=clean)
+        _bc_run(root, f"copy{seed}", task="cartpole_balance", seed=seed, backbone=copy, value=copied)
+        _bc_run(root, f"drop{seed}", task="cartpole_balance", seed=seed, backbone={**copy, "action_dropout": 0.5},
+                value=dropped)
+        _bc_run(root, f"dagger{seed}", task="cartpole_balance", seed=seed, backbone=copy, value=dagger,
+                algo="dagger")
+
+
+def _adversarial(root: Path) -> None:
+    for seed in range(3):
+        for algo, bc_steps, final in (("bc", 0, 0.5), ("dagger", 0, 0.8), ("gail", 0, 0.6), ("gail", 500, 0.7)):
+            name = f"{algo}{'_bc' if bc_steps else ''}{seed}"
+            value = final + 0.02 * seed
+            result: dict[str, Any] = {"task": "cartpole_swingup", "algo": algo, "seed": seed,
+                                      "eval": {"normalized_return": value}, "time": {"total_s": 120.0},
+                                      "data": {"expert_labels": 10_000}}
+            if algo == "gail":
+                result["algo_settings"] = {"bc_steps": bc_steps}
+                result["data"]["env_steps"] = 40_000
+                result["evaluations"] = [{"env_steps": steps, "expert_labels": 10_000,
+                                          "normalized_return": value * steps / 40_000}
+                                         for steps in (10_000, 20_000, 40_000)]
+            elif algo == "dagger":
+                result["data"] = {"expert_labels": 40_000, "env_steps": 40_000}
+                result["rounds"] = [{"data": {"expert_labels": 10_000 * (i + 1)},
+                                     "eval": {"normalized_return": value * (i + 1) / 4}} for i in range(4)]
+            _write_run(root, name, result, {"algo": {"name": algo}, "seed": seed})
+
+
+SYNTHETIC_RUNS = {"nonmarkov_memory": _nonmarkov_memory, "nonmarkov_history": _nonmarkov_history,
+                  "nonmarkov_copycat": _nonmarkov_copycat, "adversarial": _adversarial}
+"""Name -> writer of a fixed folder of finished runs (``results.json`` and ``.hydra/config.yaml``
+each): inputs for the analysis scripts whose tables read only these files."""
+
+# The analysis scripts' budgets are those of their tests under tests/analysis/.
+OBSTACLE_RUNS = ("env=point_mass_obstacle", "data.num_demos=2", "data.val_episodes=1", "train.steps=20",
+                 "train.val_every=0", "eval.episodes=2", "logger=none", "train.progress=false", "train.threads=1",
+                 "policy.num_cells=[32]", "policy=gaussian,mog,cvae")
+DRIFT_RUNS = ("env=point_mass_easy", "algo.rounds=2", "algo.labels_per_round=200", "algo.episode_steps=100",
+              "algo.steps_per_round=30", "eval.episodes=2", "logger=none", "train.progress=false", "train.threads=1",
+              "policy=deterministic", "policy.num_cells=[32]", "algo=bc,dagger")
+PAGE = ("--doc", "{doc}", "--png", "{png}")
+
+ANALYSIS_CASES: tuple[Case, ...] = (
+    Case("analysis_compounding_chain", "compounding_error.py",
+         ("chain", "--rollouts", "500", "--bootstrap", "50", "--steps", "300", *PAGE), kind="analysis"),
+    Case("analysis_compounding_dmcontrol", "compounding_error.py",
+         ("dmcontrol", "{runs}", "--episodes", "2", "--held-out", "2", "--bootstrap", "20", "--within", "10", *PAGE),
+         kind="analysis", runs=DRIFT_RUNS),
+    Case("analysis_multimodal_obstacle", "multimodal.py",
+         ("obstacle", "{runs}", *PAGE, "--figure-episodes", "2", "--samples", "50"), kind="analysis",
+         runs=OBSTACLE_RUNS),
+    *(Case(f"analysis_nonmarkov_{study}", "nonmarkov.py", (study, "{runs}", *PAGE), kind="analysis",
+           inputs=f"nonmarkov_{study}") for study in ("memory", "history", "copycat")),
+    Case("analysis_adversarial", "adversarial.py", ("{runs}", *PAGE), kind="analysis", inputs="adversarial"),
+)
+"""The analysis scripts on tiny inputs: tiny real runs where the script reads checkpoints, a fixed
+set of run folders (:data:`SYNTHETIC_RUNS`) where it reads only results and configs."""
+
+CASES = (*CASES, *ANALYSIS_CASES)
 
 
 def select_cases(only: str | None = None, cases: Iterable[Case] = CASES) -> list[Case]:
@@ -349,6 +473,84 @@ def _aggregate_metrics(folder: Path, case: Case, timeout: float) -> dict[str, An
     return dict(sorted(metrics.items()))
 
 
+_NUMBER = re.compile(r"[-+]?(?:\d[\d,]*\.?\d*|\.\d+)(?:[eE][-+]?\d+)?|\bnan\b|\binf\b")
+
+
+def _numbers(text: str) -> list[float]:
+    return [float(token.replace(",", "")) for token in _NUMBER.findall(text)]
+
+
+def _cells(line: str) -> list[str]:
+    return [cell.strip() for cell in line.strip().strip("|").split("|")]
+
+
+def section_metrics(text: str) -> dict[str, Any]:
+    """The numbers of a generated page section, outside its code blocks.
+
+    Each table row gives its first cell and every cell that holds words besides numbers (the
+    row's labels), as written, and every number of its other cells, under ``table<t>/<row>/<column header>[/<k>]``; columns whose header
+    names a time (``minutes per run``) are left out. Each other line gives its numbers under
+    ``text/<line>/<k>``, except lines that name a time or a file.
+
+    Args:
+        text: the markdown.
+
+    Returns:
+        A flat mapping, keys sorted.
+    """
+    out: dict[str, Any] = {}
+    header: list[str] | None = None
+    tables, row, fenced = -1, 0, False
+    for i, line in enumerate(text.splitlines()):
+        if line.startswith("```"):
+            fenced = not fenced
+            continue
+        if fenced:
+            continue
+        if not line.startswith("|"):
+            header = None
+            lowered = line.lower()
+            if not any(word in lowered for word in ("minute", "second", "time", "![", ".png")):
+                out.update({f"text/{i}/{k}": v for k, v in enumerate(_numbers(line))})
+            continue
+        if header is None:
+            header, tables, row = _cells(line), tables + 1, 0
+            continue
+        if set(line) <= set("|-: "):
+            continue
+        cells = _cells(line)
+        out[f"table{tables}/{row}/{header[0]}"] = cells[0]
+        for column, cell in zip(header[1:], cells[1:]):
+            if _is_timing(column) or "minute" in column:
+                continue
+            values = _numbers(cell)
+            if re.search(r"[a-zA-Z]", _NUMBER.sub("", cell)):  # a label such as "history k=4", kept as written
+                out[f"table{tables}/{row}/{column}"] = cell
+                continue
+            keys = [f"table{tables}/{row}/{column}"] if len(values) == 1 else \
+                [f"table{tables}/{row}/{column}/{k}" for k in range(len(values))]
+            out.update(zip(keys, values))
+        row += 1
+    return dict(sorted(out.items()))
+
+
+def _analysis_metrics(folder: Path, case: Case, timeout: float) -> dict[str, Any]:
+    runs = folder / "runs"
+    if case.runs:
+        _run([sys.executable, str(SCRIPTS / "train.py"), "-m", *case.runs, f"hydra.sweep.dir={runs}"],
+             case, folder, timeout)
+    if case.inputs is not None:
+        runs.mkdir()
+        SYNTHETIC_RUNS[case.inputs](runs)
+    page = folder / "page.md"
+    page.write_text("# Results\n")
+    _run(case.command(folder), case, folder, timeout)
+    metrics = section_metrics(page.read_text())
+    if not metrics:
+        raise BehaviourError(f"case {case.name}: {case.script} wrote no numbers into {page.name}")
+    return metrics
+
+
 def run_case(case: Case, *, timeout: float = 600.0) -> dict[str, Any]:
     """Run one case in a fresh temporary folder and return its metrics.
 
@@ -359,7 +561,8 @@ def run_case(case: Case, *, timeout: float = 600.0) -> dict[str, Any]:
     Returns:
         The flat metrics (:func:`extract_metrics` of its ``results.json``; for ``collect``
         the dataset's metadata numbers and a SHA-256 of each tensor file; for ``aggregate``
-        each job's metrics and the rows of the summary table).
+        each job's metrics and the rows of the summary table; for ``analysis`` the
+        :func:`section_metrics` of the page section the script wrote).
 
     Raises:
         BehaviourError: when a subprocess fails, in one line naming the case.
@@ -368,6 +571,8 @@ def run_case(case: Case, *, timeout: float = 600.0) -> dict[str, Any]:
         folder = Path(tmp)
         cmd = case.command(folder)
         try:
+            if case.kind == "analysis":
+                return _analysis_metrics(folder, case, timeout)
             if case.kind == "resume":
                 _kill_after_first_round(cmd, case, folder, timeout)
             _run(cmd, case, folder, timeout)
@@ -401,13 +606,16 @@ def default_record_path() -> Path:
 
 
 def record_payload(metrics: Mapping[str, Mapping[str, Any]], cases: Iterable[Case] = CASES) -> dict[str, Any]:
-    """The JSON document of a record: each case's command (without folders) and metrics."""
+    """The JSON document of a record: each case's command (without folders), its inputs and metrics."""
     by_name = {c.name: c for c in cases}
     return {
         "format": 1,
         "tolerance": {"rtol": RTOL, "atol": ATOL},
         "cases": {name: {"script": by_name[name].script, "kind": by_name[name].kind,
-                         "args": list(by_name[name].args), "metrics": dict(values)}
+                         "args": list(by_name[name].args),
+                         **({"runs": list(by_name[name].runs)} if by_name[name].runs else {}),
+                         **({"inputs": by_name[name].inputs} if by_name[name].inputs else {}),
+                         "metrics": dict(values)}
                   for name, values in metrics.items()},
     }
 
