@@ -147,16 +147,22 @@ def test_checkpoint_payload_through_the_multimodal_script(tmp_path):
     marker = tmp_path / "marker"
     run_dir = make_run(tmp_path / "multirun" / "0", cfg=run_config(**{"eval.episodes": 1}))
     write_payload(run_dir / "checkpoint.pt", marker, "torch")
+    line = multimodal_script_error(tmp_path / "multirun")
+    assert re.fullmatch(r"error: checkpoint .*checkpoint\.pt cannot be read safely: .*", line)
+    assert not marker.exists()
+
+
+def multimodal_script_error(multirun: Path) -> str:
+    """``scripts/multimodal.py unimodal MULTIRUN --episodes 1``: asserts status 2 and one line, and returns it."""
     env = {**os.environ, "OMP_NUM_THREADS": "1"}
     env.pop("HYDRA_FULL_ERROR", None)
     proc = subprocess.run([sys.executable, str(ROOT / "scripts" / "multimodal.py"), "unimodal",
-                           str(tmp_path / "multirun"), "--episodes", "1"],
-                          cwd=tmp_path, env=env, capture_output=True, text=True, timeout=300)
+                           str(multirun), "--episodes", "1"],
+                          cwd=multirun.parent, env=env, capture_output=True, text=True, timeout=300)
     assert proc.returncode == 2, proc.stderr[-2000:]
     lines = [line for line in proc.stderr.splitlines() if line.strip()]
     assert len(lines) == 1 and "Traceback" not in proc.stderr, proc.stderr[-2000:]
-    assert re.fullmatch(r"error: checkpoint .*checkpoint\.pt cannot be read safely: .*", lines[0])
-    assert not marker.exists()
+    return lines[0]
 
 
 def test_no_unsafe_load_in_the_sources():

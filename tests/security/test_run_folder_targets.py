@@ -7,10 +7,7 @@ one line naming the file and the target, and the marker the target would create
 never appears.
 """
 
-import os
 import re
-import subprocess
-import sys
 from pathlib import Path
 
 import pytest
@@ -20,9 +17,8 @@ from omegaconf import OmegaConf
 from torchrl_il.analysis import load_checkpoints
 from torchrl_il.analysis.multimodal import load_policy
 from torchrl_il.config import ConfigError
-from tests.security.test_checkpoints import make_run, run_config
+from tests.security.test_checkpoints import make_run, multimodal_script_error, run_config
 
-ROOT = Path(__file__).resolve().parents[2]
 
 
 def _targets(marker: Path) -> dict[str, dict]:
@@ -113,13 +109,6 @@ def test_target_through_the_multimodal_script(tmp_path, case):
     marker = tmp_path / "marker"
     run_dir = _planted_run(tmp_path / "multirun" / "0", marker, case)
     torch.save({"policy": {}}, run_dir / "checkpoint.pt")
-    env = {**os.environ, "OMP_NUM_THREADS": "1"}
-    env.pop("HYDRA_FULL_ERROR", None)
-    proc = subprocess.run([sys.executable, str(ROOT / "scripts" / "multimodal.py"), "unimodal",
-                           str(tmp_path / "multirun"), "--episodes", "1"],
-                          cwd=tmp_path, env=env, capture_output=True, text=True, timeout=300)
-    assert proc.returncode == 2, proc.stderr[-2000:]
-    lines = [line for line in proc.stderr.splitlines() if line.strip()]
-    assert len(lines) == 1 and "Traceback" not in proc.stderr, proc.stderr[-2000:]
-    assert re.fullmatch(r"error: .*config\.yaml: policy\._target_ .* is refused: .*", lines[0]), lines[0]
+    line = multimodal_script_error(tmp_path / "multirun")
+    assert re.fullmatch(r"error: .*config\.yaml: policy\._target_ .* is refused: .*", line), line
     assert not marker.exists()
