@@ -23,12 +23,18 @@ __all__ = [
     "atomic_write_json",
     "json_safe",
     "load_torch_file",
+    "user_mode",
     "write_doc_section",
 ]
 
 
 class CheckpointError(ValueError):
     """A torch file is missing, corrupt, or holds something other than plain tensors and numbers."""
+
+
+def user_mode(mode: int = 0o666) -> int:
+    """``mode`` less the user's umask: the mode a new file (``0o666``) or folder (``0o777``) gets."""
+    return mode & ~_umask()
 
 
 def _umask() -> int:
@@ -44,7 +50,7 @@ def _atomic(path: str | Path, write) -> Path:
     fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", dir=path.parent)
     try:
         # mkstemp creates the file 0600; give it the mode any new file of the user's gets.
-        os.fchmod(fd, 0o666 & ~_umask())
+        os.fchmod(fd, user_mode(0o666))
         with os.fdopen(fd, "wb") as f:
             write(f)
             f.flush()

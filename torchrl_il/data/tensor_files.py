@@ -36,6 +36,8 @@ import torch
 import xxhash
 from tensordict import TensorDict, TensorDictBase
 
+from torchrl_il.io import user_mode
+
 __all__ = [
     "DatasetError",
     "atomic_folder",
@@ -117,9 +119,7 @@ def atomic_folder(path: str | Path, *, replace: bool = False) -> Iterator[Path]:
     tmp = Path(tempfile.mkdtemp(prefix=f".{path.name}.", dir=path.parent))
     try:
         # mkdtemp makes the folder 0700; give it the mode any new folder of the user's gets.
-        mask = os.umask(0)
-        os.umask(mask)
-        tmp.chmod(0o777 & ~mask)
+        tmp.chmod(user_mode(0o777))
         yield tmp
         if path.exists() and replace:
             if path.is_dir() and not path.is_symlink():
