@@ -87,9 +87,9 @@ nonmarkov-results: setup
 	OMP_NUM_THREADS=1 $(PY) scripts/train.py -m +experiment=nonmarkov_recurrent
 	$(PY) scripts/nonmarkov.py history multirun/nonmarkov --doc docs/results.md --png docs/history.png
 	OMP_NUM_THREADS=1 $(PY) scripts/train.py -m +experiment=copycat
-	OMP_NUM_THREADS=1 $(PY) scripts/train.py -m +experiment=copycat backbone.previous_action=true backbone.action_dropout=0.5
+	OMP_NUM_THREADS=1 $(PY) scripts/train.py -m +experiment=copycat backbone.previous_action=true loss.action_dropout=0.5
 	OMP_NUM_THREADS=1 $(PY) scripts/train.py -m +experiment=copycat env=point_mass_easy backbone.previous_action=true \
-	  backbone.action_dropout=0.9
+	  loss.action_dropout=0.9
 	OMP_NUM_THREADS=1 $(PY) scripts/train.py -m +experiment=copycat_mitigation env=point_mass_easy
 	OMP_NUM_THREADS=1 $(PY) scripts/train.py -m +experiment=copycat_mitigation env=cartpole_balance \
 	  backbone=history backbone.observation=no_velocity

@@ -8,9 +8,9 @@ import time
 from pathlib import Path
 
 from torchrl_il import keys
-from torchrl_il.envs import get_task, list_tasks, make_env
+from torchrl_il.envs import list_tasks, make_env
 from torchrl_il.evaluation import evaluate
-from torchrl_il.experts import make_expert
+from torchrl_il.experts import has_scripted_expert, make_expert
 from torchrl_il.policies import UniformRandomPolicy
 
 # Thresholds the scripted experts are held to, and TD-MPC2's final returns for reference.
@@ -53,7 +53,7 @@ def main() -> None:
     ]
     for task in list_tasks():
         spec = make_env(task).action_spec
-        kind = "scripted" if get_task(task).expert is not None else "learned"
+        kind = "scripted" if has_scripted_expert(task) else "learned"
         expert = make_expert(task, kind, action_spec=spec, action_key=keys.ACTION)
         start = time.perf_counter()
         res = evaluate(expert, task, episodes=args.episodes, seed=0)

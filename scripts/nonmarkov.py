@@ -207,9 +207,9 @@ def history(args) -> str:
 COPYCAT_COMMANDS = (
     "OMP_NUM_THREADS=1 python scripts/train.py -m +experiment=copycat",
     "OMP_NUM_THREADS=1 python scripts/train.py -m +experiment=copycat backbone.previous_action=true "
-    "backbone.action_dropout=0.5",
+    "loss.action_dropout=0.5",
     "OMP_NUM_THREADS=1 python scripts/train.py -m +experiment=copycat env=point_mass_easy "
-    "backbone.previous_action=true backbone.action_dropout=0.9",
+    "backbone.previous_action=true loss.action_dropout=0.9",
     "OMP_NUM_THREADS=1 python scripts/train.py -m +experiment=copycat_mitigation env=point_mass_easy",
     "OMP_NUM_THREADS=1 python scripts/train.py -m +experiment=copycat_mitigation env=cartpole_balance "
     "backbone=history backbone.observation=no_velocity",

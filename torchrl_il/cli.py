@@ -140,7 +140,7 @@ def collect_entry(cfg: DictConfig) -> None:
 
 def train_expert_entry(cfg: DictConfig) -> None:
     """Trains and exports a SAC expert in ``cfg.run_dir`` (Hydra's run directory by default)."""
-    from torchrl_il.experts.training import train_expert
+    from torchrl_il.algorithms.expert_training import train_expert
 
     logging.getLogger("torchrl").setLevel(logging.WARNING)
     try:

@@ -29,7 +29,7 @@ hydra:
     n_jobs: 2
   sweep:
     dir: multirun/copycat/${env.name}
-    subdir: ${algo.name}_${backbone.name}_${backbone.observation}_prev${backbone.previous_action}_drop${backbone.action_dropout}_s${seed}
+    subdir: ${algo.name}_${backbone.name}_${backbone.observation}_prev${backbone.previous_action}_drop${loss.action_dropout}_s${seed}
   sweeper:
     params:
       env: cartpole_balance,point_mass_easy

@@ -10,7 +10,7 @@
 #
 # and action dropout with BC:
 #
-#   python scripts/train.py -m +experiment=copycat backbone.previous_action=true backbone.action_dropout=0.5
+#   python scripts/train.py -m +experiment=copycat backbone.previous_action=true loss.action_dropout=0.5
 defaults:
   - copycat
   - override /algo: dagger

@@ -13,7 +13,7 @@ from torchrl_il.config import register_train_expert_config
 from torchrl_il.envs import make_env
 from torchrl_il.experts import make_expert
 from torchrl_il.experts.learned import LearnedExpert
-from torchrl_il.experts.training import train_expert
+from torchrl_il.algorithms.expert_training import train_expert
 from torchrl_il.loggers import MetricLogger
 
 CONF = str(Path(__file__).parents[2] / "conf")

@@ -125,8 +125,8 @@ def test_gate_options_are_checked():
 @pytest.mark.parametrize("overrides,message", [
     (("backbone=history", "algo=hg_dagger"), "needs whole episodes in the dataset"),
     (("backbone=mlp", "backbone.previous_action=true", "algo=bc_corrective"), "needs whole episodes"),
-    (("backbone.action_dropout=0.5",), "backbone.action_dropout needs backbone.previous_action=true"),
-    (("backbone.previous_action=true", "backbone.action_dropout=1.0"), "backbone.action_dropout must be in [0, 1)"),
+    (("loss.action_dropout=0.5",), "loss.action_dropout needs backbone.previous_action=true"),
+    (("backbone.previous_action=true", "loss.action_dropout=1.0"), "loss.action_dropout must be in [0, 1)"),
     (("backbone=history", "backbone.length=0"), "backbone.length must be at least 1, got 0"),
     (("backbone=lstm", "backbone.slice_from=middle"), "valid choices: random, episode_start"),
     (("backbone.observation=pixels",), "valid choices: full, no_velocity"),

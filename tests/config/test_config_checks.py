@@ -35,7 +35,7 @@ def _compose(*overrides):
         (["algo=hg_dagger", "algo.threshold=nan"], "algo.threshold"),
         (["algo=gail", "algo.gamma=inf"], "algo.gamma"),
         (["policy=realnvp", "policy.max_log_scale=-inf"], "policy.max_log_scale"),
-        (["algo.label_margin=nan"], "algo.label_margin"),
+        (["loss.label_margin=nan"], "loss.label_margin"),
     ],
 )
 def test_every_non_finite_float_is_refused(overrides, key):

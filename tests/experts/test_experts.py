@@ -3,9 +3,9 @@ import torch
 from tensordict import TensorDict
 
 from torchrl_il import keys
-from torchrl_il.envs import get_task, list_tasks, make_env
+from torchrl_il.envs import list_tasks, make_env
 from torchrl_il.evaluation import evaluate
-from torchrl_il.experts import make_expert
+from torchrl_il.experts import has_scripted_expert, make_expert
 from torchrl_il.testing import CountingExpert
 
 # Mean return over 10 full episodes on seeds 0-9 that each scripted expert must reach.
@@ -31,7 +31,7 @@ def test_expert_reaches_threshold(task):
 @pytest.mark.parametrize("task", list_tasks())
 def test_expert_labels_any_batch(task):
     env = make_env(task)
-    kind = "learned" if get_task(task).expert is None else "scripted"
+    kind = "scripted" if has_scripted_expert(task) else "learned"
     expert = make_expert(task, kind, action_spec=env.action_spec)
     obs_dim = env.observation_spec[keys.OBSERVATION].shape[-1]
     gen = torch.Generator().manual_seed(0)

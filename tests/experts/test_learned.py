@@ -20,7 +20,7 @@ from torchrl_il.experts.learned import (
     load_learned_metadata,
     shipped_experts,
 )
-from torchrl_il.experts.training import short_horizon_returns
+from torchrl_il.algorithms.expert_training import short_horizon_returns
 from torchrl_il.policies import POLICIES
 
 register_configs()

@@ -44,7 +44,8 @@ def _fit(name: str, steps: int, seed: int = 0):
     policy = HEADS[name](OBS, ACT, num_cells=(64, 64))
     data = _toy(20000, generator)
     fit_input_normalizers(policy, data[keys.OBSERVATION])
-    loss = make_loss(policy)
+    # The CVAE is fitted on its ELBO (kl_weight 1), which the likelihood tests below bound.
+    loss = make_loss(policy, **({"kl_weight": 1.0} if name == "cvae" else {}))
     optimizer = torch.optim.Adam(loss.parameters(), lr=3e-3)
     # Decaying the step over the last 40% lets the mode weights settle: the pull of the
     # likelihood on the boundary between the modes is weak next to the noise of the
@@ -209,9 +210,7 @@ def test_latent_is_drawn_on_init_and_carried(name):
         (make_svgd_policy, {"num_particles": 4}, "num_particles"),
         (make_svgd_policy, {"latent_dim": 0}, "latent_dim"),
         (make_svgd_policy, {"encoder_noise_dim": 0}, "encoder_noise_dim"),
-        (make_svgd_policy, {"bandwidth": -1.0}, "bandwidth"),
         (make_cvae_policy, {"latent_dim": 0}, "latent_dim"),
-        (make_cvae_policy, {"kl_weight": -0.1}, "kl_weight"),
         (make_cvae_policy, {"scale_lb": 0.0}, "scale_lb"),
         (make_cvae_policy, {"activation": "swish"}, "activation"),
     ],
@@ -222,13 +221,17 @@ def test_bad_options_raise(factory, options, message):
 
 
 def test_make_loss_builds_each_heads_loss_with_its_options():
-    cvae = make_cvae_policy(OBS, WIDE_ACT, num_cells=(16,), kl_weight=0.25)
-    loss = make_loss(cvae)
-    assert isinstance(loss, CVAELoss) and loss.kl_weight == 0.25
+    cvae = make_cvae_policy(OBS, WIDE_ACT, num_cells=(16,))
+    assert isinstance(make_loss(cvae), CVAELoss) and make_loss(cvae).kl_weight == 0.25
+    assert make_loss(cvae, kl_weight=1.0).kl_weight == 1.0
     with pytest.raises(ValueError, match="kl_weight"):
         CVAELoss(cvae, kl_weight=-1.0)
+    with pytest.raises(ValueError, match="unknown option 'bandwidth' of CVAELoss; valid options: kl_weight"):
+        make_loss(cvae, bandwidth=1.0)
     svgd = make_svgd_policy(OBS, WIDE_ACT, num_cells=(16,), num_particles=10)
-    assert isinstance(make_loss(svgd), SVGDLoss)
+    assert isinstance(make_loss(svgd), SVGDLoss) and make_loss(svgd, bandwidth=0.5).bandwidth == 0.5
+    with pytest.raises(ValueError, match="bandwidth must be positive"):
+        make_loss(svgd, bandwidth=-1.0)
     assert svgd.posterior_particles(torch.zeros(4, 3), torch.zeros(4, 2)).shape == (4, 10, 2)
 
 

@@ -125,7 +125,8 @@ def test_autoregressive_density_integrates_to_one_and_closes_the_last_bin():
 def test_autoregressive_label_smoothing_spreads_the_label_over_its_neighbours():
     torch.manual_seed(0)
     policy = make_autoregressive_policy(OBS, _box(2, 1.0), num_bins=10, **SMALL)
-    assert policy.label_smoothing == 2.0 and make_autoregressive_policy(OBS, WIDE, **SMALL).num_bins == 33
+    assert AutoregressiveLoss(policy).label_smoothing == 2.0
+    assert make_autoregressive_policy(OBS, WIDE, **SMALL).num_bins == 33
     labels = torch.tensor([0.05, -0.37, 0.999, -1.0])
     target = policy.soft_targets(labels, 0.75)  # the target of label_smoothing=0.75
     torch.testing.assert_close(target.sum(-1), torch.ones(4))
@@ -136,14 +137,16 @@ def test_autoregressive_label_smoothing_spreads_the_label_over_its_neighbours():
     assert target[2].argmax() == 9 and target[3].argmax() == 0  # renormalized on the box
     # The loss reads the option; the density itself stays the plain binned likelihood.
     observation, action = torch.randn(5, OBS_DIM), torch.rand(5, 2) * 2 - 1
-    plain = make_autoregressive_policy(OBS, _box(2, 1.0), num_bins=10, label_smoothing=0.0, **SMALL)
-    plain.load_state_dict(policy.state_dict())
-    torch.testing.assert_close(policy.log_prob(observation, action), plain.log_prob(observation, action))
     torch.manual_seed(1)
-    smoothed = policy.log_prob_dequantized(observation, action)
+    smoothed = policy.log_prob_dequantized(observation, action, label_smoothing=2.0)
     torch.manual_seed(1)
-    exact = plain.log_prob_dequantized(observation, action)
+    exact = policy.log_prob_dequantized(observation, action)
     assert not torch.allclose(smoothed, exact)
+    torch.manual_seed(1)
+    loss = AutoregressiveLoss(policy, label_margin=0.0)(TensorDict(
+        {keys.OBSERVATION: observation, keys.EXPERT_ACTION: action}, [5]))["loss_bc"]
+    torch.testing.assert_close(loss, -smoothed.mean())
+    plain = policy
     obs_n = policy.normalizer(observation)
     u = policy.to_unit(action)
     torch.testing.assert_close(
@@ -164,25 +167,27 @@ def _two_modes(n: int, gen: torch.Generator) -> TensorDict:
 
 
 FITS = {
-    "mog": (lambda: make_mog_policy(OBS, _box(2, 1.0), num_cells=(64, 64)), 300),
-    "autoregressive": (lambda: make_autoregressive_policy(OBS, _box(2, 1.0), num_cells=(64, 64)), 700),
+    "mog": (lambda: make_mog_policy(OBS, _box(2, 1.0), num_cells=(64, 64)), 300, {}),
+    "autoregressive": (lambda: make_autoregressive_policy(OBS, _box(2, 1.0), num_cells=(64, 64)), 700, {}),
     "autoregressive_exact": (
-        lambda: make_autoregressive_policy(OBS, _box(2, 1.0), num_cells=(64, 64), label_smoothing=0.0),
+        lambda: make_autoregressive_policy(OBS, _box(2, 1.0), num_cells=(64, 64)),
         700,
+        {"label_smoothing": 0.0},
     ),
     "realnvp": (
         lambda: make_realnvp_policy(OBS, _box(2, 1.0), num_cells=(64, 64), coupling_cells=(64, 64)),
         500,
+        {},
     ),
 }
 
 
 @pytest.mark.parametrize("name", list(FITS))
 def test_head_fits_two_modes_with_their_weights(name):
-    build, steps = FITS[name]
+    build, steps, loss_options = FITS[name]
     torch.manual_seed(0)
     policy = build()
-    loss = make_loss(policy)
+    loss = make_loss(policy, **loss_options)
     optimizer = torch.optim.Adam(policy.parameters(), lr=3e-3)
     gen = torch.Generator().manual_seed(1)
     for _ in range(steps):
@@ -263,7 +268,6 @@ def test_make_loss_picks_the_head_loss(name, policy_class, loss_class):
         (make_autoregressive_policy, {"num_bins": 0}, "num_bins"),
         (make_autoregressive_policy, {"num_action_samples": 0}, "num_action_samples"),
         (make_autoregressive_policy, {"activation": "swish"}, "activation"),
-        (make_autoregressive_policy, {"label_smoothing": -1.0}, "label_smoothing"),
         (make_realnvp_policy, {"num_couplings": 0}, "num_couplings"),
         (make_realnvp_policy, {"num_couplings": 1}, "num_couplings"),
         (make_realnvp_policy, {"max_log_scale": 0.0}, "max_log_scale"),
@@ -275,3 +279,9 @@ def test_bad_options_raise(factory, options, message):
     with pytest.raises(ValueError, match=message):
         factory(OBS, WIDE, **{**SMALL, **options})
 
+
+
+def test_autoregressive_loss_refuses_a_negative_smoothing():
+    policy = make_autoregressive_policy(OBS, WIDE, **SMALL)
+    with pytest.raises(ValueError, match="label_smoothing"):
+        AutoregressiveLoss(policy, label_smoothing=-1.0)

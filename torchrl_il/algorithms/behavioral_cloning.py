@@ -4,16 +4,14 @@ from __future__ import annotations
 
 import time
 
-from omegaconf import OmegaConf
 
 from torchrl_il import keys
 from torchrl_il.algorithms.bc import BCTrainer
 from torchrl_il.algorithms.context import RunContext
-from torchrl_il.config import ConfigError
-from torchrl_il.policies.backbones import policy_from_config
+from torchrl_il.instantiate import ConfigError
 from torchrl_il.data import collect_demonstrations, load_demonstrations, split_by_episode
 from torchrl_il.data.demonstrations import DemoDataset
-from torchrl_il.objectives import make_loss
+from torchrl_il.objectives import build_learner
 
 __all__ = ["run_bc", "get_demonstrations"]
 
@@ -69,9 +67,7 @@ def run_bc(ctx: RunContext) -> dict:
             f"{train_data.shape[0]} or more demonstrations"
         )
     collect_s = time.perf_counter() - start
-    policy = policy_from_config(cfg, ctx.env.observation_spec[keys.OBSERVATION], ctx.env.action_spec)
-    loss = make_loss(policy, label_margin=cfg.algo.label_margin,
-                     action_dropout=OmegaConf.select(cfg, "backbone.action_dropout", default=0.0))
+    policy, loss = build_learner(cfg, ctx.env.observation_spec[keys.OBSERVATION], ctx.env.action_spec)
     trainer = BCTrainer(
         loss,
         train_data,

@@ -221,10 +221,10 @@ def _settings(cfg) -> SACSettings:
 
 def _bc_pretrain(ctx: RunContext, actor, demos, steps: int) -> None:
     from torchrl_il.algorithms.bc import BCTrainer
-    from torchrl_il.objectives import make_loss
+    from torchrl_il.objectives import loss_options, make_loss
 
     cfg = ctx.cfg
-    loss = make_loss(actor, label_margin=cfg.algo.label_margin)
+    loss = make_loss(actor, **loss_options(cfg))
     trainer = BCTrainer(loss, demos, batch_size=cfg.train.batch_size, lr=cfg.train.lr, logger=ctx.logger,
                         progress=cfg.train.progress)
     trainer.train(steps)

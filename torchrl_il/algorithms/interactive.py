@@ -29,21 +29,18 @@ import time
 from dataclasses import dataclass, field
 
 import torch
-from omegaconf import OmegaConf
 from tensordict import TensorDictBase
 
 from torchrl_il import keys
 from torchrl_il.algorithms.bc import BCTrainer
 from torchrl_il.algorithms.context import RunContext
 from torchrl_il.collectors import MixturePolicy, collect_rollouts
-from torchrl_il.config import ConfigError, instantiate
+from torchrl_il.instantiate import ConfigError
 from torchrl_il.data import RoundStore, spec_summary
 from torchrl_il.data.sources import DEMONSTRATION, SOURCE_NAMES
 from torchrl_il.envs import episode_length
 from torchrl_il.io import atomic_torch_save
-from torchrl_il.objectives import make_loss
-from torchrl_il.policies import EnsemblePolicy
-from torchrl_il.policies.backbones import policy_from_config
+from torchrl_il.objectives import build_learner
 from torchrl_il.runs import check_identity, run_identity
 
 __all__ = ["InteractiveRun", "RoundCollector", "RoundData", "run_interactive"]
@@ -127,14 +124,8 @@ class InteractiveRun:
         torch.manual_seed(self.cfg.seed * _SEED_PER_RUN + round_index)
         specs = dict(observation_spec=self.ctx.env.observation_spec[keys.OBSERVATION],
                      action_spec=self.action_spec)
-        margin = self.algo.label_margin
-        if self.collector.ensemble_size > 1:
-            members = [instantiate(self.cfg.policy, **specs) for _ in range(self.collector.ensemble_size)]
-            policy = EnsemblePolicy(members, action_spec=self.action_spec)
-            return policy, make_loss(policy, label_margin=margin)
-        policy = policy_from_config(self.cfg, specs["observation_spec"], specs["action_spec"])
-        dropout = OmegaConf.select(self.cfg, "backbone.action_dropout", default=0.0)
-        return policy, make_loss(policy, label_margin=margin, action_dropout=dropout)
+        return build_learner(self.cfg, specs["observation_spec"], specs["action_spec"],
+                             ensemble_size=self.collector.ensemble_size)
 
     @property
     def episode_steps(self) -> int:

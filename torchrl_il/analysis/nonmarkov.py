@@ -111,7 +111,7 @@ def _mitigation(run: Run) -> str:
         labels = run.result.get("data", {}).get("expert_labels")
         budget = f", {labels / 1000:g}k labels" if labels else ""
         return f"dagger (mix per {algo.get('mix_mode', 'step')}{budget})"
-    dropout = run.backbone.get("action_dropout", 0.0) or 0.0
+    dropout = run.cfg.get("loss", {}).get("action_dropout", 0.0) or 0.0
     return f"action dropout {dropout:g}" if dropout else "none"
 
 

@@ -1,13 +1,7 @@
 """Configuration: typed Hydra schemas, validation, and instantiation."""
 
-from torchrl_il.config.instantiate import (
-    ConfigError,
-    check_policy_target,
-    instantiate,
-    read_run_config,
-    resolve_target,
-    validate,
-)
+from torchrl_il.config.validate import check_policy_target, read_run_config, validate
+from torchrl_il.instantiate import ConfigError, instantiate, resolve_target
 from torchrl_il.config.schemas import (
     AlgoConfig,
     CollectConfig,

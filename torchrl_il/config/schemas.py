@@ -8,14 +8,26 @@ with (see :func:`torchrl_il.config.instantiate`).
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass, field
+from typing import Any
 from hydra.core.config_store import ConfigStore
 from omegaconf import MISSING
 
+from torchrl_il.algorithms import ALGORITHMS
+from torchrl_il.algorithms.sac import SACSettings
+from torchrl_il.envs import list_tasks
+from torchrl_il.experts import EXPERT_KINDS
+from torchrl_il.instantiate import ConfigError
+from torchrl_il.loggers import LOGGER_KINDS
+
 __all__ = [
     "AlgoConfig",
+    "AutoregressiveLossConfig",
     "BackboneConfig",
+    "CVAELossConfig",
+    "HEAD_LOSS_CONFIGS",
+    "LossConfig",
+    "SVGDLossConfig",
     "CorrectiveConfig",
     "DAggerConfig",
     "DARTConfig",
@@ -40,12 +52,41 @@ __all__ = [
 ]
 
 
+def _at_least(node: Any, group: str, minima: dict[str, float]) -> None:
+    for key, lowest in minima.items():
+        value = node.get(key)
+        if value is not None and value < lowest:
+            raise ConfigError(f"{group}.{key} must be at least {lowest}, got {value}")
+
+
+def _one_of(node: Any, group: str, choices: dict[str, tuple]) -> None:
+    for key, valid in choices.items():
+        value = node.get(key)
+        if value is not None and value not in valid:
+            raise ConfigError(f"unknown {group}.{key} {value!r}; valid choices: {', '.join(map(str, valid))}")
+
+
+def _in_unit_interval(node: Any, group: str, names: tuple[str, ...]) -> None:
+    for key in names:
+        value = node.get(key)
+        if value is not None and not 0 <= value <= 1:
+            raise ConfigError(f"{group}.{key} must be in [0, 1], got {value}")
+
+
+
 @dataclass
 class EnvConfig:
     """The task: a registered task name, and how many environments collect at once."""
 
     name: str = MISSING
     num_envs: int = 16
+
+    @staticmethod
+    def check(node: Any) -> None:
+        """Refuses an unregistered task and fewer than one environment."""
+        if node.name not in list_tasks():
+            raise ConfigError(f"unknown env.name {node.name!r}; valid choices: {', '.join(list_tasks())}")
+        _at_least(node, "env", {"num_envs": 1})
 
 
 @dataclass
@@ -67,6 +108,20 @@ class ExpertConfig:
     smoothing: float = 0.8
     #: ``learned`` only: an exported expert's ``.pt`` file; ``None`` uses the one shipped for the task.
     path: str | None = None
+
+    @staticmethod
+    def check(node: Any) -> None:
+        """Refuses an unknown kind, a negative or fractional delay, negative noise, smoothing outside [0, 1)."""
+        delay = node.get("delay")
+        if delay is not None and (isinstance(delay, bool) or not isinstance(delay, int) or delay < 0):
+            raise ConfigError(f"expert.delay must be an integer of at least 0, got {delay}")
+        noise_std = node.get("noise_std")
+        if noise_std is not None and not noise_std >= 0:
+            raise ConfigError(f"expert.noise_std must be at least 0, got {noise_std}")
+        smoothing = node.get("smoothing")
+        if smoothing is not None and not 0 <= smoothing < 1:
+            raise ConfigError(f"expert.smoothing must be in [0, 1), got {smoothing}")
+        _one_of(node, "expert", {"kind": EXPERT_KINDS})
 
 
 @dataclass
@@ -105,9 +160,6 @@ class CVAEPolicyConfig(PolicyConfig):
     _target_: str = "torchrl_il.policies.multimodal.make_cvae_policy"
     name: str = "cvae"
     latent_dim: int = 2
-    #: Below 1 (the ELBO's own weight): tighter posteriors, so fewer prior latents
-    #: decode between the modes (see docs/results.md, multimodal section).
-    kl_weight: float = 0.25
     scale_lb: float = 1e-3
 
 
@@ -138,10 +190,52 @@ class AutoregressivePolicyConfig(PolicyConfig):
     #: symmetric range): with an even count, acting at bin centres never outputs it.
     num_bins: int = 33
     num_action_samples: int = 32
-    #: std, in bins, of the Gaussian smoothing each label over the bins in training;
-    #: 0: plain likelihood, with which the head fell far short of the Gaussian head
-    #: on reacher_hard (docs/policies.md).
+
+
+@dataclass
+class LossConfig:
+    """The loss's options (the ``loss`` node), the keyword arguments of :func:`torchrl_il.objectives.make_loss`.
+
+    ``label_margin``: the fraction of the half-range that labels are moved inside the
+    action bounds (a tanh-squashed likelihood is infinite on them); ``action_dropout``:
+    with ``backbone.previous_action=true``, the fraction of training examples whose
+    previous action is zeroed. A head whose loss takes options of its own extends this
+    node (its ``policy`` group file selects the extension).
+    """
+
+    label_margin: float = 1e-3
+    action_dropout: float = 0.0
+
+    @staticmethod
+    def check(node: Any) -> None:
+        """Refuses an action dropout outside [0, 1)."""
+        dropout = node.get("action_dropout")
+        if dropout is not None and not 0 <= dropout < 1:
+            raise ConfigError(f"loss.action_dropout must be in [0, 1), got {dropout}")
+
+
+@dataclass
+class CVAELossConfig(LossConfig):
+    """``policy=cvae``: the KL weight of :class:`~torchrl_il.objectives.CVAELoss` (1: the ELBO)."""
+
+    kl_weight: float = 0.25
+
+
+@dataclass
+class SVGDLossConfig(LossConfig):
+    """``policy=svgd``: the kernel bandwidth of :class:`~torchrl_il.objectives.SVGDLoss` (``None``: the median heuristic)."""
+
+    bandwidth: float | None = None
+
+
+@dataclass
+class AutoregressiveLossConfig(LossConfig):
+    """``policy=autoregressive``: the label smoothing, in bins, of :class:`~torchrl_il.objectives.AutoregressiveLoss`."""
+
     label_smoothing: float = 2.0
+
+#: The ``loss`` schema of each policy head (the heads left out take :class:`LossConfig`).
+HEAD_LOSS_CONFIGS = {"cvae": CVAELossConfig, "svgd": SVGDLossConfig, "autoregressive": AutoregressiveLossConfig}
 
 
 @dataclass
@@ -155,8 +249,8 @@ class BackboneConfig:
     step) drawn anywhere inside episodes (``slice_from: random``) or at their
     starts (``episode_start``). What the learner sees: ``observation: full`` or
     ``no_velocity`` (the task's velocity entries hidden), with the previous
-    executed action appended (``previous_action``); ``action_dropout`` zeroes that
-    action in a fraction of the training examples. ``angles: sincos`` shows the
+    executed action appended (``previous_action``; ``loss.action_dropout`` zeroes it
+    in a fraction of the training examples). ``angles: sincos`` shows the
     task's raw hinge angles (reacher's joints) as ``(cos, sin)``; a no-op on tasks
     without any (``TaskSpec.angle_dims``).
     """
@@ -164,7 +258,6 @@ class BackboneConfig:
     name: str = "mlp"
     observation: str = "full"
     previous_action: bool = False
-    action_dropout: float = 0.0
     angles: str = "raw"
     length: int = 1
     hidden_size: int = 128
@@ -172,13 +265,19 @@ class BackboneConfig:
     sequence_length: int = 32
     slice_from: str = "random"
 
+    @staticmethod
+    def check(node: Any) -> None:
+        """Refuses sizes below one and unknown inputs or slice starts."""
+        _at_least(node, "backbone", {"length": 1, "hidden_size": 1, "num_layers": 1, "sequence_length": 1})
+        _one_of(node, "backbone", {"observation": ("full", "no_velocity"), "angles": ("raw", "sincos"),
+                                   "slice_from": ("random", "episode_start")})
+
 
 @dataclass
 class AlgoConfig:
     """The algorithm, and the rounds it collects and trains in.
 
-    ``label_margin`` shrinks labels inside the action bounds. Interactive
-    algorithms run ``rounds`` rounds; each collects about ``labels_per_round``
+    Interactive algorithms run ``rounds`` rounds; each collects about ``labels_per_round``
     expert labels in episodes cut to ``episode_steps`` steps, adds them to the
     aggregated dataset, and trains ``steps_per_round`` gradient steps, from the
     previous round's weights (``warm_start``) or from scratch. For ``bc``,
@@ -189,13 +288,25 @@ class AlgoConfig:
     """
 
     name: str = "bc"
-    label_margin: float = 1e-3
     rounds: int = 0
     labels_per_round: int = 1000
     episode_steps: int = 250
     steps_per_round: int = 300
     warm_start: bool = True
     workers: int = 0
+
+    #: Whether the algorithm runs in rounds (``algo.rounds`` of at least 1).
+    interactive = False
+
+    @classmethod
+    def check(cls, node: Any) -> None:
+        """Refuses an unknown algorithm and counts out of range."""
+        if node.name not in ALGORITHMS:
+            raise ConfigError(f"unknown algo.name {node.name!r}; valid choices: {', '.join(ALGORITHMS)}")
+        _at_least(node, "algo", {"rounds": 0, "labels_per_round": 1, "episode_steps": 1, "steps_per_round": 0,
+                                 "workers": 0})
+        if cls.interactive and node.rounds < 1:
+            raise ConfigError(f"algo.rounds must be at least 1 for algo={node.name}, got {node.rounds}")
 
 
 @dataclass
@@ -212,6 +323,14 @@ class CorrectiveConfig(AlgoConfig):
     corrective_fraction: float = 0.5
     position_scale: float = 0.1
     velocity_scale: float = 0.5
+
+    interactive = True
+
+    @classmethod
+    def check(cls, node: Any) -> None:
+        super().check(node)
+        _at_least(node, "algo", {"position_scale": 0, "velocity_scale": 0})
+        _in_unit_interval(node, "algo", ("corrective_fraction",))
 
 
 @dataclass
@@ -230,6 +349,16 @@ class DAggerConfig(AlgoConfig):
     rounds_to_zero: int = 5
     mix_mode: str = "step"
 
+    interactive = True
+
+    @classmethod
+    def check(cls, node: Any) -> None:
+        super().check(node)
+        _at_least(node, "algo", {"rounds_to_zero": 0})
+        _one_of(node, "algo", {"beta_schedule": ("constant", "linear", "exponential", "first_round"),
+                               "mix_mode": ("step", "episode")})
+        _in_unit_interval(node, "algo", ("beta0", "p"))
+
 
 @dataclass
 class DARTConfig(AlgoConfig):
@@ -247,6 +376,14 @@ class DARTConfig(AlgoConfig):
     noise_std: float = 0.2
     noise_fit: str = "learner_error"
     noise_gain: float = 1.0
+
+    interactive = True
+
+    @classmethod
+    def check(cls, node: Any) -> None:
+        super().check(node)
+        _at_least(node, "algo", {"noise_std": 0, "noise_gain": 0})
+        _one_of(node, "algo", {"noise_fit": ("learner_error", "fixed")})
 
 
 @dataclass
@@ -268,6 +405,18 @@ class HGDAggerConfig(AlgoConfig):
     hold: int = 10
     ensemble_size: int = 5
     max_steps_factor: int = 10
+
+    interactive = True
+
+    @classmethod
+    def check(cls, node: Any) -> None:
+        super().check(node)
+        _at_least(node, "algo", {"hold": 0, "ensemble_size": 1, "max_steps_factor": 1})
+        _one_of(node, "algo", {"gate": ("expert", "ensemble")})
+        if node.name == "hg_dagger_ensemble" and node.gate != "ensemble":
+            raise ConfigError("algo=hg_dagger_ensemble needs algo.gate=ensemble")
+        if node.gate == "ensemble" and node.ensemble_size < 2:
+            raise ConfigError(f"algo.gate=ensemble needs algo.ensemble_size of at least 2, got {node.ensemble_size}")
 
 
 @dataclass
@@ -302,6 +451,12 @@ class GAILConfig(AlgoConfig):
     eval_every: int = 10_000
     checkpoint_every: int = 10_000
 
+    @classmethod
+    def check(cls, node: Any) -> None:
+        super().check(node)
+        _at_least(node, "algo", {"env_steps": 1, "frames_per_batch": 1, "disc_every": 1, "eval_every": 1,
+                                 "init_random_steps": 0, "bc_steps": 0, "grad_penalty": 0, "checkpoint_every": 0})
+
 
 @dataclass
 class LoggerConfig:
@@ -310,6 +465,10 @@ class LoggerConfig:
     kind: str = "wandb"
     mode: str = "offline"
     project: str = "torchrl_il"
+
+    @staticmethod
+    def check(node: Any) -> None:
+        _one_of(node, "logger", {"kind": LOGGER_KINDS, "mode": ("offline", "online", "disabled")})
 
 
 @dataclass
@@ -320,6 +479,10 @@ class DataConfig:
     val_episodes: int = 2
     path: str | None = None
     seed: int = 100_000
+
+    @staticmethod
+    def check(node: Any) -> None:
+        _at_least(node, "data", {"num_demos": 1, "val_episodes": 0})
 
 
 @dataclass
@@ -338,6 +501,15 @@ class TrainConfig:
     #: sweeps want 1 per job, or the jobs' threads spin against each other.
     threads: int = 0
 
+    @staticmethod
+    def check(node: Any) -> None:
+        """Refuses counts out of range, a non-positive learning rate and an unknown precision."""
+        _at_least(node, "train", {"steps": 0, "batch_size": 1, "val_every": 0, "eval_every": 0, "threads": 0,
+                                  "grad_clip": 0})
+        if not 0 < node.lr:
+            raise ConfigError(f"train.lr must be positive, got {node.lr}")
+        _one_of(node, "train", {"matmul_precision": ("float32", "bfloat16")})
+
 
 @dataclass
 class EvalConfig:
@@ -352,6 +524,12 @@ class EvalConfig:
     tolerance: float = 0.1
     sample: bool = True
 
+    @staticmethod
+    def check(node: Any) -> None:
+        _at_least(node, "eval", {"episodes": 1})
+        if not 0 <= node.tolerance <= 1:
+            raise ConfigError(f"eval.tolerance must be in [0, 1], got {node.tolerance}")
+
 
 @dataclass
 class Config:
@@ -359,6 +537,7 @@ class Config:
     expert: ExpertConfig = MISSING
     policy: PolicyConfig = MISSING
     backbone: BackboneConfig = MISSING
+    loss: LossConfig = field(default_factory=LossConfig)
     algo: AlgoConfig = MISSING
     logger: LoggerConfig = MISSING
     data: DataConfig = field(default_factory=DataConfig)
@@ -388,6 +567,10 @@ def register_configs() -> None:
         ("schema_policy_svgd", SVGDPolicyConfig),
         ("schema_policy_autoregressive", AutoregressivePolicyConfig),
         ("schema_backbone", BackboneConfig),
+        ("schema_loss", LossConfig),
+        ("schema_loss_cvae", CVAELossConfig),
+        ("schema_loss_svgd", SVGDLossConfig),
+        ("schema_loss_autoregressive", AutoregressiveLossConfig),
         ("schema_algo", AlgoConfig),
         ("schema_algo_corrective", CorrectiveConfig),
         ("schema_algo_dagger", DAggerConfig),
@@ -413,57 +596,6 @@ class CollectConfig:
 def register_collect_config() -> None:
     register_configs()
     ConfigStore.instance().store(name="base_collect", node=CollectConfig)
-
-
-@dataclass
-class SACSettings:
-    """The knobs of a SAC run; also the Hydra schema of ``scripts/train_expert.py``'s ``sac`` node.
-
-    Steps count agent steps summed over the ``num_envs`` batched environments (with an
-    action repeat, each is ``repeat`` control steps of the task). Evaluations during
-    training run on ``eval_episodes`` episodes from task seed ``eval_seed``, away from the
-    seeds 0-9 of a final evaluation. Out-of-range values are refused when the settings
-    are built.
-    """
-
-    total_steps: int = 300_000
-    init_random_steps: int = 5_000
-    num_envs: int = 4
-    frames_per_batch: int = 128
-    updates_per_frame: float = 1.0
-    batch_size: int = 256
-    buffer_size: int = 1_000_000
-    num_cells: list[int] = field(default_factory=lambda: [256, 256])
-    lr: float = 3e-4
-    gamma: float = 0.99
-    tau: float = 0.005
-    alpha_init: float = 0.1
-    eval_every: int = 10_000
-    eval_episodes: int = 5
-    eval_seed: int = 1000
-    checkpoint_every: int = 25_000
-    progress: bool = True
-
-    def __post_init__(self) -> None:
-        for name in ("updates_per_frame", "lr", "gamma", "tau", "alpha_init"):
-            if not math.isfinite(getattr(self, name)):
-                raise ValueError(f"sac.{name} must be a finite number, got {getattr(self, name)}")
-        positive = ("total_steps", "num_envs", "frames_per_batch", "batch_size", "buffer_size",
-                    "eval_episodes")
-        for name in positive:
-            if getattr(self, name) < 1:
-                raise ValueError(f"sac.{name} must be at least 1, got {getattr(self, name)}")
-        if self.init_random_steps < 0:
-            raise ValueError(f"sac.init_random_steps must be at least 0, got {self.init_random_steps}")
-        if self.updates_per_frame <= 0:
-            raise ValueError(f"sac.updates_per_frame must be positive, got {self.updates_per_frame}")
-        if self.frames_per_batch % self.num_envs:
-            raise ValueError(
-                f"sac.frames_per_batch ({self.frames_per_batch}) must be a multiple of "
-                f"sac.num_envs ({self.num_envs})"
-            )
-        if not 0.0 < self.gamma <= 1.0 or not 0.0 < self.tau <= 1.0:
-            raise ValueError(f"sac.gamma and sac.tau must be in (0, 1], got {self.gamma}, {self.tau}")
 
 
 @dataclass

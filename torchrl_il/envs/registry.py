@@ -45,11 +45,13 @@ class TaskSpec:
         name: the registry key, also the Hydra ``env`` choice (``"cartpole_swingup"``).
         builder: ``builder(seed) -> dm_control.rl.control.Environment``; the seed fixes the
             task's random state, as ``suite.load(..., task_kwargs={"random": seed})`` does.
-        expert: a zero-argument factory for the scripted controller, a callable mapping a
-            batch of flat observations to actions; or, for an expert with memory, an
+        expert: the scripted expert of a task registered by a user: a zero-argument
+            factory of a controller, a callable mapping a batch of flat observations to
+            actions; or, for an expert with memory, an
             :class:`~torchrl_il.experts.Expert` subclass, built as
-            ``expert(action_spec, action_key=..., seed=...)``; ``None`` for a task whose
-            expert is learned (``expert=learned``, weights shipped in the package).
+            ``expert(action_spec, action_key=..., seed=...)``. ``None`` for the built-in
+            tasks, whose experts :mod:`torchrl_il.experts.registry` pairs with them, and
+            for a task whose expert is learned (``expert=learned``).
         success: optional ``success(x) -> bool tensor`` of each episode, ``None`` when
             the task defines no success; ``x`` is what ``success_from`` names.
         domain: the dm-control domain, ``None`` for a custom task.
@@ -71,7 +73,7 @@ class TaskSpec:
 
     name: str
     builder: Callable[[int], object]
-    expert: Callable[..., object] | None
+    expert: Callable[..., object] | None = None
     success: Callable[[torch.Tensor], torch.Tensor] | None = None
     domain: str | None = None
     task: str | None = None

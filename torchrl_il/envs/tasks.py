@@ -1,6 +1,6 @@
-"""The built-in tasks: eight dm-control suite tasks and two custom tasks, with their experts.
+"""The built-in tasks: eight dm-control suite tasks and two custom tasks.
 
-The locomotion tasks (``cheetah_run``, ``walker_walk``) have no scripted controller: their
+Their scripted experts are paired with them in :mod:`torchrl_il.experts.registry`. The locomotion tasks (``cheetah_run``, ``walker_walk``) have no scripted controller: their
 experts are SAC actors trained by ``scripts/train_expert.py`` and shipped in the package
 (``expert=learned``). They repeat each action (cheetah 4, walker 2 control steps) for every algorithm.
 """
@@ -13,15 +13,6 @@ from torchrl_il.envs.action_repeat import repeated_suite_builder
 from torchrl_il.envs.point_mass_cue import build_point_mass_cue, cue_outcome, cue_success
 from torchrl_il.envs.point_mass_obstacle import build_point_mass_obstacle, obstacle_outcome, obstacle_success
 from torchrl_il.envs.registry import TaskSpec, register_task, suite_builder
-from torchrl_il.experts.scripted import (
-    CartpoleBalanceController,
-    CartpoleSwingupController,
-    PendulumSwingupController,
-    PointMassController,
-    PointMassCueExpert,
-    PointMassObstacleExpert,
-    ReacherController,
-)
 
 # Success for reaching tasks: the agent is in the target (reward near its maximum)
 # on average over the last 100 steps of the episode.
@@ -39,26 +30,26 @@ def settled_in_target(rewards: torch.Tensor) -> torch.Tensor:
 
 
 BUILTIN_TASKS = (
-    TaskSpec("cartpole_balance", suite_builder("cartpole", "balance"), CartpoleBalanceController,
+    TaskSpec("cartpole_balance", suite_builder("cartpole", "balance"),
              domain="cartpole", task="balance"),
-    TaskSpec("cartpole_swingup", suite_builder("cartpole", "swingup"), CartpoleSwingupController,
+    TaskSpec("cartpole_swingup", suite_builder("cartpole", "swingup"),
              domain="cartpole", task="swingup"),
-    TaskSpec("pendulum_swingup", suite_builder("pendulum", "swingup"), PendulumSwingupController,
+    TaskSpec("pendulum_swingup", suite_builder("pendulum", "swingup"),
              domain="pendulum", task="swingup"),
-    TaskSpec("point_mass_easy", suite_builder("point_mass", "easy"), PointMassController,
+    TaskSpec("point_mass_easy", suite_builder("point_mass", "easy"),
              success=settled_in_target, domain="point_mass", task="easy"),
     # position: the shoulder (unlimited) and wrist hinge angles.
-    TaskSpec("reacher_easy", suite_builder("reacher", "easy"), ReacherController,
+    TaskSpec("reacher_easy", suite_builder("reacher", "easy"),
              success=settled_in_target, domain="reacher", task="easy", angle_dims=(0, 1)),
-    TaskSpec("reacher_hard", suite_builder("reacher", "hard"), ReacherController,
+    TaskSpec("reacher_hard", suite_builder("reacher", "hard"),
              success=settled_in_target, domain="reacher", task="hard", angle_dims=(0, 1)),
-    TaskSpec("point_mass_obstacle", build_point_mass_obstacle, PointMassObstacleExpert,
+    TaskSpec("point_mass_obstacle", build_point_mass_obstacle,
              success=obstacle_success, success_from="observations", outcomes=obstacle_outcome),
-    TaskSpec("point_mass_cue", build_point_mass_cue, PointMassCueExpert,
+    TaskSpec("point_mass_cue", build_point_mass_cue,
              success=cue_success, outcomes=cue_outcome),
-    TaskSpec("cheetah_run", repeated_suite_builder("cheetah", "run", CHEETAH_ACTION_REPEAT), None,
+    TaskSpec("cheetah_run", repeated_suite_builder("cheetah", "run", CHEETAH_ACTION_REPEAT),
              action_repeat=CHEETAH_ACTION_REPEAT),
-    TaskSpec("walker_walk", repeated_suite_builder("walker", "walk", WALKER_ACTION_REPEAT), None,
+    TaskSpec("walker_walk", repeated_suite_builder("walker", "walk", WALKER_ACTION_REPEAT),
              action_repeat=WALKER_ACTION_REPEAT),
 )
 

@@ -2,16 +2,26 @@
 
 from torchrl_il.experts.base import EXPERT_STATE, Expert, ScriptedExpert
 from torchrl_il.experts.imperfect import DelayedExpert, NoisyLabelExpert, SmoothedExpert
-from torchrl_il.experts.registry import EXPERT_KINDS, expert_options, make_expert
+from torchrl_il.experts.registry import (
+    EXPERT_KINDS,
+    SCRIPTED_EXPERTS,
+    expert_options,
+    has_scripted_expert,
+    make_expert,
+    scripted_expert,
+)
 
 __all__ = [
     "EXPERT_KINDS",
     "EXPERT_STATE",
+    "SCRIPTED_EXPERTS",
     "DelayedExpert",
     "Expert",
     "NoisyLabelExpert",
     "ScriptedExpert",
     "SmoothedExpert",
     "expert_options",
+    "has_scripted_expert",
     "make_expert",
+    "scripted_expert",
 ]

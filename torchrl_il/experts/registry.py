@@ -1,4 +1,4 @@
-"""Looking up a task's expert by kind."""
+"""Looking up a task's expert by kind, and the built-in tasks' scripted experts."""
 
 from __future__ import annotations
 
@@ -12,8 +12,41 @@ from torchrl_il.envs.registry import get_task
 from torchrl_il.experts.base import Expert, ScriptedExpert
 from torchrl_il.experts.learned import LearnedExpert
 from torchrl_il.experts.imperfect import DelayedExpert, NoisyLabelExpert, SmoothedExpert
+from torchrl_il.experts.scripted import (
+    CartpoleBalanceController,
+    CartpoleSwingupController,
+    PendulumSwingupController,
+    PointMassController,
+    PointMassCueExpert,
+    PointMassObstacleExpert,
+    ReacherController,
+)
 
-__all__ = ["EXPERT_KINDS", "expert_options", "make_expert"]
+__all__ = ["EXPERT_KINDS", "SCRIPTED_EXPERTS", "expert_options", "has_scripted_expert", "make_expert",
+           "scripted_expert"]
+
+#: The built-in tasks' scripted experts (``cheetah_run`` and ``walker_walk`` have none:
+#: their experts are learned). A task registered by a user names its own in ``TaskSpec.expert``.
+SCRIPTED_EXPERTS: dict[str, Any] = {
+    "cartpole_balance": CartpoleBalanceController,
+    "cartpole_swingup": CartpoleSwingupController,
+    "pendulum_swingup": PendulumSwingupController,
+    "point_mass_easy": PointMassController,
+    "reacher_easy": ReacherController,
+    "reacher_hard": ReacherController,
+    "point_mass_obstacle": PointMassObstacleExpert,
+    "point_mass_cue": PointMassCueExpert,
+}
+
+
+def scripted_expert(task: str) -> Any:
+    """The scripted expert of a registered task (``TaskSpec.expert``, else the built-in one), or ``None``."""
+    return get_task(task).expert or SCRIPTED_EXPERTS.get(task)
+
+
+def has_scripted_expert(task: str) -> bool:
+    """Whether a registered task has a scripted expert (else its expert is learned)."""
+    return scripted_expert(task) is not None
 
 EXPERT_KINDS = ("scripted", "learned", "delayed", "noisy", "smoothed")
 
@@ -68,18 +101,18 @@ def make_expert(
     """
     if kind not in EXPERT_KINDS:
         raise ValueError(f"unknown expert kind {kind!r}; valid kinds: {', '.join(EXPERT_KINDS)}")
-    spec = get_task(task)
-    if kind == "scripted" and spec.expert is None:
+    factory = scripted_expert(task)
+    if kind == "scripted" and factory is None:
         raise ValueError(f"task {task!r} has no scripted expert; its expert is learned: use expert=learned")
     if path is not None and kind != "learned":
         raise ValueError("expert.path is for expert=learned only")
     # The task's own expert, which the imperfect kinds wrap.
-    if kind == "learned" or spec.expert is None:
+    if kind == "learned" or factory is None:
         base = LearnedExpert(action_spec, task=task, path=path, action_key=action_key)
-    elif isinstance(spec.expert, type) and issubclass(spec.expert, Expert):
-        base = spec.expert(action_spec, action_key=action_key, seed=seed)
+    elif isinstance(factory, type) and issubclass(factory, Expert):
+        base = factory(action_spec, action_key=action_key, seed=seed)
     else:
-        base = ScriptedExpert(spec.expert(), action_spec, action_key=action_key)
+        base = ScriptedExpert(factory(), action_spec, action_key=action_key)
     if kind == "delayed":
         return DelayedExpert(base, delay)
     if kind == "noisy":

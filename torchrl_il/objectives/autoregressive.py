@@ -2,13 +2,12 @@
 
 from __future__ import annotations
 
-from torchrl_il.objectives.heads import MaximumLikelihoodLoss, register_head_loss
+from torchrl_il.objectives.heads import MaximumLikelihoodLoss
 from torchrl_il.policies.multimodal.autoregressive import AutoregressivePolicy
 
 __all__ = ["AutoregressiveLoss"]
 
 
-@register_head_loss(AutoregressivePolicy)
 class AutoregressiveLoss(MaximumLikelihoodLoss):
     """The negative log-likelihood of the label under the binned autoregressive density.
 
@@ -22,6 +21,10 @@ class AutoregressiveLoss(MaximumLikelihoodLoss):
 
     Keyword Args:
         label_margin: fraction of the half-range that labels are moved inside the bounds.
+        label_smoothing: the standard deviation, in bins, of a Gaussian around each label
+            that spreads the training target over neighbouring bins; 0 trains on the
+            label's bin alone, the plain likelihood, with which the head falls far short
+            of the Gaussian head on reacher_hard (``docs/policies.md``).
 
     Example:
         >>> import torch
@@ -35,5 +38,13 @@ class AutoregressiveLoss(MaximumLikelihoodLoss):
         torch.Size([])
     """
 
+    def __init__(self, actor_network: AutoregressivePolicy, *, label_margin: float = 1e-3,
+                 label_smoothing: float = 2.0) -> None:
+        super().__init__(actor_network, label_margin=label_margin)
+        if not label_smoothing >= 0:
+            raise ValueError(f"label_smoothing must be non-negative, got {label_smoothing}")
+        self.label_smoothing = float(label_smoothing)
+
     def terms(self, observation, action):
-        return {"loss_bc": -self.actor_network.log_prob_dequantized(observation, action).mean()}
+        log_prob = self.actor_network.log_prob_dequantized(observation, action, label_smoothing=self.label_smoothing)
+        return {"loss_bc": -log_prob.mean()}

@@ -5,7 +5,8 @@ For a history window the features are a function of the dataset (built once, by
 any head. For a recurrent backbone the loss receives ``[slices, time]`` sequences,
 runs the cell over them in recurrent mode, and scores every step with the head's
 loss. Either way the head's loss is the one :func:`~torchrl_il.objectives.make_loss`
-gives the head alone, so every head trains the same behind every backbone.
+gives the head alone (and hands to this loss), so every head trains the same behind
+every backbone.
 """
 
 from __future__ import annotations
@@ -26,9 +27,10 @@ class BackboneLoss(LossModule):
 
     Args:
         actor_network: the policy.
+        head_loss: the loss of ``actor_network.head`` alone; it is set to read the
+            backbone's ``"features"``.
 
     Keyword Args:
-        label_margin: passed to the head's loss.
         action_dropout: in training, the previous-action inputs of an example (all its
             frames, or a whole slice for a recurrent backbone) are zeroed with this
             probability, as at an episode's first step: a mitigation of copycat
@@ -41,15 +43,13 @@ class BackboneLoss(LossModule):
 
     out_keys = ["loss_bc", "action_error"]
 
-    def __init__(self, actor_network: BackbonePolicy, *, label_margin: float = 1e-3,
+    def __init__(self, actor_network: BackbonePolicy, head_loss: LossModule, *,
                  action_dropout: float = 0.0) -> None:
-        from torchrl_il.objectives.heads import make_loss
-
         super().__init__()
         if not 0 <= action_dropout < 1:
             raise ValueError(f"action_dropout must be in [0, 1), got {action_dropout}")
         self.actor_network = actor_network
-        self.head_loss = make_loss(actor_network.head, label_margin=label_margin)
+        self.head_loss = head_loss
         if hasattr(self.head_loss.tensor_keys, "observation"):
             self.head_loss.set_keys(observation=FEATURES)
         self.action_dropout = action_dropout

@@ -9,7 +9,6 @@ from typing import Literal
 import torch
 from tensordict import TensorDict, TensorDictBase
 from tensordict.nn import (
-    ProbabilisticTensorDictModule,
     ProbabilisticTensorDictSequential,
     TensorDictModule,
     TensorDictModuleBase,
@@ -17,10 +16,10 @@ from tensordict.nn import (
 from tensordict.utils import NestedKey
 from torch import nn
 from torch.nn import functional as F
-from torchrl.modules import TanhNormal
 from torchrl.objectives import LossModule
 
 from torchrl_il import keys
+from torchrl_il.policies.gaussian import tanh_normal_parts
 
 __all__ = ["BehaviorCloningLoss", "shrink_into_bounds", "tanh_normal_log_prob"]
 
@@ -77,44 +76,6 @@ def tanh_normal_log_prob(
     log_det = 2.0 * (_LOG_2 - pre_tanh - F.softplus(-2.0 * pre_tanh))
     log_half_width = half_width.log() if torch.is_tensor(half_width) else math.log(half_width)
     return (normal - log_det - log_half_width).sum(-1)
-
-
-def _tanh_normal_head(
-    actor: TensorDictModuleBase,
-) -> tuple[nn.Module, NestedKey, torch.Tensor, torch.Tensor] | None:
-    """The parameter network, its input key and the bounds of a tanh-Normal actor.
-
-    Returns ``None`` unless ``actor`` is a plain ``params -> TanhNormal`` sequence whose
-    parameter network reads one entry and writes the distribution's ``loc`` and
-    ``scale``: only then does :func:`tanh_normal_log_prob` compute exactly what the
-    actor's own distribution would.
-    """
-    if not isinstance(actor, ProbabilisticTensorDictSequential) or len(actor.module) != 2:
-        return None
-    params, head = actor.module
-    if type(params) is not TensorDictModule or not isinstance(head, ProbabilisticTensorDictModule):
-        return None
-    kwargs = dict(head.distribution_kwargs)
-    low = kwargs.pop("low", -1.0)
-    high = kwargs.pop("high", 1.0)
-    kwargs.pop("safe_tanh", None)
-    kwargs.pop("upscale", None)  # only read when tanh_loc is set
-    if (
-        head.distribution_class is not TanhNormal
-        or kwargs.pop("tanh_loc", False)
-        or kwargs.pop("event_dims", 1) != 1
-        or kwargs
-        or list(head.dist_keys) != ["loc", "scale"]
-        or list(head.in_keys) != list(params.out_keys)
-        or len(params.in_keys) != 1
-    ):
-        return None
-    return (
-        params.module,
-        params.in_keys[0],
-        torch.as_tensor(low, dtype=torch.float32).clone(),
-        torch.as_tensor(high, dtype=torch.float32).clone(),
-    )
 
 
 class BehaviorCloningLoss(LossModule):
@@ -200,7 +161,7 @@ class BehaviorCloningLoss(LossModule):
         self._direct_net: nn.Module | None = None
         self._direct_in_key: NestedKey | None = None
         if direct and self.probabilistic:
-            head = _tanh_normal_head(actor_network)
+            head = tanh_normal_parts(actor_network)
             if head is not None:
                 self._direct_net, self._direct_in_key, dist_low, dist_high = head
                 self.register_buffer("dist_low", dist_low, persistent=False)

@@ -4,19 +4,20 @@ from __future__ import annotations
 
 import torch
 
-from torchrl_il.objectives.heads import HeadLoss, register_head_loss
+from torchrl_il.objectives.heads import HeadLoss
 from torchrl_il.policies.multimodal.cvae import CVAEPolicy
 
 __all__ = ["CVAELoss"]
 
 
-@register_head_loss(CVAEPolicy)
 class CVAELoss(HeadLoss):
     """``loss_bc = -E_q log p(a | o, z) + kl_weight * KL(q(z | o, a) || N(0, I))``, batch-averaged.
 
     With ``kl_weight = 1`` this is the negative ELBO (Kingma and Welling, 2014; Sohn
     et al., 2015); a smaller weight trades the prior match (how well sampling from
     the prior covers the data) for sharper reconstructions (Higgins et al., 2017).
+    The default, 0.25, gives tighter posteriors, so that fewer prior latents decode
+    between two modes of the expert.
     The expectation takes one reparameterized draw per transition.
 
     Args:
@@ -24,7 +25,7 @@ class CVAELoss(HeadLoss):
 
     Keyword Args:
         label_margin: see :class:`~torchrl_il.objectives.HeadLoss`.
-        kl_weight: weight of the KL term.
+        kl_weight: weight of the KL term (1: the ELBO).
 
     Outputs ``"loss_bc"`` and the detached batch means ``"kl"`` and
     ``"reconstruction"`` (a log-density in the task's units), plus ``"action_error"``.
@@ -43,7 +44,7 @@ class CVAELoss(HeadLoss):
 
     out_keys = ["loss_bc", "kl", "reconstruction", "action_error"]
 
-    def __init__(self, actor_network: CVAEPolicy, *, label_margin: float = 1e-3, kl_weight: float = 1.0) -> None:
+    def __init__(self, actor_network: CVAEPolicy, *, label_margin: float = 1e-3, kl_weight: float = 0.25) -> None:
         super().__init__(actor_network, label_margin=label_margin)
         if kl_weight < 0:
             raise ValueError(f"kl_weight must be non-negative, got {kl_weight}")

@@ -2,12 +2,16 @@
 
 from __future__ import annotations
 
+from collections.abc import Sequence
+
 import torch
 from tensordict import TensorDict, TensorDictBase
 from torch import nn
 from torchrl.objectives import LossModule
 
+from torchrl_il import keys
 from torchrl_il.policies.ensemble import EnsemblePolicy
+from torchrl_il.policies.networks import fit_input_normalizers
 
 __all__ = ["EnsembleBCLoss"]
 
@@ -20,9 +24,7 @@ class EnsembleBCLoss(LossModule):
 
     Args:
         actor_network: the :class:`~torchrl_il.policies.EnsemblePolicy`.
-
-    Keyword Args:
-        label_margin: passed to each member's loss.
+        member_losses: one loss per member, in the members' order.
 
     Returns (from ``forward``):
         ``"loss_bc"`` (the sum over members) and ``"action_error"`` (their mean).
@@ -30,14 +32,29 @@ class EnsembleBCLoss(LossModule):
 
     out_keys = ["loss_bc", "action_error"]
 
-    def __init__(self, actor_network: EnsemblePolicy, *, label_margin: float = 1e-3) -> None:
+    def __init__(self, actor_network: EnsemblePolicy, member_losses: Sequence[LossModule]) -> None:
         super().__init__()
+        if len(member_losses) != len(actor_network.members):
+            raise ValueError(f"{len(actor_network.members)} members need as many losses, got {len(member_losses)}")
         self.actor_network = actor_network
-        from torchrl_il.objectives.heads import make_loss
+        self.member_losses = nn.ModuleList(member_losses)
+        # Members behind a backbone see the same features (the ensemble's members share
+        # one backbone configuration, and a window backbone has no parameters), so the
+        # dataset is prepared once, by the first member's loss.
+        first = self.member_losses[0]
+        self.sequence_length = getattr(first, "sequence_length", None)
+        self.slice_from = getattr(first, "slice_from", None)
+        if hasattr(first, "prepare"):
+            self.prepare = first.prepare
 
-        self.member_losses = nn.ModuleList(
-            make_loss(m, label_margin=label_margin) for m in actor_network.members
-        )
+    def fit_normalizers(self, data: TensorDictBase) -> None:
+        """Fits every member's input statistics on the prepared training data."""
+        for loss in self.member_losses:
+            fit = getattr(loss, "fit_normalizers", None)
+            if fit is not None:
+                fit(data)
+            else:
+                fit_input_normalizers(loss.actor_network, data.get(keys.OBSERVATION))
 
     @property
     def in_keys(self):

@@ -1,11 +1,11 @@
-"""The loss modules of the multimodal policy heads, and the loss of any policy.
+"""The base of the multimodal heads' loss modules.
 
 Every head of :mod:`torchrl_il.policies.multimodal` is trained by its own TorchRL
-``LossModule``; :func:`make_loss` picks the one that fits a policy, so BC, DAgger
-and every other algorithm build their loss the same way whatever the head.
-The outputs follow :class:`~torchrl_il.objectives.BehaviorCloningLoss`: ``"loss_bc"``
-(what the trainer minimizes, with any other ``"loss_*"`` term) and the detached
-diagnostic ``"action_error"``.
+``LossModule``, a :class:`HeadLoss`; :func:`torchrl_il.objectives.make_loss` picks the
+one that fits a policy. The outputs follow
+:class:`~torchrl_il.objectives.BehaviorCloningLoss`: ``"loss_bc"`` (what the trainer
+minimizes, with any other ``"loss_*"`` term) and the detached diagnostic
+``"action_error"``.
 """
 
 from __future__ import annotations
@@ -14,28 +14,14 @@ from dataclasses import dataclass
 
 import torch
 from tensordict import TensorDict, TensorDictBase
-from tensordict.nn import TensorDictModuleBase
 from tensordict.utils import NestedKey
 from torchrl.objectives import LossModule
 
 from torchrl_il import keys
-from torchrl_il.objectives.bc import BehaviorCloningLoss, shrink_into_bounds
+from torchrl_il.objectives.bc import shrink_into_bounds
 from torchrl_il.policies.multimodal.base import MultimodalPolicy
 
-__all__ = ["HEAD_LOSSES", "HeadLoss", "MaximumLikelihoodLoss", "make_loss", "register_head_loss"]
-
-#: policy class -> its loss module class.
-HEAD_LOSSES: dict[type, type[HeadLoss]] = {}
-
-
-def register_head_loss(policy_class: type):
-    """Class decorator: ``policy_class`` is trained by the decorated loss."""
-
-    def register(loss_class):
-        HEAD_LOSSES[policy_class] = loss_class
-        return loss_class
-
-    return register
+__all__ = ["HeadLoss", "MaximumLikelihoodLoss"]
 
 
 class HeadLoss(LossModule):
@@ -105,45 +91,3 @@ class MaximumLikelihoodLoss(HeadLoss):
 
     def terms(self, observation: torch.Tensor, action: torch.Tensor) -> dict[str, torch.Tensor]:
         return {"loss_bc": -self.actor_network.log_prob(observation, action).mean()}
-
-
-def _head_loss_class(policy: MultimodalPolicy) -> type[HeadLoss]:
-    for cls in type(policy).__mro__:
-        if cls in HEAD_LOSSES:
-            return HEAD_LOSSES[cls]
-    raise ValueError(
-        f"no loss registered for {type(policy).__name__}; registered heads: "
-        f"{', '.join(c.__name__ for c in HEAD_LOSSES)}"
-    )
-
-
-def make_loss(policy: TensorDictModuleBase, *, label_margin: float = 1e-3, action_dropout: float = 0.0) -> LossModule:
-    """The loss that trains ``policy``: its head's loss module, or BC's likelihood / regression.
-
-    A multimodal head's loss gets the head's ``loss_options`` (its KL weight, its
-    number of particles, ...); an :class:`~torchrl_il.policies.EnsemblePolicy` gets
-    one loss per member; a :class:`~torchrl_il.policies.backbones.BackbonePolicy`
-    gets its head's loss on the backbone's features (with ``action_dropout``, see
-    :class:`~torchrl_il.objectives.backbone.BackboneLoss`).
-
-    Example:
-        >>> from torchrl.data import Bounded, Unbounded
-        >>> from torchrl_il.policies import make_policy
-        >>> policy = make_policy("gaussian", Unbounded(shape=(3,)), Bounded(-1, 1, shape=(1,)))
-        >>> type(make_loss(policy)).__name__
-        'BehaviorCloningLoss'
-    """
-    from torchrl_il.objectives.backbone import BackboneLoss
-    from torchrl_il.objectives.ensemble import EnsembleBCLoss
-    from torchrl_il.policies.backbones import BackbonePolicy
-    from torchrl_il.policies.ensemble import EnsemblePolicy
-
-    if isinstance(policy, BackbonePolicy):
-        return BackboneLoss(policy, label_margin=label_margin, action_dropout=action_dropout)
-    if action_dropout:
-        raise ValueError("action_dropout needs a backbone that reads the previous action")
-    if isinstance(policy, EnsemblePolicy):
-        return EnsembleBCLoss(policy, label_margin=label_margin)
-    if isinstance(policy, MultimodalPolicy):
-        return _head_loss_class(policy)(policy, label_margin=label_margin, **policy.loss_options)
-    return BehaviorCloningLoss(policy, label_margin=label_margin)

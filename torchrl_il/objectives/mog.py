@@ -4,13 +4,11 @@ from __future__ import annotations
 
 import torch
 
-from torchrl_il.objectives.heads import MaximumLikelihoodLoss, register_head_loss
-from torchrl_il.policies.multimodal.mog import MixtureOfGaussiansPolicy
+from torchrl_il.objectives.heads import MaximumLikelihoodLoss
 
 __all__ = ["MoGLoss"]
 
 
-@register_head_loss(MixtureOfGaussiansPolicy)
 class MoGLoss(MaximumLikelihoodLoss):
     """The mixture's exact negative log-likelihood of the label.
 

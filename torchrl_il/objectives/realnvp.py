@@ -2,13 +2,11 @@
 
 from __future__ import annotations
 
-from torchrl_il.objectives.heads import MaximumLikelihoodLoss, register_head_loss
-from torchrl_il.policies.multimodal.realnvp import RealNVPPolicy
+from torchrl_il.objectives.heads import MaximumLikelihoodLoss
 
 __all__ = ["RealNVPLoss"]
 
 
-@register_head_loss(RealNVPPolicy)
 class RealNVPLoss(MaximumLikelihoodLoss):
     """The flow's exact negative log-likelihood of the label (change of variables, tanh included).
 

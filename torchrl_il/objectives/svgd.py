@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import torch
 
-from torchrl_il.objectives.heads import HeadLoss, register_head_loss
+from torchrl_il.objectives.heads import HeadLoss
 from torchrl_il.objectives.stein import median_bandwidth, svgd_direction
 from torchrl_il.policies.multimodal.cvae import standard_normal_log_prob
 from torchrl_il.policies.multimodal.svgd import SVGDPolicy
@@ -12,7 +12,6 @@ from torchrl_il.policies.multimodal.svgd import SVGDPolicy
 __all__ = ["SVGDLoss", "median_bandwidth", "svgd_direction"]
 
 
-@register_head_loss(SVGDPolicy)
 class SVGDLoss(HeadLoss):
     """Trains an :class:`~torchrl_il.policies.multimodal.SVGDPolicy`.
 

@@ -15,7 +15,7 @@ import torch
 from tensordict.nn import TensorDictModule, TensorDictModuleBase
 from tensordict.utils import NestedKey
 
-from torchrl_il.objectives.bc import _tanh_normal_head
+from torchrl_il.policies.gaussian import tanh_normal_parts
 
 __all__ = ["deterministic_action_fn"]
 
@@ -32,7 +32,7 @@ def deterministic_action_fn(
     """
     if type(policy) is TensorDictModule and len(policy.in_keys) == 1 and len(policy.out_keys) == 1:
         return policy.in_keys[0], policy.module
-    head = _tanh_normal_head(policy)
+    head = tanh_normal_parts(policy)
     if head is None:
         return None
     net, in_key, low, high = head

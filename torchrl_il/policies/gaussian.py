@@ -5,7 +5,16 @@ from __future__ import annotations
 from collections.abc import Sequence
 from typing import Literal
 
-from tensordict.nn import InteractionType, NormalParamExtractor, TensorDictModule
+import torch
+from tensordict.nn import (
+    InteractionType,
+    NormalParamExtractor,
+    ProbabilisticTensorDictModule,
+    ProbabilisticTensorDictSequential,
+    TensorDictModule,
+    TensorDictModuleBase,
+)
+from tensordict.utils import NestedKey
 from torch import nn
 from torchrl.data import TensorSpec
 from torchrl.modules import ProbabilisticActor, TanhNormal
@@ -13,7 +22,7 @@ from torchrl.modules import ProbabilisticActor, TanhNormal
 from torchrl_il import keys
 from torchrl_il.policies.networks import make_mlp
 
-__all__ = ["make_gaussian_policy"]
+__all__ = ["make_gaussian_policy", "tanh_normal_parts"]
 
 
 def make_gaussian_policy(
@@ -75,4 +84,42 @@ def make_gaussian_policy(
         },
         default_interaction_type=InteractionType.DETERMINISTIC,
         return_log_prob=False,
+    )
+
+
+def tanh_normal_parts(
+    actor: TensorDictModuleBase,
+) -> tuple[nn.Module, NestedKey, torch.Tensor, torch.Tensor] | None:
+    """The parameter network, its input key and the bounds of a tanh-Normal actor.
+
+    Returns ``None`` unless ``actor`` is a plain ``params -> TanhNormal`` sequence whose
+    parameter network reads one entry and writes the distribution's ``loc`` and
+    ``scale``: only then does :func:`torchrl_il.objectives.bc.tanh_normal_log_prob` compute exactly what the
+    actor's own distribution would.
+    """
+    if not isinstance(actor, ProbabilisticTensorDictSequential) or len(actor.module) != 2:
+        return None
+    params, head = actor.module
+    if type(params) is not TensorDictModule or not isinstance(head, ProbabilisticTensorDictModule):
+        return None
+    kwargs = dict(head.distribution_kwargs)
+    low = kwargs.pop("low", -1.0)
+    high = kwargs.pop("high", 1.0)
+    kwargs.pop("safe_tanh", None)
+    kwargs.pop("upscale", None)  # only read when tanh_loc is set
+    if (
+        head.distribution_class is not TanhNormal
+        or kwargs.pop("tanh_loc", False)
+        or kwargs.pop("event_dims", 1) != 1
+        or kwargs
+        or list(head.dist_keys) != ["loc", "scale"]
+        or list(head.in_keys) != list(params.out_keys)
+        or len(params.in_keys) != 1
+    ):
+        return None
+    return (
+        params.module,
+        params.in_keys[0],
+        torch.as_tensor(low, dtype=torch.float32).clone(),
+        torch.as_tensor(high, dtype=torch.float32).clone(),
     )

@@ -823,7 +823,7 @@ CASES: list[Case] = [
     _config("smoothed expert smoothing infinite", "expert=smoothed", "expert.smoothing=inf",
             fragments=("expert.smoothing",)),
     _config("gradient clip NaN", "train.grad_clip=nan", fragments=("train.grad_clip",)),
-    _config("label margin infinite", "algo.label_margin=inf", fragments=("algo.label_margin",)),
+    _config("label margin infinite", "loss.label_margin=inf", fragments=("loss.label_margin",)),
     _config("policy scale bound NaN", "policy.scale_lb=nan", fragments=("policy.scale_lb",)),
     _config("evaluation tolerance NaN", "eval.tolerance=nan", fragments=("eval.tolerance",)),
     _config("GAIL discount NaN", "algo=gail", "algo.gamma=nan", fragments=("algo.gamma",)),

@@ -74,7 +74,10 @@ Status = Literal["same", "close", "DIFFERS", "expected difference", "missing"]
 # metrics must not.
 CONFIG_KEYS = frozenset({"config", "config_hash", "backbone", "algo_settings"})
 
-EXPECTED: dict[str, str] = {}
+EXPECTED: dict[str, str] = {
+    "hg_dagger_ensemble_sincos": "the ensemble's members are built behind the backbone: they see the reacher's "
+                                 "angles as cos and sin, as the config says, not raw",
+}
 """Case name -> why its metrics are meant to change; such a case shows ``expected difference``."""
 
 
@@ -293,13 +296,13 @@ def _write_run(root: Path, name: str, result: dict[str, Any], cfg: dict[str, Any
 
 def _bc_run(root: Path, name: str, *, task: str, seed: int, backbone: dict[str, Any], value: float,
             success: float | None = None, val_loss: float = -1.0, val_error: float = 0.1, expert: str = "scripted",
-            algo: str = "bc") -> None:
+            algo: str = "bc", loss: dict[str, Any] | None = None) -> None:
     result = {"task": task, "algo": algo, "policy": "gaussian", "backbone": backbone, "seed": seed,
               "eval": {"normalized_return": value, "success_rate": success, "val_loss": val_loss,
                        "val_action_error": val_error, "episodes": 10},
               "data": {"demo_episodes": 10, "expert_labels": 10000}, "time": {"total_s": 60.0}}
     cfg = {"expert": {"kind": expert}, "algo": {"name": algo, "mix_mode": "episode"}, "backbone": backbone,
-           "train": {"steps": 100, "batch_size": 64}, "seed": seed}
+           "train": {"steps": 100, "batch_size": 64}, "seed": seed, "loss": loss or {}}
     _write_run(root, name, result, cfg)
 
 
@@ -330,7 +333,7 @@ def _nonmarkov_copycat(root: Path) -> None:
                                                              (0.99, 0.25, 0.9, 0.65)]):
         _bc_run(root, f"clean{seed}", task="cartpole_balance", seed=seed, backbone={"name": "mlp"}, value=clean)
         _bc_run(root, f"copy{seed}", task="cartpole_balance", seed=seed, backbone=copy, value=copied)
-        _bc_run(root, f"drop{seed}", task="cartpole_balance", seed=seed, backbone={**copy, "action_dropout": 0.5},
+        _bc_run(root, f"drop{seed}", task="cartpole_balance", seed=seed, backbone=copy, loss={"action_dropout": 0.5},
                 value=dropped)
         _bc_run(root, f"dagger{seed}", task="cartpole_balance", seed=seed, backbone=copy, value=dagger,
                 algo="dagger")

@@ -17,6 +17,7 @@ import torch
 from tensordict import TensorDictBase
 
 from torchrl_il import keys
+from torchrl_il.envs.transforms import PreviousAction
 
 __all__ = ["LearnerInputs", "add_previous_action", "episode_positions", "shift_in_episode"]
 
@@ -149,8 +150,6 @@ class LearnerInputs:
         """The environment transforms these inputs read (the previous-action recorder)."""
         if not self.previous_action:
             return []
-        from torchrl_il.envs.transforms import PreviousAction
-
         return [PreviousAction()]
 
     def describe(self) -> dict:

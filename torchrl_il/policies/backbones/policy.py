@@ -5,10 +5,13 @@ from __future__ import annotations
 from collections.abc import Mapping
 from typing import Any
 
+from omegaconf import DictConfig, OmegaConf
 from tensordict import TensorDictBase
 from tensordict.nn import TensorDictModuleBase, TensorDictSequential
 from torchrl.data import TensorSpec, Unbounded
 
+from torchrl_il.envs.registry import angle_dims, velocity_dims
+from torchrl_il.instantiate import instantiate
 from torchrl_il.policies.backbones.inputs import LearnerInputs
 from torchrl_il.policies.backbones.recurrent import RecurrentBackbone
 from torchrl_il.policies.backbones.window import FEATURES, WindowBackbone
@@ -64,8 +67,6 @@ def _observation_dims(observation: str, task: str | None, obs_dim: int) -> list[
         return None
     if task is None:
         raise ValueError("backbone.observation=no_velocity needs the task, to know which dims are velocities")
-    from torchrl_il.envs.registry import velocity_dims
-
     hidden = set(velocity_dims(task))
     if not hidden:
         raise ValueError(f"task {task!r} has no velocity entry to hide")
@@ -79,8 +80,6 @@ def _sincos_dims(angles: str, task: str | None) -> list[int]:
         return []
     if task is None:
         raise ValueError("backbone.angles=sincos needs the task, to know which dims are angles")
-    from torchrl_il.envs.registry import angle_dims
-
     return angle_dims(task)  # empty (nothing to encode) where the task has none
 
 
@@ -129,8 +128,8 @@ def build_policy(
         action_spec: the task's action spec.
 
     Keyword Args:
-        backbone: the ``backbone`` config node; ``None`` or ``mlp`` on the full
-            observation builds the head alone, exactly as before backbones existed.
+        backbone: the ``backbone`` config node; ``None``, or ``mlp`` on the full
+            observation, builds the head alone.
         task: the task name (to find its velocity dims).
 
     Example:
@@ -143,15 +142,10 @@ def build_policy(
         >>> type(policy).__name__, policy.backbone.feature_dim
         ('BackbonePolicy', 20)
     """
-    from omegaconf import DictConfig, OmegaConf
-
-    from torchrl_il.config import instantiate
-
     if not isinstance(head, DictConfig):
         head = OmegaConf.create(dict(head))
     options = dict(backbone or {"name": "mlp"})
     name = options.pop("name", "mlp")
-    options.pop("action_dropout", None)  # a training option, read by the loss
     module = make_backbone(name, observation_spec, action_spec, task=task, **options)
     if module is None:
         return instantiate(head, observation_spec=observation_spec, action_spec=action_spec)
@@ -163,10 +157,8 @@ def build_policy(
 def policy_from_config(cfg, observation_spec: TensorSpec, action_spec: TensorSpec) -> TensorDictModuleBase:
     """:func:`build_policy` from a run's config (its ``policy``, ``backbone`` and ``env`` nodes).
 
-    Configs written before the ``backbone`` group existed build the plain head.
+    A config without a ``backbone`` node builds the plain head.
     """
-    from omegaconf import OmegaConf
-
     backbone = OmegaConf.select(cfg, "backbone")
     backbone = OmegaConf.to_container(backbone, resolve=True) if backbone is not None else None
     return build_policy(cfg.policy, observation_spec, action_spec, backbone=backbone, task=cfg.env.name)

@@ -44,9 +44,6 @@ class AutoregressivePolicy(MultimodalPolicy):
     Keyword Args:
         num_bins: bins per action dimension.
         num_action_samples: N of the best-of-N acting rule.
-        label_smoothing: the standard deviation, in bins, of a Gaussian around each
-            label that spreads the training target over neighbouring bins (read by
-            the loss; 0 trains on the label's bin alone, the plain likelihood).
         observation_key: the entry read.
         action_key: the entry written.
 
@@ -67,14 +64,11 @@ class AutoregressivePolicy(MultimodalPolicy):
         *,
         num_bins: int = 33,
         num_action_samples: int = 32,
-        label_smoothing: float = 2.0,
         observation_key: str = keys.OBSERVATION,
         action_key: str = keys.ACTION,
     ) -> None:
         if num_bins < 1:
             raise ValueError(f"num_bins must be at least 1, got {num_bins}")
-        if not label_smoothing >= 0:
-            raise ValueError(f"label_smoothing must be non-negative, got {label_smoothing}")
         super().__init__(
             observation_spec,
             action_spec,
@@ -85,7 +79,6 @@ class AutoregressivePolicy(MultimodalPolicy):
         self.network = network
         self.num_bins = num_bins
         self.bin_width = 2.0 / num_bins
-        self.label_smoothing = float(label_smoothing)
         self.register_buffer("bin_edges", torch.linspace(-1.0, 1.0, num_bins + 1), persistent=False)
         d = self.act_dim
         # Row j keeps the dimensions before j: the conditioning of dimension j.
@@ -104,7 +97,8 @@ class AutoregressivePolicy(MultimodalPolicy):
         """A uniform draw inside the bin of each coordinate: what sampling conditions on."""
         return -1.0 + self.bin_width * (self.bin_index(u) + torch.rand_like(u))
 
-    def log_prob_dequantized(self, observation: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
+    def log_prob_dequantized(self, observation: torch.Tensor, action: torch.Tensor, *,
+                             label_smoothing: float = 0.0) -> torch.Tensor:
         """``log p(a | o)`` with each factor conditioned on a uniform draw inside the earlier bins.
 
         The training objective: sampling conditions each dimension on a uniform value
@@ -113,7 +107,7 @@ class AutoregressivePolicy(MultimodalPolicy):
         values (an expert saturating at a fixed command) would otherwise leave the
         network conditioned at sampling time on values it never saw.
 
-        With ``label_smoothing`` above 0 each factor is instead the cross-entropy
+        With ``label_smoothing`` (in bins) above 0 each factor is instead the cross-entropy
         against the label smoothed over the bins (:meth:`soft_targets`): the
         distributional regression loss of Imani and White, "Improving Regression
         Performance with Distributional Losses" (2018). It gives the bins an order
@@ -124,7 +118,7 @@ class AutoregressivePolicy(MultimodalPolicy):
         u = self.to_unit(action)
         log_det = self.half_width.log().sum()
         return self._log_prob_unit(self.normalizer(observation), u, prefix=self.dequantize(u),
-                                   smoothing=self.label_smoothing) - log_det
+                                   smoothing=label_smoothing) - log_det
 
     def soft_targets(self, u: torch.Tensor, smoothing: float) -> torch.Tensor:
         """``[*u.shape, num_bins]``: the mass of ``N(u, (smoothing * width)^2)`` in each bin, renormalized on the box."""
@@ -196,7 +190,6 @@ def make_autoregressive_policy(
     activation: Literal["relu", "tanh", "elu", "gelu"] = "relu",
     num_bins: int = 33,
     num_action_samples: int = 32,
-    label_smoothing: float = 2.0,
     observation_key: str = keys.OBSERVATION,
     action_key: str = keys.ACTION,
 ) -> AutoregressivePolicy:
@@ -211,8 +204,6 @@ def make_autoregressive_policy(
         activation: hidden activation.
         num_bins: bins per action dimension, of equal widths over the bounds.
         num_action_samples: N of the best-of-N acting rule.
-        label_smoothing: standard deviation, in bins, of the Gaussian that smooths
-            the training target over the bins; 0 trains the plain likelihood.
         observation_key: the entry read.
         action_key: the entry written.
 
@@ -246,7 +237,6 @@ def make_autoregressive_policy(
         network,
         num_bins=num_bins,
         num_action_samples=num_action_samples,
-        label_smoothing=label_smoothing,
         observation_key=observation_key,
         action_key=action_key,
     )

@@ -32,8 +32,6 @@ enter a dataset).
 
 from __future__ import annotations
 
-from collections.abc import Mapping
-from typing import Any
 
 import torch
 from tensordict import TensorDictBase
@@ -46,7 +44,7 @@ from torchrl_il import keys
 from torchrl_il.envs.registry import action_bounds
 from torchrl_il.policies.networks import InputNormalizer
 
-__all__ = ["LATENT", "POLICY_STATE", "MultimodalPolicy", "best_of", "check_options"]
+__all__ = ["LATENT", "POLICY_STATE", "MultimodalPolicy", "best_of"]
 
 POLICY_STATE = "policy_state"
 #: Where a latent head keeps the latent it acts with during an episode.
@@ -83,9 +81,8 @@ class MultimodalPolicy(TensorDictModuleBase):
 
     Subclasses implement :meth:`_log_prob_unit` (or, for heads without an exact
     likelihood, :meth:`log_prob` raises) and :meth:`_sample_unit`, and may override
-    :meth:`_act_unit`. ``loss_options`` holds the training options of the head's
-    loss module (read by :func:`~torchrl_il.objectives.make_loss`), so that one
-    ``policy=...`` override configures the head and its objective together.
+    :meth:`_act_unit`. The training options of a head (a KL weight, a kernel bandwidth,
+    a label smoothing) belong to its loss module in :mod:`torchrl_il.objectives`.
     """
 
     #: Size of the per-episode latent of the deterministic rule; 0: no latent.
@@ -119,7 +116,6 @@ class MultimodalPolicy(TensorDictModuleBase):
         low, high = action_bounds(action_spec)
         self.register_buffer("center", ((high + low) / 2).float(), persistent=False)
         self.register_buffer("half_width", ((high - low) / 2).float(), persistent=False)
-        self.loss_options: dict[str, Any] = {}
         self.in_keys = [observation_key]
         self.out_keys = [action_key]
 
@@ -257,10 +253,3 @@ class MultimodalPolicy(TensorDictModuleBase):
 
     def extra_repr(self) -> str:
         return f"obs_dim={self.obs_dim}, act_dim={self.act_dim}"
-
-
-def check_options(name: str, options: Mapping[str, Any], valid: Mapping[str, Any]) -> None:
-    """Raises a one-line error naming an unknown loss option and the valid ones."""
-    for key in options:
-        if key not in valid:
-            raise ValueError(f"unknown option {key!r} of {name}; valid options: {', '.join(valid)}")

@@ -138,8 +138,6 @@ class CVAEPolicy(MultimodalPolicy):
         num_cells: hidden layer widths of the encoder and the decoder.
         activation: hidden activation.
         latent_dim: size of the latent.
-        kl_weight: weight of the KL term in the loss (1 gives the ELBO; read by
-            :class:`~torchrl_il.objectives.CVAELoss` through ``loss_options``).
         scale_lb: lower bound on the decoder's scale, in the unit box.
         observation_key: the entry read.
         action_key: the entry written.
@@ -163,15 +161,12 @@ class CVAEPolicy(MultimodalPolicy):
         num_cells: Sequence[int] = (256, 256),
         activation: Literal["relu", "tanh", "elu", "gelu"] = "relu",
         latent_dim: int = 2,
-        kl_weight: float = 1.0,
         scale_lb: float = 1e-3,
         observation_key: str = keys.OBSERVATION,
         action_key: str = keys.ACTION,
     ) -> None:
         super().__init__(observation_spec, action_spec, observation_key=observation_key, action_key=action_key)
         _check_common(latent_dim, scale_lb, activation)
-        if kl_weight < 0:
-            raise ValueError(f"kl_weight must be non-negative, got {kl_weight}")
         self.latent_dim = latent_dim
         self.encoder = MLP(
             in_features=self.obs_dim + self.act_dim,
@@ -182,7 +177,6 @@ class CVAEPolicy(MultimodalPolicy):
         self.decoder = LatentGaussianDecoder(
             self.obs_dim, latent_dim, self.act_dim, num_cells=num_cells, activation=activation, scale_lb=scale_lb
         )
-        self.loss_options = {"kl_weight": kl_weight}
         self._finish_keys()
 
     # -- the model, in the unit box on normalized observations -----------------------
@@ -256,7 +250,6 @@ def make_cvae_policy(
     num_cells: Sequence[int] = (256, 256),
     activation: Literal["relu", "tanh", "elu", "gelu"] = "relu",
     latent_dim: int = 2,
-    kl_weight: float = 1.0,
     scale_lb: float = 1e-3,
     observation_key: str = keys.OBSERVATION,
     action_key: str = keys.ACTION,
@@ -266,8 +259,8 @@ def make_cvae_policy(
     Example:
         >>> from torchrl.data import Bounded, Unbounded
         >>> policy = make_cvae_policy(Unbounded(shape=(3,)), Bounded(-1, 1, shape=(2,)), num_cells=(16,))
-        >>> policy.loss_options
-        {'kl_weight': 1.0}
+        >>> policy.latent_dim
+        2
     """
     return CVAEPolicy(
         observation_spec,
@@ -275,7 +268,6 @@ def make_cvae_policy(
         num_cells=num_cells,
         activation=activation,
         latent_dim=latent_dim,
-        kl_weight=kl_weight,
         scale_lb=scale_lb,
         observation_key=observation_key,
         action_key=action_key,

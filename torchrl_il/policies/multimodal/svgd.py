@@ -54,7 +54,6 @@ class SVGDPolicy(MultimodalPolicy):
             (0.65 to 0.78 over six seeds for a true 0.7 on the two-mode toy of the
             tests); 16 pins them (0.69 to 0.75) for twice the cost of a step.
         encoder_noise_dim: size of the encoder's noise input; ``None``: ``latent_dim``.
-        bandwidth: the SVGD kernel bandwidth of the loss; ``None``: the median heuristic.
         scale_lb: lower bound on the decoder's scale, in the unit box.
         observation_key: the entry read.
         action_key: the entry written.
@@ -76,7 +75,6 @@ class SVGDPolicy(MultimodalPolicy):
         latent_dim: int = 2,
         num_particles: int = 16,
         encoder_noise_dim: int | None = None,
-        bandwidth: float | None = None,
         scale_lb: float = 1e-3,
         observation_key: str = keys.OBSERVATION,
         action_key: str = keys.ACTION,
@@ -88,8 +86,6 @@ class SVGDPolicy(MultimodalPolicy):
         noise_dim = latent_dim if encoder_noise_dim is None else encoder_noise_dim
         if noise_dim < 1:
             raise ValueError(f"encoder_noise_dim must be at least 1, got {noise_dim}")
-        if bandwidth is not None and bandwidth <= 0:
-            raise ValueError(f"bandwidth must be positive, got {bandwidth}")
         self.latent_dim = latent_dim
         self.num_particles = num_particles
         self.encoder_noise_dim = noise_dim
@@ -108,7 +104,6 @@ class SVGDPolicy(MultimodalPolicy):
         self.decoder = LatentGaussianDecoder(
             self.obs_dim, latent_dim, self.act_dim, num_cells=num_cells, activation=activation, scale_lb=scale_lb
         )
-        self.loss_options = {"bandwidth": bandwidth}
         self._finish_keys()
 
     def _particles(self, obs: torch.Tensor, u: torch.Tensor) -> torch.Tensor:
@@ -145,7 +140,6 @@ def make_svgd_policy(
     latent_dim: int = 2,
     num_particles: int = 16,
     encoder_noise_dim: int | None = None,
-    bandwidth: float | None = None,
     scale_lb: float = 1e-3,
     observation_key: str = keys.OBSERVATION,
     action_key: str = keys.ACTION,
@@ -155,8 +149,8 @@ def make_svgd_policy(
     Example:
         >>> from torchrl.data import Bounded, Unbounded
         >>> policy = make_svgd_policy(Unbounded(shape=(3,)), Bounded(-1, 1, shape=(2,)), num_cells=(16,))
-        >>> policy.num_particles, policy.loss_options
-        (16, {'bandwidth': None})
+        >>> policy.num_particles
+        16
     """
     return SVGDPolicy(
         observation_spec,
@@ -166,7 +160,6 @@ def make_svgd_policy(
         latent_dim=latent_dim,
         num_particles=num_particles,
         encoder_noise_dim=encoder_noise_dim,
-        bandwidth=bandwidth,
         scale_lb=scale_lb,
         observation_key=observation_key,
         action_key=action_key,

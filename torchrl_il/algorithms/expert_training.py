@@ -19,6 +19,7 @@ import torch
 from omegaconf import DictConfig, OmegaConf
 
 import torchrl_il
+from torchrl_il.algorithms.sac import SACSettings, SACTrainer
 from torchrl_il.envs import action_bounds, get_task
 from torchrl_il.evaluation import evaluate
 from torchrl_il.experts.learned import LearnedExpert, save_learned_expert, save_learned_metadata
@@ -43,8 +44,6 @@ def train_expert(cfg: DictConfig, run_dir: str | Path) -> dict:
         cfg: a :class:`~torchrl_il.config.TrainExpertConfig`.
         run_dir: the run directory: checkpoints, logs and (by default) the export.
     """
-    from torchrl_il.algorithms.sac import SACSettings, SACTrainer
-
     task = cfg.env.name
     spec = get_task(task)
     run_dir = Path(run_dir)

@@ -1,0 +1,189 @@
+"""Checks of a whole run config: ranges and names before anything runs, and run folders' configs.
+
+Each group's own rules sit with its schema (:mod:`torchrl_il.config.schemas`); this
+module checks what spans groups, and what a config read back from a run folder may build.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import os
+from pathlib import Path
+from typing import Any
+
+from omegaconf import DictConfig, OmegaConf
+from omegaconf.errors import OmegaConfBaseException
+from yaml import YAMLError
+
+from torchrl_il.instantiate import ConfigError, find_targets, resolve_target
+from torchrl_il.policies import POLICIES
+
+__all__ = ["check_policy_target", "read_run_config", "validate"]
+
+log = logging.getLogger(__name__)
+
+
+def check_policy_target(cfg: DictConfig) -> None:
+    """Refuses a config whose ``policy._target_`` is not one of the registered policy factories.
+
+    Raises:
+        ConfigError: in one line naming the target and the valid ones.
+    """
+    target = OmegaConf.select(cfg, "policy._target_")
+    try:
+        factory = resolve_target(target)
+    except ConfigError as err:
+        raise ConfigError(f"policy.{err}") from None
+    if factory not in POLICIES.values():
+        raise ConfigError(f"policy._target_ {target!r} is not a policy factory; valid targets: "
+                          + ", ".join(f"{f.__module__}.{f.__name__}" for f in POLICIES.values()))
+
+
+def read_run_config(run_dir: str | Path) -> DictConfig:
+    """The config a run folder's ``.hydra/config.yaml`` holds, checked before anything is built from it.
+
+    A run folder is something people pass to each other: its config may build only
+    a registered policy, and may hold no other ``_target_``.
+
+    Args:
+        run_dir: the run folder.
+
+    Returns:
+        The config, every interpolation resolvable.
+
+    Raises:
+        FileNotFoundError: the run folder has no ``.hydra/config.yaml``.
+        ConfigError: the file is not a readable config, lacks ``env.name`` or
+            ``policy``, or names a target that is refused; one line naming the file.
+    """
+    path = Path(run_dir) / ".hydra" / "config.yaml"
+    if not path.is_file():
+        raise FileNotFoundError(f"{path} does not exist: {run_dir} is not a run folder")
+    try:
+        cfg = OmegaConf.load(path)
+        if isinstance(cfg, DictConfig):
+            OmegaConf.to_container(cfg, resolve=True)
+    except (OSError, UnicodeDecodeError, YAMLError, OmegaConfBaseException) as err:
+        first = str(err).strip().splitlines()[0] if str(err).strip() else type(err).__name__
+        raise ConfigError(f"{path} is not a readable run config: {first}") from None
+    if not isinstance(cfg, DictConfig):
+        raise ConfigError(f"{path} is not a readable run config: it holds no mapping")
+    for key in ("env.name", "policy"):
+        if OmegaConf.select(cfg, key) is None:
+            raise ConfigError(f"{path} is not a run config: it has no {key}")
+    stray = [where for where in find_targets(cfg) if where != "policy._target_"]
+    if stray:
+        raise ConfigError(f"{path}: the _target_ at {stray[0]} is refused; a run config builds only its policy "
+                          "(policy._target_)")
+    try:
+        check_policy_target(cfg)
+    except ConfigError as err:
+        raise ConfigError(f"{path}: {err}") from None
+    return cfg
+
+
+def _non_finite(node: Any, path: str = "") -> tuple[str, float] | None:
+    if isinstance(node, dict):
+        for key, value in node.items():
+            hit = _non_finite(value, f"{path}.{key}" if path else str(key))
+            if hit:
+                return hit
+    elif isinstance(node, list):
+        for i, value in enumerate(node):
+            hit = _non_finite(value, f"{path}[{i}]")
+            if hit:
+                return hit
+    elif isinstance(node, float) and not math.isfinite(node):
+        return path, node
+    return None
+
+
+def _memory_bytes() -> int:
+    try:
+        return os.sysconf("SC_PHYS_PAGES") * os.sysconf("SC_PAGE_SIZE")
+    except (OSError, ValueError):  # no sysconf: no bound from memory
+        return 0
+
+
+def _check_batch_size(cfg: DictConfig) -> None:
+    """A batch whose activations alone cannot fit in this machine's memory is refused before it is drawn."""
+    batch = OmegaConf.select(cfg, "train.batch_size")
+    if batch is None:
+        return
+    cells = OmegaConf.select(cfg, "policy.num_cells") or [256]
+    # float32 activations and their gradients, per example, with room for the observation and action.
+    per_example = 4 * 3 * (sum(int(c) for c in cells) + 128)
+    memory = _memory_bytes()
+    if memory and batch * per_example > memory:
+        raise ConfigError(
+            f"train.batch_size={batch} needs about {batch * per_example / 2**30:.0f} GiB for one batch's "
+            f"activations, more than this machine's {memory / 2**30:.0f} GiB of memory; use a smaller "
+            "train.batch_size"
+        )
+
+
+def _warn_untrained(cfg: DictConfig) -> None:
+    algo = OmegaConf.select(cfg, "algo.name")
+    rounds = OmegaConf.select(cfg, "algo.rounds", default=0) or 0
+    if algo == "gail":
+        return
+    if algo == "bc" and rounds == 0 and OmegaConf.select(cfg, "train.steps") == 0:
+        log.warning("train.steps=0: the policy is not trained; it is evaluated and saved as initialized")
+    elif rounds > 0 and OmegaConf.select(cfg, "algo.steps_per_round") == 0:
+        log.warning("algo.steps_per_round=0: the policy is not trained in any round; it is evaluated and "
+                    "saved as initialized")
+
+
+#: The groups whose schema checks its own node, in the order they are checked.
+GROUPS = ("env", "expert", "backbone", "loss", "algo", "logger", "data", "train", "eval")
+
+
+def _check_groups(cfg: DictConfig) -> None:
+    for group in GROUPS:
+        node = cfg.get(group)
+        if node is None:
+            continue
+        check = getattr(OmegaConf.get_type(cfg, group), "check", None)
+        if check is not None:
+            check(node)
+
+
+def _check_across_groups(cfg: DictConfig) -> None:
+    """The rules that tie two groups together: what a backbone needs of the algorithm and the loss."""
+    backbone = OmegaConf.select(cfg, "backbone.name")
+    if OmegaConf.select(cfg, "loss.action_dropout") and not OmegaConf.select(cfg, "backbone.previous_action"):
+        raise ConfigError("loss.action_dropout needs backbone.previous_action=true")
+    if backbone not in (None, "mlp") and OmegaConf.select(cfg, "algo.gate") == "ensemble":
+        raise ConfigError(f"backbone={backbone} is not available with algo.gate=ensemble; use backbone=mlp")
+    temporal = backbone in ("history", "lstm", "gru") or bool(OmegaConf.select(cfg, "backbone.previous_action"))
+    if temporal and cfg.algo.name in ("hg_dagger", "hg_dagger_ensemble", "bc_corrective"):
+        raise ConfigError(
+            f"backbone={backbone} (history, recurrence or the previous action) needs whole episodes in the "
+            f"dataset, and algo={cfg.algo.name} stores single labelled steps; use algo=bc, dagger or dart"
+        )
+    if cfg.algo.name == "gail" and cfg.algo.frames_per_batch % cfg.env.num_envs:
+        raise ConfigError(f"algo.frames_per_batch ({cfg.algo.frames_per_batch}) must be a multiple of "
+                          f"env.num_envs ({cfg.env.num_envs})")
+
+
+def validate(cfg: DictConfig) -> None:
+    """Checks ranges and names before anything runs; raises :class:`ConfigError`.
+
+    Every group's schema checks its own node (its ``check``); then come the rules
+    across groups, the ``_target_`` the config may build, and the batch's memory.
+    """
+    container = OmegaConf.to_container(cfg, resolve=False)
+    hit = _non_finite(container)
+    if hit:
+        raise ConfigError(f"{hit[0]} must be a finite number, got {hit[1]}")
+    _check_groups(cfg)
+    _check_across_groups(cfg)
+    # Hydra's own node (present when composed with it) configures Hydra, not the run.
+    stray = [where for where in find_targets({k: v for k, v in container.items() if k != "hydra"})
+             if where != "policy._target_"]
+    if stray:
+        raise ConfigError(f"{stray[0]} is refused: only policy._target_ names a callable")
+    check_policy_target(cfg)
+    _check_batch_size(cfg)
+    _warn_untrained(cfg)
