@@ -37,6 +37,58 @@ def short_horizon_returns(policy, task: str, *, steps: int, episodes: int) -> li
     return [float(r) for r in result.returns]
 
 
+def _export_metadata(cfg: DictConfig, trainer, settings, sac: dict) -> dict:
+    """What an exported expert records of its task, network and training (its evaluation comes after)."""
+    task = cfg.env.name
+    spec = get_task(task)
+    low, high = (bound.tolist() for bound in action_bounds(trainer.action_spec))
+    best = max(trainer.history, key=lambda h: h["return_mean"])
+    return {
+        "task": task,
+        "action_repeat": spec.action_repeat,
+        "obs_dim": trainer.obs_dim,
+        "action_dim": len(low),
+        "action_low": low,
+        "action_high": high,
+        "num_cells": list(settings.num_cells),
+        "algorithm": "sac",
+        "seed": int(cfg.seed),
+        "training": {
+            "steps": trainer.steps,
+            "control_steps": trainer.steps * spec.action_repeat,
+            "updates": trainer.updates,
+            "train_s": round(trainer.train_s, 1),
+            "threads": int(cfg.threads),
+            "selected_step": best["step"],
+            "selected_return": best["return_mean"],
+            "selected_on_seeds": [settings.eval_seed, settings.eval_seed + settings.eval_episodes - 1],
+            "settings": sac,
+        },
+        "library_version": torchrl_il.__version__,
+        "torch_version": torch.__version__,
+    }
+
+
+def _evaluate_export(cfg: DictConfig, out: Path, action_spec, metadata: dict):
+    """The exported expert, loaded as the registry loads it, on the final seeds and the tests' short episodes."""
+    task = cfg.env.name
+    probe_expert = LearnedExpert(action_spec, task=task, path=out, action_key="action")
+    final = evaluate(probe_expert, task=task, episodes=cfg.final_episodes, seed=0)
+    metadata["evaluation"] = {
+        "episodes": cfg.final_episodes,
+        "seeds": [0, cfg.final_episodes - 1],
+        "return_mean": final.return_mean,
+        "return_std": final.return_std,
+        "returns": [float(r) for r in final.returns],
+    }
+    metadata["check"] = {
+        "steps": cfg.check_steps,
+        "seeds": [0, cfg.check_episodes - 1],
+        "returns": short_horizon_returns(probe_expert, task, steps=cfg.check_steps, episodes=cfg.check_episodes),
+    }
+    return final
+
+
 def train_expert(cfg: DictConfig, run_dir: str | Path) -> dict:
     """Trains a SAC expert as ``cfg`` says and exports it; returns the export's metadata.
 
@@ -45,7 +97,6 @@ def train_expert(cfg: DictConfig, run_dir: str | Path) -> dict:
         run_dir: the run directory: checkpoints, logs and (by default) the export.
     """
     task = cfg.env.name
-    spec = get_task(task)
     run_dir = Path(run_dir)
     out = Path(cfg.out) if cfg.out else run_dir / "expert" / f"{task}.pt"
     if out.suffix != ".pt":
@@ -71,50 +122,11 @@ def train_expert(cfg: DictConfig, run_dir: str | Path) -> dict:
             trainer.evaluate()
         atomic_write_json(summary | {"history": trainer.history}, run_dir / "training_log.json")
         trainer.actor_net.load_state_dict(trainer.best_actor_state)
-        low, high = (bound.tolist() for bound in action_bounds(trainer.action_spec))
-        best = max(trainer.history, key=lambda h: h["return_mean"])
-        metadata = {
-            "task": task,
-            "action_repeat": spec.action_repeat,
-            "obs_dim": trainer.obs_dim,
-            "action_dim": len(low),
-            "action_low": low,
-            "action_high": high,
-            "num_cells": list(settings.num_cells),
-            "algorithm": "sac",
-            "seed": int(cfg.seed),
-            "training": {
-                "steps": trainer.steps,
-                "control_steps": trainer.steps * spec.action_repeat,
-                "updates": trainer.updates,
-                "train_s": round(trainer.train_s, 1),
-                "threads": int(cfg.threads),
-                "selected_step": best["step"],
-                "selected_return": best["return_mean"],
-                "selected_on_seeds": [settings.eval_seed, settings.eval_seed + settings.eval_episodes - 1],
-                "settings": sac,
-            },
-            "library_version": torchrl_il.__version__,
-            "torch_version": torch.__version__,
-        }
+        metadata = _export_metadata(cfg, trainer, settings, sac)
         # Write the weights first, then evaluate them as the registry will load them.
         save_learned_expert(trainer.actor_net, out, metadata)
         start = time.perf_counter()
-        probe_expert = LearnedExpert(trainer.action_spec, task=task, path=out, action_key="action")
-        final = evaluate(probe_expert, task=task, episodes=cfg.final_episodes, seed=0)
-        metadata["evaluation"] = {
-            "episodes": cfg.final_episodes,
-            "seeds": [0, cfg.final_episodes - 1],
-            "return_mean": final.return_mean,
-            "return_std": final.return_std,
-            "returns": [float(r) for r in final.returns],
-        }
-        metadata["check"] = {
-            "steps": cfg.check_steps,
-            "seeds": [0, cfg.check_episodes - 1],
-            "returns": short_horizon_returns(probe_expert, task, steps=cfg.check_steps,
-                                             episodes=cfg.check_episodes),
-        }
+        final = _evaluate_export(cfg, out, trainer.action_spec, metadata)
         save_learned_metadata(out, metadata)
         logger.log({"eval/final_return_mean": final.return_mean}, step=trainer.steps)
         shown = os.path.relpath(out) if out.resolve().is_relative_to(Path.cwd()) else out
