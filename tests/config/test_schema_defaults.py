@@ -73,3 +73,10 @@ def test_loss_schema_defaults_are_the_loss_defaults(head):
            if p.kind is inspect.Parameter.KEYWORD_ONLY and k != "label_margin"}
     if loss_class.__name__ != "BehaviorCloningLoss":
         assert own == set(defaults)
+
+
+def test_expert_schema_defaults_are_make_experts():
+    from torchrl_il.experts import make_expert
+
+    defaults = _defaults(schemas.ExpertConfig)
+    assert defaults == {k: _signature_defaults(make_expert)[k] for k in defaults}

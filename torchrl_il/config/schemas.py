@@ -97,9 +97,7 @@ class ExpertConfig:
     each reads one option: ``delayed`` acts ``delay`` steps late, ``noisy`` adds
     Gaussian noise of std ``noise_std`` times half the action range, and ``smoothed``
     outputs an exponential moving average of its actions with weight ``smoothing`` on
-    the previous one. The defaults keep each at 80% or more of the scripted expert's
-    return on cartpole swing-up and reacher easy and hard, and are those of
-    :func:`torchrl_il.experts.make_expert`.
+    the previous one. The defaults are those of :func:`torchrl_il.experts.make_expert`.
     """
 
     kind: str = "scripted"
