@@ -21,27 +21,8 @@ from torchrl_il.config.schemas import (
     register_configs,
 )
 
-__all__ = [
-    "AlgoConfig",
-    "Config",
-    "ConfigError",
-    "DataConfig",
-    "DeterministicPolicyConfig",
-    "EnvConfig",
-    "EvalConfig",
-    "ExpertConfig",
-    "GaussianPolicyConfig",
-    "LoggerConfig",
-    "PolicyConfig",
-    "TrainConfig",
-    "check_policy_target",
-    "instantiate",
-    "read_run_config",
-    "resolve_target",
-    "CollectConfig",
-    "register_collect_config",
-    "register_train_expert_config",
-    "TrainExpertConfig",
-    "register_configs",
-    "validate",
-]
+__all__ = ["AlgoConfig", "check_policy_target", "CollectConfig", "Config", "ConfigError", "DataConfig",
+           "DeterministicPolicyConfig", "EnvConfig", "EvalConfig", "ExpertConfig", "GaussianPolicyConfig",
+           "instantiate", "LoggerConfig", "PolicyConfig", "read_run_config", "register_collect_config",
+           "register_configs", "register_train_expert_config", "resolve_target", "TrainConfig",
+           "TrainExpertConfig", "validate"]

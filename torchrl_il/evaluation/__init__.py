@@ -11,13 +11,5 @@ from torchrl_il.evaluation.evaluate import (
     rollout,
 )
 
-__all__ = [
-    "EvalResult",
-    "alive_mask",
-    "disagreement",
-    "episode_costs",
-    "evaluate",
-    "labelled_rollout",
-    "normalized_return",
-    "rollout",
-]
+__all__ = ["alive_mask", "disagreement", "episode_costs", "EvalResult", "evaluate", "labelled_rollout",
+           "normalized_return", "rollout"]
