@@ -4,7 +4,7 @@ VENV ?= .venv
 PY := $(VENV)/bin/python
 PYTEST_ARGS ?= -n 2 --durations=15
 
-.PHONY: setup demo test behaviour reliability bench bench-docs results interactive-results compounding-results multimodal-results nonmarkov-results learned-experts locomotion-results adversarial-results experts-doc clean
+.PHONY: setup demo test test-fast behaviour reliability bench bench-docs results interactive-results compounding-results multimodal-results nonmarkov-results learned-experts locomotion-results adversarial-results experts-doc clean
 
 $(VENV)/.installed: pyproject.toml constraints.txt
 	python3 -m venv $(VENV)
@@ -19,6 +19,10 @@ demo: setup
 
 test: setup
 	$(PY) -m pytest $(PYTEST_ARGS)
+
+# The tests without the `slow` marker: no subprocess, no long learning run (a few minutes on 2 cores).
+test-fast: setup
+	$(PY) -m pytest -m "not slow" $(PYTEST_ARGS)
 
 bench: setup
 	$(PY) benchmarks/bench_bc.py

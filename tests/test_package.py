@@ -3,6 +3,8 @@
 import subprocess
 import sys
 
+import pytest
+
 import torchrl_il
 
 
@@ -12,6 +14,7 @@ def test_every_public_name_resolves():
     assert sorted(torchrl_il.__all__) == sorted(torchrl_il._PUBLIC)
 
 
+@pytest.mark.slow
 def test_importing_the_package_imports_no_subpackage():
     code = "import sys, torchrl_il; print(sorted(m for m in sys.modules if m.startswith('torchrl_il.')))"
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout

@@ -88,6 +88,7 @@ def test_run_refuses_results_json_as_a_folder_before_any_work(tmp_path):
     assert sorted(p.name for p in tmp_path.iterdir()) == ["results.json"]
 
 
+@pytest.mark.slow
 def test_hydra_run_dir_below_a_regular_file_is_one_line(tmp_path):
     (tmp_path / "file").write_text("x")
     res = _script("train.py", f"hydra.run.dir={tmp_path / 'file' / 'sub'}", "logger=none", cwd=tmp_path)
@@ -98,6 +99,7 @@ def test_hydra_run_dir_below_a_regular_file_is_one_line(tmp_path):
     assert (tmp_path / "file").read_text() == "x"
 
 
+@pytest.mark.slow
 def test_a_multirun_sweep_dir_below_a_regular_file_is_one_line(tmp_path):
     (tmp_path / "file").write_text("x")
     res = _script("train.py", "-m", f"hydra.sweep.dir={tmp_path / 'file' / 'sweep'}", "seed=0,1", "logger=none",
@@ -106,6 +108,7 @@ def test_a_multirun_sweep_dir_below_a_regular_file_is_one_line(tmp_path):
     assert "hydra.sweep.dir=" in _one_error_line(res.stderr)
 
 
+@pytest.mark.slow
 def test_collect_out_below_a_regular_file_is_refused_before_collecting(tmp_path):
     (tmp_path / "file").write_text("x")
     # A million episodes: collecting them first would run far past the timeout.

@@ -123,6 +123,7 @@ def test_a_finite_run_is_unchanged_by_the_checks(setup):
         torch.testing.assert_close(pa, pb, rtol=0, atol=0)
 
 
+@pytest.mark.slow
 def test_train_script_with_a_huge_learning_rate_exits_in_one_line(tmp_path):
     run_dir = tmp_path / "run"
     run_dir.mkdir()

@@ -139,6 +139,7 @@ def _train(run_dir: Path, *args):
     return subprocess.Popen(cmd, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
 
 
+@pytest.mark.slow
 def test_resume_after_sigkill_gives_the_same_dataset(tmp_path):
     full, killed = tmp_path / "full", tmp_path / "killed"
     reference = _train(full)

@@ -39,6 +39,7 @@ def test_state_drift_is_zero_on_the_expert_states_and_grows_away_from_them():
     assert learner[0] < learner[-1] and bool((learner[1:] >= learner[:-1]).all())
 
 
+@pytest.mark.slow
 def test_chain_script_runs(tmp_path):
     doc = tmp_path / "page.md"
     proc = subprocess.run([sys.executable, str(ROOT / "scripts" / "compounding_error.py"), "chain", "--rollouts",

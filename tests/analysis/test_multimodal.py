@@ -59,6 +59,7 @@ def test_unimodal_rows_give_the_ratio_to_the_gaussian():
     assert rows[1]["mean"] == pytest.approx(0.9) and rows[1]["seeds"] == 2
 
 
+@pytest.mark.slow
 def test_obstacle_study_on_tiny_runs(tmp_path):
     overrides = ["env=point_mass_obstacle", "data.num_demos=2", "data.val_episodes=1", "train.steps=20",
                  "train.val_every=0", "eval.episodes=2", "logger=none", "train.progress=false",

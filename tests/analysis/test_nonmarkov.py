@@ -63,6 +63,7 @@ def run_script(*args):
                           capture_output=True, text=True, timeout=120)
 
 
+@pytest.mark.slow
 def test_script_writes_its_sections(tmp_path):
     runs = tmp_path / "runs"
     for seed in range(3):

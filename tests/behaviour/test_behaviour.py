@@ -126,6 +126,7 @@ def test_the_record_covers_every_case_and_round_trips(tmp_path):
         load_record(path)
 
 
+@pytest.mark.slow
 def test_cheapest_case_matches_the_record():
     (case,) = [c for c in CASES if c.name == "bc_gaussian"]
     recorded = load_record(default_record_path())[case.name]
@@ -182,6 +183,7 @@ def test_analysis_cases_name_their_folders_by_placeholder():
             assert "{runs}" in case.args
 
 
+@pytest.mark.slow
 def test_cheapest_analysis_case_matches_the_record():
     (case,) = [c for c in CASES if c.name == "analysis_nonmarkov_copycat"]
     recorded = load_record(default_record_path())[case.name]

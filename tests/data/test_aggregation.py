@@ -15,6 +15,7 @@ def test_a_second_writer_is_refused_until_the_first_closes(tmp_path):
     RoundStore(tmp_path / "run").close()  # released
 
 
+@pytest.mark.slow
 def test_a_killed_writer_releases_the_folder(tmp_path):
     code = ("import os, sys; from torchrl_il.data.aggregation import RoundStore; "
             f"s = RoundStore({str(tmp_path / 'run')!r}); print('locked', flush=True); sys.stdin.read()")

@@ -59,6 +59,7 @@ def test_curves_and_plot(tmp_path):
     assert plot_curves(data, tmp_path / "c.png").stat().st_size > 1000
 
 
+@pytest.mark.slow
 def test_aggregate_script_writes_a_section(tmp_path):
     for i, r in enumerate(RESULTS):
         d = tmp_path / "runs" / str(i)

@@ -129,8 +129,8 @@ def test_a_copied_shipped_expert_still_loads(tmp_path):
     assert expert.metadata["task"] == TASK
 
 
-@pytest.mark.parametrize("case", ["payload", *[pytest.param(case, marks=pytest.mark.slow) for case in
-                                              ("random bytes", "bc checkpoint", "json missing fields", "other task")]])
+@pytest.mark.slow
+@pytest.mark.parametrize("case", ["payload", "random bytes", "bc checkpoint", "json missing fields", "other task"])
 def test_train_refuses_the_expert_path_in_one_line(tmp_path, case):
     marker = tmp_path / "marker"
     path = plant(tmp_path / "expert", case, marker)

@@ -77,6 +77,7 @@ def fixtures(tmp_path_factory):
     return Fixtures(tmp_path_factory.mktemp("fixtures"))
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("case", cheap_cases(), ids=lambda c: re.sub(r"\W+", "_", c.name).strip("_"))
 def test_cheap_bad_input_is_refused_in_one_line(case, fixtures, tmp_path):
     result = run_case(case, fixtures, base=tmp_path, timeout=180)

@@ -8,6 +8,8 @@ from pathlib import Path
 
 import pytest
 
+pytestmark = pytest.mark.slow
+
 ROOT = Path(__file__).resolve().parents[2]
 TINY = ["train.steps=50", "data.num_demos=1", "data.val_episodes=1", "eval.episodes=2", "train.progress=false"]
 RESULT_KEYS = {

@@ -74,6 +74,7 @@ def _one_line(message: str) -> None:
     assert "\n" not in message.strip() and "Traceback" not in message
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("kind", ["torch", "pickle"])
 def test_payload_is_live(tmp_path, kind):
     """The planted file really runs code when unpickled: the refusals below are not vacuous."""
