@@ -99,8 +99,16 @@ class BCTrainer:
             (``LazyMemmapStorage``) rather than in memory.
 
     Example:
-        >>> trainer = BCTrainer(loss, demos.data, batch_size=256)  # doctest: +SKIP
-        >>> trainer.train(1000)  # doctest: +SKIP
+        >>> import torch
+        >>> from tensordict import TensorDict
+        >>> from torchrl.data import Bounded, Unbounded
+        >>> from torchrl_il.objectives import BehaviorCloningLoss
+        >>> from torchrl_il.policies import make_gaussian_policy
+        >>> policy = make_gaussian_policy(Unbounded(shape=(3,)), Bounded(-1, 1, shape=(1,)))
+        >>> demos = TensorDict({"observation": torch.randn(64, 3), "expert_action": torch.zeros(64, 1)}, [64])
+        >>> trainer = BCTrainer(BehaviorCloningLoss(policy), demos, batch_size=16, progress=False)
+        >>> sorted(trainer.train(20))[:2]
+        ['train/action_error', 'train/loss_bc']
     """
 
     def __init__(

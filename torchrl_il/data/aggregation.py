@@ -54,9 +54,16 @@ class RoundStore:
         metadata: recorded in every round's ``metadata.json`` (task, specs, ...).
 
     Example:
-        >>> store = RoundStore(tmp_path / "dagger")  # doctest: +SKIP
-        >>> store.write_round(0, transitions)  # doctest: +SKIP
-        >>> store.commit({"round": 1, "records": [...]})  # doctest: +SKIP
+        >>> import tempfile
+        >>> import torch
+        >>> from tensordict import TensorDict
+        >>> transitions = TensorDict(
+        ...     {"observation": torch.zeros(4, 5), "episode": torch.zeros(4, dtype=torch.long)}, [4])
+        >>> with RoundStore(tempfile.mkdtemp()) as store:
+        ...     _ = store.write_round(0, transitions)
+        ...     _ = store.commit({"round": 1})
+        ...     store.aggregate(1).shape, store.load_state()
+        (torch.Size([4]), {'round': 1})
     """
 
     def __init__(self, root: str | Path, *, metadata: dict | None = None) -> None:

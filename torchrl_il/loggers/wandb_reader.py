@@ -66,7 +66,7 @@ def read_wandb_run(path: str | Path) -> list[dict[str, Any]]:
 
     Example:
         >>> rows = read_wandb_run("outputs/bc")  # doctest: +SKIP
-        >>> [(row["train/step"], row["train/loss"]) for row in rows if "train/loss" in row]
+        >>> [(row["train/step"], row["train/loss"]) for row in rows if "train/loss" in row]  # doctest: +SKIP
         [(0, 0.71), (100, 0.42)]
     """
     return [
@@ -91,7 +91,7 @@ def read_wandb_run_info(path: str | Path) -> WandbRunInfo:
 
     Example:
         >>> info = read_wandb_run_info("outputs/bc")  # doctest: +SKIP
-        >>> info.group, info.tags, info.config["algo"]["lr"]
+        >>> info.group, info.tags, info.config["algo"]["lr"]  # doctest: +SKIP
         ('bc', ('smoke',), 0.0003)
     """
     run = None
