@@ -4,7 +4,7 @@ VENV ?= .venv
 PY := $(VENV)/bin/python
 PYTEST_ARGS ?= -n 2 --durations=15
 
-.PHONY: setup demo test test-fast behaviour reliability bench bench-docs results interactive-results compounding-results multimodal-results nonmarkov-results learned-experts locomotion-results adversarial-results experts-doc clean
+.PHONY: setup demo test test-fast duplicates behaviour reliability bench bench-docs results interactive-results compounding-results multimodal-results nonmarkov-results learned-experts locomotion-results adversarial-results experts-doc clean
 
 $(VENV)/.installed: pyproject.toml constraints.txt
 	python3 -m venv $(VENV)
@@ -23,6 +23,14 @@ test: setup
 # The tests without the `slow` marker: no subprocess, no long learning run (a few minutes on 2 cores).
 test-fast: setup
 	$(PY) -m pytest -m "not slow" $(PYTEST_ARGS)
+
+# The duplicate-code figure: pylint's R0801 messages over the package and the lines they cover.
+$(VENV)/.dev-installed: $(VENV)/.installed
+	$(PY) -m pip install -qq -c constraints.txt -e ".[dev]"
+	touch $@
+
+duplicates: $(VENV)/.dev-installed
+	$(PY) benchmarks/duplicate_code.py
 
 bench: setup
 	$(PY) benchmarks/bench_bc.py
