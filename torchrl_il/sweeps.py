@@ -35,6 +35,7 @@ from hydra.experimental.callback import Callback
 from omegaconf import DictConfig, OmegaConf
 
 from torchrl_il.io import atomic_write_json, json_safe
+from torchrl_il.run_dir import CONFIG_FILE, RESULTS_FILE, STATUS_FILE, RunDir, read_json_object
 
 __all__ = [
     "IGNORED_KEYS",
@@ -61,8 +62,6 @@ __all__ = [
 
 log = logging.getLogger(__name__)
 
-RESULTS_FILE = "results.json"
-STATUS_FILE = "status.json"
 #: config keys that do not change a run's results: left out of its ``config_hash``
 IGNORED_KEYS = ("logger", "train.progress", "train.threads")
 #: budget keys an algorithm that resumes may raise on a finished run: it continues from its saved state
@@ -210,14 +209,14 @@ def start_job(cfg: DictConfig, output_dir: str | Path) -> None:
 def finish_job(output_dir: str | Path, digest: str) -> None:
     """Marks a job finished (``resumed`` when it started from a previous attempt's saved state)."""
     output_dir = Path(output_dir)
-    resumed = bool((_read_json(output_dir / STATUS_FILE) or {}).get("resumed", False))
+    resumed = bool((read_json_object(output_dir / STATUS_FILE) or {}).get("resumed", False))
     _write_status(output_dir, "finished", config_hash=digest, resumed=resumed)
 
 
 def mark_failed(output_dir: str | Path, message: str, *, with_traceback: bool = False) -> None:
     """Marks a job failed, with its one-line message (and the traceback, for an unexpected error)."""
     output_dir = Path(output_dir)
-    status = _read_json(output_dir / STATUS_FILE) or {}
+    status = read_json_object(output_dir / STATUS_FILE) or {}
     if status.get("status") == "running" and status.get("pid") not in (None, os.getpid()) and _alive(status["pid"]):
         return  # another live run's folder (its lock refused this one): its status stays
     extra = {"traceback": traceback.format_exc()} if with_traceback else {}
@@ -279,23 +278,9 @@ def _job_folder(sweep_dir: Path, multirun_cfg: DictConfig, num: int) -> Path | N
     return sweep_dir / str(num)
 
 
-def _read_json(path: Path) -> dict | None:
-    try:
-        value = json.loads(path.read_text())
-    except (OSError, ValueError):
-        return None
-    return value if isinstance(value, dict) else None
-
-
 def _job_of(folder: Path) -> Job:
-    status = _read_json(folder / STATUS_FILE) or {}
-    overrides = status.get("overrides")
-    if overrides is None and (folder / ".hydra" / "overrides.yaml").is_file():
-        try:
-            overrides = list(OmegaConf.load(folder / ".hydra" / "overrides.yaml"))
-        except (OSError, ValueError):
-            overrides = None
-    return Job(folder, [str(o) for o in overrides or []], status.get("status"))
+    run = RunDir(folder)
+    return Job(folder, run.overrides or [], run.status.get("status"))
 
 
 def _sweep_jobs(sweep_dir: Path, multirun_cfg: DictConfig | None) -> list[Job]:
@@ -310,7 +295,7 @@ def _sweep_jobs(sweep_dir: Path, multirun_cfg: DictConfig | None) -> list[Job]:
         job.overrides = job.overrides or overrides
         jobs[folder] = job
     if plan is None or len(jobs) < len(plan):  # folders not named by the job number: those the jobs wrote
-        for marker in (*sweep_dir.glob(f"*/{STATUS_FILE}"), *sweep_dir.glob("*/.hydra/config.yaml")):
+        for marker in (*sweep_dir.glob(f"*/{STATUS_FILE}"), *sweep_dir.glob(f"*/{CONFIG_FILE}")):
             folder = marker.parent if marker.name == STATUS_FILE else marker.parent.parent
             jobs.setdefault(folder, _job_of(folder))
     return sorted(jobs.values(), key=lambda j: (len(j.path.name), j.path.name))
@@ -328,6 +313,11 @@ class SweepContents:
     def results(self) -> list[dict]:
         """The finished runs' results, in folder order."""
         return [r for _, r in self.runs]
+
+    @property
+    def run_dirs(self) -> list[RunDir]:
+        """The finished runs as :class:`~torchrl_il.run_dir.RunDir`, in folder order, their results read."""
+        return [RunDir(path, results=result) for path, result in self.runs]
 
     def missing_line(self) -> str | None:
         """One line naming the jobs without results, or ``None`` when there are none."""
@@ -359,10 +349,10 @@ def read_sweep(root: str | Path, *, require: bool = True) -> SweepContents:
         raise FileNotFoundError(f"{root} is not a directory")
     runs = []
     for path in sorted(root.rglob(RESULTS_FILE)):
-        result = _read_json(path)
-        if result is None:
+        run = RunDir(path.parent)
+        if run.results is None:
             raise SweepConfigError(f"cannot read {path}: not a JSON object")
-        runs.append((path.parent, result))
+        runs.append((run.path, run.results))
     finished = {p for p, _ in runs}
     missing: dict[Path, Job] = {}
     sweeps = sorted(root.rglob("multirun.yaml"))
@@ -375,7 +365,7 @@ def read_sweep(root: str | Path, *, require: bool = True) -> SweepContents:
             if job.path not in finished:
                 missing.setdefault(job.path, job)
     # a job folder outside any sweep folder found here (or a sweep whose multirun.yaml is gone)
-    for marker in (*root.rglob(STATUS_FILE), *root.rglob(".hydra/config.yaml")):
+    for marker in (*root.rglob(STATUS_FILE), *root.rglob(CONFIG_FILE)):
         folder = marker.parent if marker.name == STATUS_FILE else marker.parent.parent
         if folder not in finished and folder not in missing and not (folder / "multirun.yaml").exists():
             missing[folder] = _job_of(folder)
@@ -405,7 +395,7 @@ def summarize_sweep(sweep_dir: str | Path, multirun_cfg: DictConfig | None = Non
     named: dict[str, list[str]] = {"missing": [], "failed": []}
     jobs = _sweep_jobs(sweep_dir, multirun_cfg) if sweep_dir.is_dir() else []
     for job in jobs:
-        status = _read_json(job.path / STATUS_FILE) or {}
+        status = RunDir(job.path).status
         kind = status.get("status")
         if kind == "finished" and status.get("resumed"):
             kind = "resumed"
