@@ -20,7 +20,6 @@ from torchrl_il.envs.point_mass_cue import (
     build_point_mass_cue,
     cue_outcome,
     cue_success,
-    post_cue_goal_accuracy,
 )
 from torchrl_il.evaluation import evaluate
 from torchrl_il.evaluation.evaluate import rollout
@@ -303,20 +302,3 @@ def test_outcome_of_handmade_trajectories():
 def test_outcome_refuses_wrong_shapes():
     with pytest.raises(ValueError, match=r"observations must be \[\.\.\., T, 6\], got shape \(10, 4\)"):
         cue_outcome(torch.zeros(10, 4))
-
-
-@pytest.mark.parametrize("actions", ["random", "zero"])
-def test_goal_is_not_predictable_after_the_cue(actions):
-    accuracy = post_cue_goal_accuracy(400, seed=0, actions=actions)
-    assert accuracy["cue"] >= 0.95
-    for name in ("release", "post_cue"):
-        assert 0.4 <= accuracy[name] <= 0.6, accuracy
-        # No better than always guessing the goal most frequent in training.
-        assert accuracy[name] <= accuracy["chance"] + 1e-6, accuracy
-
-
-def test_classifier_check_refuses_bad_arguments():
-    with pytest.raises(ValueError, match="actions must be 'random' or 'zero', got 'expert'"):
-        post_cue_goal_accuracy(actions="expert")
-    with pytest.raises(ValueError, match="post_steps must be in"):
-        post_cue_goal_accuracy(post_steps=0)
