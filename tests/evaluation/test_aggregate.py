@@ -8,7 +8,9 @@ from torchrl_il.evaluation.aggregate import (
     load_results,
     plot_summary,
     summarize,
+    summary_page,
     to_markdown,
+    write_summary,
 )
 
 
@@ -47,3 +49,31 @@ def test_load_results_reads_completed_runs_only(tmp_path):
     assert len(load_results(tmp_path)) == 1
     with pytest.raises(FileNotFoundError, match="no results.json"):
         load_results(tmp_path / "1")
+
+
+def test_load_results_names_the_jobs_without_results(tmp_path):
+    (tmp_path / "0").mkdir()
+    (tmp_path / "0" / "results.json").write_text(json.dumps(_result("a", 1, 0, 0.5)))
+    (tmp_path / "1").mkdir()
+    (tmp_path / "1" / "status.json").write_text(json.dumps({"status": "failed", "overrides": ["seed=1"]}))
+    lines = []
+    assert len(load_results(tmp_path, on_missing=lines.append)) == 1
+    assert lines == [f"1 job(s) below {tmp_path} have no results.json and are left out: 1 (seed=1, failed)"]
+
+
+def test_write_summary_and_its_page(tmp_path):
+    results = [_result("a", 1, s, v) for s, v in enumerate([0.8, 0.9, 1.0])]
+    results += [_result("b", 1, 0, 0.95), _result("b", 5, 0, 0.5)]
+    summary = summarize(results)
+    table, png = write_summary(summary, tmp_path / "out")
+    assert (tmp_path / "out" / "summary.md").read_text() == table and png == tmp_path / "out" / "summary.png"
+    rows = json.loads((tmp_path / "out" / "summary.json").read_text())
+    assert rows[0]["group"] == ["a", "bc", "gaussian"] and rows[0]["1"]["mean"] == pytest.approx(0.9)
+    page = summary_page(summary, table, png, doc=tmp_path / "docs" / "page.md", multirun_dir="multirun/x",
+                        n_runs=len(results), title="BC", command="python scripts/train.py -m", note="A note.")
+    assert page.startswith("# BC\n\nProduced by:\n\n```bash\npython scripts/train.py -m\n"
+                           "python scripts/aggregate.py multirun/x --doc ")
+    assert "5 runs; each cell is the mean" in page and page.count("A note.") == 2
+    assert "- demo_episodes=1: 2 of 2 groups reach a mean of at least 0.8 (a, b)" in page
+    assert "- demo_episodes=5: 0 of 1 groups reach a mean of at least 0.8\n" in page
+    assert "![BC](../out/summary.png)" in page

@@ -8,7 +8,18 @@ from pathlib import Path
 
 import pytest
 
-from torchrl_il.evaluation.rounds import budget_table, curves, labels_to_reach, labels_to_target_table, plot_curves
+from torchrl_il.evaluation.rounds import (
+    budget_table,
+    compute_line,
+    curves,
+    imperfect_section,
+    interactive_section,
+    labels_comparison,
+    labels_to_reach,
+    labels_to_target_table,
+    plot_curves,
+    read_results_with_config,
+)
 
 ROOT = Path(__file__).resolve().parents[2]
 
@@ -77,3 +88,47 @@ def test_aggregate_script_writes_a_section(tmp_path):
     assert "- t: bc reaches it with 3500 labels, dagger does not on every seed; "\
            "dagger needs no more labels than bc: no." in text
     assert (tmp_path / "r.png").is_file()
+
+
+def _write(root, results):
+    for i, r in enumerate(results):
+        d = root / str(i)
+        d.mkdir(parents=True)
+        (d / "results.json").write_text(json.dumps(r))
+    return root
+
+
+def test_labels_comparison_and_compute_line():
+    _, values = labels_to_target_table(RESULTS, 0.95)
+    assert labels_comparison(values) == [
+        "- t: bc reaches it with 3500 labels, dagger does not on every seed; dagger needs no more labels than bc: no."]
+    stamped = [dict(r, results_mtime=1000.0 + 60 * i) for i, r in enumerate(RESULTS)]
+    assert compute_line(stamped) == ("Compute: 4 runs, 0.01 CPU-thread-hours of run time in all (sum of "
+                                     "`time.total_s`, one thread per job), 3.2 minutes of wall-clock time from "
+                                     "the first run's start to the last run's end.")
+
+
+def test_interactive_section_reads_a_folder(tmp_path):
+    runs = _write(tmp_path / "runs", RESULTS)
+    (runs / "9").mkdir()
+    (runs / "9" / "status.json").write_text(json.dumps({"status": "running"}))
+    lines = []
+    text = interactive_section(runs, target=0.95, png=tmp_path / "r.png", command="train", on_missing=lines.append)
+    assert len(lines) == 1 and "9 (killed or still running)" in lines[0]
+    assert text.startswith("## Interactive imitation: normalized return against expert labels\n")
+    assert f"python scripts/aggregate.py {runs} --interactive --png {tmp_path / 'r.png'} --title " in text
+    assert "| t | bc | 0.100 ± 0.000 | 0.730 ± " in text
+    assert text.rstrip().endswith(f"![normalized return against expert labels]({tmp_path / 'r.png'})")
+    assert (tmp_path / "r.png").stat().st_size > 1000
+
+
+def test_imperfect_section_tabulates_by_expert_kind(tmp_path):
+    runs = _write(tmp_path / "runs", RESULTS)
+    (runs / "0" / ".hydra").mkdir()
+    (runs / "0" / ".hydra" / "config.yaml").write_text("expert:\n  kind: delayed\n")
+    results = read_results_with_config(runs)
+    assert [r["expert_kind"] for r in results] == ["delayed", "scripted", "scripted", "scripted"]
+    text = imperfect_section(runs)
+    assert text.startswith("## Imperfect experts\n")
+    assert "| t | delayed | bc | 100.0 | 90.0 | 0.90 | 1 |" in text
+    assert "| t | scripted | dagger | 100.0 ± 0.0 | 84.5 ± 184.2 | 0.84 | 2 |" in text

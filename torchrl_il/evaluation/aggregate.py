@@ -1,15 +1,28 @@
-"""Turning a multirun's ``results.json`` files into a table and a plot."""
+"""Turning a multirun's ``results.json`` files into a table, a plot and a results page."""
 
 from __future__ import annotations
 
+import json
 import math
+import os
+import shlex
 from collections import defaultdict
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
 from torchrl_il.sweeps import read_sweep
 
-__all__ = ["Cell", "confidence_interval", "load_results", "plot_summary", "summarize", "to_markdown"]
+__all__ = [
+    "Cell",
+    "confidence_interval",
+    "load_results",
+    "plot_summary",
+    "summarize",
+    "summary_page",
+    "to_markdown",
+    "write_summary",
+]
 
 # Two-sided 95% Student-t quantiles by degrees of freedom (1..30); normal beyond.
 _T95 = [12.706, 4.303, 3.182, 2.776, 2.571, 2.447, 2.365, 2.306, 2.262, 2.228, 2.201, 2.179,
@@ -28,16 +41,23 @@ def confidence_interval(values: list[float]) -> tuple[float, float]:
     return mean, t * math.sqrt(var / n)
 
 
-def load_results(multirun_dir: str | Path) -> list[dict]:
+def load_results(multirun_dir: str | Path, *, on_missing: Callable[[str], None] | None = None) -> list[dict]:
     """Reads every ``results.json`` below a directory (one per completed run).
 
     A partial sweep reads too: the jobs without results are left out
     (:func:`torchrl_il.sweeps.read_sweep` names them).
 
+    Args:
+        multirun_dir: the directory.
+        on_missing: called with the line naming the jobs without results, if any.
+
     Raises:
         FileNotFoundError: the directory does not exist, or no run below it completed.
     """
-    return read_sweep(multirun_dir).results
+    contents = read_sweep(multirun_dir)
+    if contents.missing and on_missing is not None:
+        on_missing(contents.missing_line())
+    return contents.results
 
 
 @dataclass
@@ -132,3 +152,83 @@ def plot_summary(
     fig.savefig(path, dpi=120)
     plt.close(fig)
     return path
+
+
+def write_summary(
+    summary: dict[tuple, dict[object, Cell]],
+    out: str | Path,
+    *,
+    column: str = "data.demo_episodes",
+    metric: str = "eval.normalized_return",
+    png: str | Path | None = None,
+) -> tuple[str, Path]:
+    """Writes ``summary.md``, ``summary.json`` and the plot (``png``, or ``summary.png``) into ``out``.
+
+    Returns:
+        The markdown table and the plot's path.
+    """
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    table = to_markdown(summary, column=column)
+    (out / "summary.md").write_text(table)
+    (out / "summary.json").write_text(json.dumps(
+        [{"group": list(row), **{str(c): vars(cell) for c, cell in cols.items()}}
+         for row, cols in summary.items()], indent=1))
+    path = plot_summary(summary, png if png is not None else out / "summary.png",
+                        ylabel=metric.split(".")[-1].replace("_", " "))
+    return table, path
+
+
+def summary_page(
+    summary: dict[tuple, dict[object, Cell]],
+    table: str,
+    png: str | Path,
+    *,
+    doc: Path,
+    multirun_dir: str | Path,
+    n_runs: int,
+    title: str,
+    command: str | None = None,
+    section: str | None = None,
+    note: str | None = None,
+    metric: str = "eval.normalized_return",
+    column: str = "data.demo_episodes",
+    bar: float = 0.8,
+    level: str = "#",
+) -> str:
+    """A results page of a summary: the command that produced the runs, the table, the plot,
+    and per column the groups whose mean reaches ``bar``.
+
+    Args:
+        summary: :func:`summarize` of the runs.
+        table: its :func:`to_markdown`.
+        png: the plot, linked relative to ``doc``'s folder.
+        doc: the page (named in the command line that writes it).
+        multirun_dir: the runs' folder, as the command line names it.
+        n_runs: how many runs.
+        title: the heading, at ``level`` (``"#"``; ``"##"`` for a section of a page).
+        command: the multirun command; without it, no command lines.
+        section, note: the page's section and a sentence on the runs' settings, as on the command line.
+        metric, column: what the cells hold, and what the columns vary.
+        bar: the level counted per column.
+
+    Returns:
+        The page's markdown.
+    """
+    lines = [f"{level} {title}", ""]
+    if command:
+        lines += ["Produced by:", "", "```bash", command,
+                  f"python scripts/aggregate.py {multirun_dir} --doc {doc}"
+                  + (f" --section {section}" if section else "")
+                  + (f" --note {shlex.quote(note)}" if note else ""), "```", ""]
+    lines += [f"{n_runs} runs; each cell is the mean ± the half-width of the 95% Student-t "
+              f"confidence interval over seeds of `{metric}`." + (f" {note}" if note else ""),
+              "", table, ""]
+    columns = sorted({c for cols in summary.values() for c in cols})
+    for c in columns:
+        cells = [(row, cols[c]) for row, cols in summary.items() if c in cols]
+        reached = [row[0] for row, cell in cells if cell.mean >= bar]
+        lines.append(f"- {column.split('.')[-1]}={c}: {len(reached)} of {len(cells)} groups reach a "
+                     f"mean of at least {bar}" + (f" ({', '.join(reached)})" if reached else ""))
+    lines += ["", f"![{title}]({os.path.relpath(png, Path(doc).parent)})", ""]
+    return "\n".join(lines)

@@ -4,25 +4,41 @@ Every interactive run's ``results.json`` holds ``"rounds"``, one record per roun
 with the cumulative expert labels and that round's evaluation. Across seeds the
 rounds are matched by index (rounds of one algorithm collect the same number of
 labels, except expert-gated DAgger, whose x-value is then the seeds' mean).
+:func:`interactive_section` and :func:`imperfect_section` write the results page's
+sections on them.
 """
 
 from __future__ import annotations
 
 import math
+import os
 from collections import defaultdict
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
 from torchrl_il.evaluation.aggregate import Cell, confidence_interval
+from torchrl_il.sweeps import read_sweep
 
 __all__ = [
+    "DEFAULT_BUDGETS",
     "LabelsToTarget",
     "budget_table",
+    "compute_line",
     "curves",
+    "imperfect_section",
+    "interactive_section",
+    "labels_comparison",
     "labels_to_reach",
     "labels_to_target_table",
     "plot_curves",
+    "read_results_with_config",
 ]
+
+#: The expert-label budgets tabulated by default, as on the command line.
+DEFAULT_BUDGETS = "1000,3000,10000"
+INTERACTIVE_TITLE = "Interactive imitation: normalized return against expert labels"
+IMPERFECT_TITLE = "Imperfect experts"
 
 
 def _by_group(results: list[dict], rows: tuple[str, ...]) -> dict[tuple, list[dict]]:
@@ -187,3 +203,182 @@ def plot_curves(
     fig.savefig(path, dpi=110)
     plt.close(fig)
     return path
+
+
+# -- the results page's sections -------------------------------------------------------
+
+
+def read_results_with_config(root: str | Path, *, on_missing: Callable[[str], None] | None = None) -> list[dict]:
+    """The finished runs' results below ``root``, each with its run's composed config.
+
+    Each result gains ``"config"`` (the run's ``.hydra/config.yaml``, else the config
+    its results recorded), ``"expert_kind"`` and ``"results_mtime"`` (when the run ended).
+
+    Args:
+        root: the folder (:func:`torchrl_il.sweeps.read_sweep`).
+        on_missing: called with the line naming the jobs without results, if any.
+
+    Raises:
+        FileNotFoundError: ``root`` is not a folder, or no run below it finished.
+    """
+    contents = read_sweep(root)
+    if contents.missing and on_missing is not None:
+        on_missing(contents.missing_line())
+    out = []
+    for run in contents.run_dirs:
+        res = run.results
+        config = run.config
+        res["config"] = config if config is not None else res.get("config", {})
+        res["expert_kind"] = res["config"].get("expert", {}).get("kind", "scripted")
+        res["results_mtime"] = run.results_file.stat().st_mtime
+        out.append(res)
+    return out
+
+
+def compute_line(results: list[dict]) -> str:
+    """One sentence on the compute the runs used: run time summed, and wall-clock time from first start to last end."""
+    total = sum(r["time"]["total_s"] for r in results)
+    first_start = min(r["results_mtime"] - r["time"]["total_s"] for r in results)
+    wall = max(r["results_mtime"] for r in results) - first_start
+    return (f"Compute: {len(results)} runs, {total / 3600:.2f} CPU-thread-hours of run time in all "
+            f"(sum of `time.total_s`, one thread per job), {wall / 60:.1f} minutes of wall-clock time "
+            f"from the first run's start to the last run's end.")
+
+
+def labels_comparison(values: dict[tuple, LabelsToTarget], baseline: str = "bc",
+                      challenger: str = "dagger") -> list[str]:
+    """Per task, whether ``challenger`` needs no more expert labels than ``baseline`` to reach the target."""
+    lines = []
+    tasks = sorted({g[0] for g in values})
+    for task in tasks:
+        b, c = values.get((task, baseline)), values.get((task, challenger))
+        if b is None or c is None:
+            continue
+        b_need = b.mean if b.reached == len(b.per_seed) else math.inf
+        c_need = c.mean if c.reached == len(c.per_seed) else math.inf
+        if math.isinf(b_need) and math.isinf(c_need):
+            verdict = "neither reaches the target on every seed within the budget"
+        elif math.isinf(b_need):
+            verdict = f"{challenger} reaches it with {c_need:.0f} labels, {baseline} does not on every seed"
+        elif math.isinf(c_need):
+            verdict = f"{baseline} reaches it with {b_need:.0f} labels, {challenger} does not on every seed"
+        else:
+            ratio = c_need / b_need
+            verdict = (f"{challenger} needs {c_need:.0f}, {baseline} {b_need:.0f} labels "
+                       f"({ratio:.2f} of {baseline}'s)")
+        no_more = c_need <= b_need or (math.isinf(c_need) and math.isinf(b_need))
+        lines.append(f"- {task}: {verdict}; {challenger} needs no more labels than {baseline}: "
+                     f"{'yes' if no_more else 'no'}.")
+    return lines
+
+
+def interactive_section(multirun_dir: Path, *, title: str | None = None, target: float = 0.95,
+                        budgets: str = DEFAULT_BUDGETS, expert: str | None = None, png: Path | None = None,
+                        doc: Path | None = None, section: str | None = None, command: str | None = None,
+                        on_missing: Callable[[str], None] | None = None) -> str:
+    """The results page's section on runs in rounds: return at label budgets, and labels to a target.
+
+    The normalized return at each budget of expert labels (:func:`budget_table`), the
+    labels at the first round reaching ``target`` (:func:`labels_to_target_table`),
+    DAgger against BC (:func:`labels_comparison`), the compute used, and the plot of
+    return against labels (:func:`plot_curves`, at ``png`` or ``multirun_dir/rounds.png``).
+
+    Args:
+        multirun_dir: the runs' folder (runs without rounds are left out).
+        title: the section's heading.
+        target: the normalized return to reach.
+        budgets: the label budgets, comma-separated as on the command line.
+        expert: only the runs of this expert kind.
+        png: where the plot goes.
+        doc, section, command: the page, its section and the multirun command, quoted in
+            the section's command lines (no command lines without ``command``).
+        on_missing: called with the line naming the jobs without results, if any.
+
+    Returns:
+        The markdown section.
+    """
+    title = title or INTERACTIVE_TITLE
+    results = [r for r in read_results_with_config(multirun_dir, on_missing=on_missing) if "rounds" in r]
+    if expert:
+        results = [r for r in results if r["expert_kind"] == expert]
+    budgets_md = budget_table(results, tuple(int(b) for b in budgets.split(",")))
+    target_md, values = labels_to_target_table(results, target)
+    plot = plot_curves(curves(results), png or (multirun_dir / "rounds.png"), target=target)
+    lines = [f"## {title}", ""]
+    if command:
+        lines += ["Produced by:", "", "```bash", command,
+                  f"python scripts/aggregate.py {multirun_dir} --interactive"
+                  + (f" --doc {doc}" if doc else "")
+                  + (f" --section {section}" if section else "")
+                  + (f" --budgets {budgets}" if budgets != DEFAULT_BUDGETS else "")
+                  + (f" --png {png}" if png else "")
+                  + (f' --title "{title}"' if title else ""), "```", ""]
+    lines += [compute_line(results), "",
+              "Normalized return (mean ± half-width of the 95% Student-t confidence interval over seeds) "
+              "at each budget B of expert labels: the last round with between B / 1.2 and 1.2 B labels. "
+              "A blank cell: no round of the runs came near B (a gated run that was rarely taken over "
+              "collects fewer labels than its share); `(n=k)`: only k seeds had such a round.", "",
+              budgets_md, "",
+              f"Expert labels at the first round whose evaluation reaches {target} normalized return "
+              "(mean ± 95% CI over the seeds that reach it; `-`: never within the run).", "", target_md, ""]
+    lines += labels_comparison(values)
+    link = os.path.relpath(plot, doc.parent) if doc else plot
+    lines += ["", f"![normalized return against expert labels]({link})", ""]
+    return "\n".join(lines)
+
+
+def imperfect_section(multirun_dir: Path, *, title: str | None = None, budgets: str = DEFAULT_BUDGETS,
+                      baseline: Path | None = None, doc: Path | None = None, section: str | None = None,
+                      command: str | None = None, on_missing: Callable[[str], None] | None = None) -> str:
+    """The results page's section on imperfect experts: each expert's own return beside its learners'.
+
+    Per task, expert kind and algorithm: the expert's return and the learner's at the
+    last budget of ``budgets`` (mean ± 95% CI over seeds), and their ratio; with
+    ``baseline``, the scripted-expert runs of that multirun join the table.
+    Arguments as :func:`interactive_section`.
+
+    Returns:
+        The markdown section.
+    """
+    title = title or IMPERFECT_TITLE
+    results = [r for r in read_results_with_config(multirun_dir, on_missing=on_missing) if "rounds" in r]
+    budget = int(budgets.split(",")[-1])
+    compute = compute_line(results)
+    if baseline is not None:
+        # The same algorithms with the scripted expert, from another multirun.
+        keep = {(r["task"], r["algo"]) for r in results}
+        results += [r for r in read_results_with_config(baseline, on_missing=on_missing)
+                    if "rounds" in r and r["expert_kind"] == "scripted" and (r["task"], r["algo"]) in keep]
+    scripted = {}
+    for r in results:
+        if r["expert_kind"] == "scripted":
+            scripted.setdefault(r["task"], []).append(r["expert"]["return_mean"])
+    groups: dict[tuple, list[dict]] = {}
+    for r in results:
+        groups.setdefault((r["task"], r["expert_kind"], r["algo"]), []).append(r)
+    header = ["task", "expert", "algo", "expert's own return", f"learner return at {budget // 1000}k labels",
+              "learner / expert", "seeds"]
+    lines = [f"## {title}", ""]
+    if command:
+        lines += ["Produced by:", "", "```bash", command,
+                  f"python scripts/aggregate.py {multirun_dir} --imperfect"
+                  + (f" --baseline {baseline}" if baseline else "")
+                  + (f" --doc {doc}" if doc else "")
+                  + (f" --section {section}" if section else ""), "```", ""]
+    lines += [compute + (" The scripted-expert rows are runs of the baseline multirun." if baseline else ""), "",
+              "Returns are raw episode returns over the evaluation seeds (mean ± 95% CI over run seeds); "
+              "the expert's own return is the imperfect expert acting on the same seeds"
+              + (", beside the scripted expert's: " + ", ".join(
+                  f"{t} {sum(v) / len(v):.1f}" for t, v in sorted(scripted.items())) if scripted else "") + ".",
+              "", "| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
+    for (task, kind, algo), runs in sorted(groups.items()):
+        expert_mean, expert_hw = confidence_interval([r["expert"]["return_mean"] for r in runs])
+        final = []
+        for r in runs:
+            eligible = [rec for rec in r["rounds"] if rec["data"]["expert_labels"] <= 1.2 * budget]
+            final.append(eligible[-1]["eval"]["return_mean"])
+        mean, hw = confidence_interval(final)
+        fmt = lambda m, h: f"{m:.1f}" if math.isnan(h) else f"{m:.1f} ± {h:.1f}"  # noqa: E731
+        lines.append(f"| {task} | {kind} | {algo} | {fmt(expert_mean, expert_hw)} | {fmt(mean, hw)} | "
+                     f"{mean / expert_mean:.2f} | {len(runs)} |")
+    return "\n".join(lines) + "\n"
