@@ -1,309 +1,20 @@
 """The non-Markovian study: ``python scripts/nonmarkov.py memory|history|copycat MULTIRUN_DIR``.
 
-``memory`` (runs of ``+experiment=memory``): success on ``point_mass_cue`` by backbone.
-``history`` (``+experiment=nonmarkov`` and ``nonmarkov_recurrent``): validation loss
-and return against the history length k, beside the recurrent backbones, for the
-delayed and the smoothed expert. ``copycat`` (``+experiment=copycat`` and the
-mitigation runs): return with and without the previous-action nuisance, and what
-each mitigation recovers.
-
-With ``--doc`` each writes its section of the results page; with ``--png`` its figure.
+``memory``: success on ``point_mass_cue`` by backbone; ``history``: validation error
+and return against the history length k, beside the recurrent backbones; ``copycat``:
+return with and without the previous-action nuisance, and what each mitigation
+recovers (:mod:`torchrl_il.analysis.nonmarkov`). With ``--doc`` each writes its
+section of the results page (printed otherwise); with ``--png`` its figure.
 """
 
 import argparse
-import math
 import sys
 from pathlib import Path
 
-from torchrl_il.analysis.nonmarkov import (
-    backbone_label,
-    copycat_rows,
-    group_runs,
-    load_runs,
-)
-from torchrl_il.evaluation.aggregate import confidence_interval
+from torchrl_il.analysis.nonmarkov import DOC_SECTIONS, SECTIONS
 from torchrl_il.io import write_doc_section
+from torchrl_il.run_dir import NoRunsSelectedError
 from torchrl_il.sweeps import read_sweep
-
-
-def _fmt(mean: float, half: float, digits: int = 3) -> str:
-    if math.isnan(mean):
-        return "-"
-    return f"{mean:.{digits}f}" if math.isnan(half) else f"{mean:.{digits}f} ± {half:.{digits}f}"
-
-
-def _pct(mean: float, half: float) -> str:
-    return f"{100 * mean:.0f}%" if math.isnan(half) else f"{100 * mean:.0f}% ± {100 * half:.0f}"
-
-
-def _plt():
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    return plt
-
-
-def memory(args) -> str:
-    runs = [r for r in load_runs(args.multirun_dir) if r.result["task"] == "point_mass_cue"]
-    if not runs:
-        raise SystemExit(f"error: no point_mass_cue runs below {args.multirun_dir}")
-    groups = group_runs(runs, lambda r: (backbone_label(r.backbone),),
-                        {"success": "eval.success_rate", "return": "eval.normalized_return",
-                         "val_loss": "eval.val_loss"})
-    cfg = runs[0].cfg
-    lines = [
-        "## Memory: the cue task",
-        "",
-        "Produced by:",
-        "",
-        "```bash",
-        "OMP_NUM_THREADS=1 python scripts/train.py -m +experiment=memory",
-        f"python scripts/nonmarkov.py memory {args.multirun_dir} --doc {args.doc or 'docs/results.md'} --png {args.png or 'docs/' + args.study + '.png'}",
-        "```",
-        "",
-        f"`point_mass_cue`: the goal (left or right) is shown for the first steps while the task holds the mass "
-        "still, then the cue is zero; nothing in the physical state tells the goal afterwards (docs/tasks.md). "
-        f"BC from {runs[0].result['data']['demo_episodes']} demonstrations, {cfg['train']['steps']} gradient steps "
-        f"of {cfg['train']['batch_size']} transitions for every backbone (the recurrent ones on whole episodes "
-        f"from their first step); success over {runs[0].result['eval']['episodes']} evaluation episodes "
-        "with the deterministic rule, mean ± 95% CI over seeds.",
-        "",
-        "| backbone | seeds | success | success per seed | normalized return | validation loss |",
-        "|---|---|---|---|---|---|",
-    ]
-    by_label = {}
-    for g in groups:
-        label = g.key[0]
-        by_label[label] = g
-        per_seed = ", ".join(f"{100 * v:.0f}%" for v in g.values["success"])
-        lines.append(f"| {label} | {g.seeds} | {_pct(*g.stat('success'))} | {per_seed} | "
-                     f"{_fmt(*g.stat('return'))} | {_fmt(*g.stat('val_loss'), 2)} |")
-    lines.append("")
-    for label, test, bound in (("mlp", "at most", 0.6), ("lstm", "at least", 0.9), ("gru", "at least", 0.9)):
-        if label in by_label:
-            mean = by_label[label].stat("success")[0]
-            ok = mean <= bound if test == "at most" else mean >= bound
-            lines.append(f"- {label} (Markov)" if label == "mlp" else f"- {label}")
-            lines[-1] += f": success {100 * mean:.0f}%, {test} {100 * bound:.0f}%: {'yes' if ok else 'no'}."
-    for label in (k for k in by_label if k.startswith("history")):
-        lines.append(f"- {label}: success {100 * by_label[label].stat('success')[0]:.0f}%.")
-    if args.png:
-        plt = _plt()
-        fig, ax = plt.subplots(figsize=(6, 3.6))
-        labels = list(by_label)
-        for i, label in enumerate(labels):
-            g = by_label[label]
-            mean, half = g.stat("success")
-            ax.bar(i, mean, yerr=0 if math.isnan(half) else half, capsize=4, color="tab:blue", alpha=0.6)
-            ax.scatter([i] * g.seeds, g.values["success"], color="black", s=12, zorder=3)
-        ax.axhline(0.5, color="0.5", ls=":", lw=1)
-        ax.set_xticks(range(len(labels)), labels)
-        ax.set_ylim(0, 1.05)
-        ax.set_ylabel("success rate")
-        ax.set_title("point_mass_cue: BC by backbone (bars: mean, 95% CI; dots: seeds)")
-        fig.tight_layout()
-        fig.savefig(args.png, dpi=110)
-        plt.close(fig)
-        lines += ["", f"![success by backbone on the cue task]({Path(args.png).name})"]
-    return "\n".join(lines) + "\n"
-
-
-def history(args) -> str:
-    runs = load_runs(args.multirun_dir)
-    expert_of = lambda r: r.cfg.get("expert", {}).get("kind", "scripted")  # noqa: E731
-    groups = group_runs(runs, lambda r: (r.result["task"], expert_of(r), backbone_label(r.backbone)),
-                        {"val_loss": "eval.val_loss", "val_error": "eval.val_action_error",
-                         "return": "eval.normalized_return"})
-    cfg = runs[0].cfg
-    lines = [
-        "## Non-Markovian experts: history length and recurrence",
-        "",
-        "Produced by:",
-        "",
-        "```bash",
-        "OMP_NUM_THREADS=1 python scripts/train.py -m +experiment=nonmarkov",
-        "OMP_NUM_THREADS=1 python scripts/train.py -m +experiment=nonmarkov_recurrent",
-        f"python scripts/nonmarkov.py history {args.multirun_dir} --doc {args.doc or 'docs/results.md'} --png {args.png or 'docs/' + args.study + '.png'}",
-        "```",
-        "",
-        "The delayed expert acts on the observation of 4 steps earlier; the smoothed one outputs a moving "
-        "average of its actions (weight 0.8 on the previous). Neither is a function of the current "
-        f"observation. BC from {runs[0].result['data']['demo_episodes']} demonstrations, "
-        f"{cfg['train']['steps']} gradient steps, each backbone under the Gaussian head. On 2 held-out "
-        "demonstrations: the validation loss (negative log-likelihood per transition; a sharp Gaussian makes "
-        "it dominated by a few held-out transitions) and the validation action error (mean absolute error "
-        "of the deterministic action against the label, the figure the conclusions below use); lower is "
-        "better. Mean ± 95% CI over seeds.",
-        "",
-        "| task | expert | backbone | seeds | validation loss | validation action error | normalized return |",
-        "|---|---|---|---|---|---|---|",
-    ]
-    for g in groups:
-        lines.append(f"| {g.key[0]} | {g.key[1]} | {g.key[2]} | {g.seeds} | {_fmt(*g.stat('val_loss'), 2)} | "
-                     f"{_fmt(*g.stat('val_error'), 4)} | {_fmt(*g.stat('return'))} |")
-    lines.append("")
-    panels = sorted({(g.key[0], g.key[1]) for g in groups})
-    for task, expert in panels:
-        hist = [g for g in groups if g.key[:2] == (task, expert) and g.key[2].startswith("history")]
-        if not hist:
-            continue
-        ks = [int(g.key[2].split("=")[1]) for g in hist]
-        losses = [g.stat("val_error") for g in hist]
-        if any(math.isnan(m) for m, _ in losses):
-            lines.append(f"- {task}, {expert} expert: runs without a validation action error; rerun them.")
-            continue
-        best = min(range(len(hist)), key=lambda i: losses[i][0])
-        bound = losses[best][0] + (0 if math.isnan(losses[best][1]) else losses[best][1])
-        enough = min(k for k, (m, _) in zip(ks, losses) if m <= bound)
-        returns = [g.stat("return")[0] for g in hist]
-        k1 = dict(zip(ks, hist)).get(1)
-        rec = {g.key[2]: g for g in groups if g.key[:2] == (task, expert) and g.key[2] in ("lstm", "gru")}
-        markov = f", k=1: {losses[ks.index(1)][0]:.4f}" if 1 in ks else ""
-        text = (f"- {task}, {expert} expert: the validation action error is lowest at k={ks[best]} "
-                f"({losses[best][0]:.4f}{markov})")
-        text += (f"; it stops improving from k={enough} on (the first k within the best "
-                f"one's interval). Best return at k={ks[max(range(len(hist)), key=lambda i: returns[i])]} "
-                f"({max(returns):.3f})")
-        if k1 is not None:
-            text += f", k=1 (Markov) {k1.stat('return')[0]:.3f}"
-        for name, g in rec.items():
-            text += f"; {name}: action error {g.stat('val_error')[0]:.4f}, return {g.stat('return')[0]:.3f}"
-        lines.append(text + ".")
-    if args.png:
-        plt = _plt()
-        fig, axes = plt.subplots(len(panels), 2, figsize=(10, 3.2 * len(panels)), squeeze=False)
-        for row, (task, expert) in enumerate(panels):
-            hist = [g for g in groups if g.key[:2] == (task, expert) and g.key[2].startswith("history")]
-            ks = [int(g.key[2].split("=")[1]) for g in hist]
-            for col, metric, name in ((0, "val_error", "validation action error"), (1, "return", "normalized return")):
-                ax = axes[row, col]
-                stats = [g.stat(metric) for g in hist]
-                ax.errorbar(ks, [m for m, _ in stats], yerr=[0 if math.isnan(h) else h for _, h in stats],
-                            marker="o", capsize=3, label="history k")
-                for color, name_rec in (("tab:red", "lstm"), ("tab:green", "gru")):
-                    g = next((g for g in groups if g.key == (task, expert, name_rec)), None)
-                    if g is not None:
-                        m, h = g.stat(metric)
-                        ax.axhline(m, color=color, ls="--", label=name_rec)
-                        if not math.isnan(h):
-                            ax.axhspan(m - h, m + h, color=color, alpha=0.1)
-                ax.set_xscale("log", base=2)
-                ax.set_xticks(ks, [str(k) for k in ks])
-                ax.set_xlabel("history length k")
-                ax.set_ylabel(name)
-                ax.set_title(f"{task}, {expert} expert")
-                ax.legend(fontsize=7)
-        fig.tight_layout()
-        fig.savefig(args.png, dpi=110)
-        plt.close(fig)
-        lines += ["", f"![validation loss and return against the history length]({Path(args.png).name})"]
-    return "\n".join(lines) + "\n"
-
-
-#: The runs of the copycat study: the grid, then the mitigations where the nuisance costs
-#: return (the Makefile's ``nonmarkov-results`` runs the same).
-COPYCAT_COMMANDS = (
-    "OMP_NUM_THREADS=1 python scripts/train.py -m +experiment=copycat",
-    "OMP_NUM_THREADS=1 python scripts/train.py -m +experiment=copycat backbone.previous_action=true "
-    "backbone.action_dropout=0.5",
-    "OMP_NUM_THREADS=1 python scripts/train.py -m +experiment=copycat env=point_mass_easy "
-    "backbone.previous_action=true backbone.action_dropout=0.9",
-    "OMP_NUM_THREADS=1 python scripts/train.py -m +experiment=copycat_mitigation env=point_mass_easy",
-    "OMP_NUM_THREADS=1 python scripts/train.py -m +experiment=copycat_mitigation env=cartpole_balance "
-    "backbone=history backbone.observation=no_velocity",
-    "OMP_NUM_THREADS=1 python scripts/train.py -m +experiment=copycat_mitigation env=point_mass_easy "
-    "backbone=mlp algo.rounds=10 hydra.sweep.dir=multirun/copycat/point_mass_easy_dagger20k",
-    "OMP_NUM_THREADS=1 python scripts/train.py -m +experiment=copycat_mitigation env=point_mass_easy "
-    "backbone=history backbone.observation=no_velocity algo.rounds=10 "
-    "hydra.sweep.dir=multirun/copycat/point_mass_easy_dagger20k",
-)
-
-
-def copycat(args) -> str:
-    runs = load_runs(args.multirun_dir)
-    rows = copycat_rows(runs)
-    mitigations = sorted({c for r in rows for c in r["columns"] if c not in ("without", "with")})
-    demos = runs[0].result["data"].get("demo_episodes")
-    lines = [
-        "## Causal confusion: the previous action as an input",
-        "",
-        "Produced by:",
-        "",
-        "```bash",
-        *COPYCAT_COMMANDS,
-        f"python scripts/nonmarkov.py copycat {args.multirun_dir} --doc {args.doc or 'docs/results.md'} --png {args.png or 'docs/' + args.study + '.png'}",
-        "```",
-        "",
-        f"BC from {demos} demonstrations, the learner seeing the full observation or the observation without "
-        "its velocity entries, with the current inputs (`mlp`) or a window of the last 2 (`history k=2`); "
-        "`with`: the previous executed action appended to the inputs (zero at an episode's start). A drop is "
-        "significant when the 95% intervals of `without` and `with` do not overlap. Mitigations, with the "
-        "nuisance present: `action dropout p` zeroes the previous action in a fraction p of the training "
-        "examples (BC, same data and steps); `dagger (mix per episode, N labels)` runs DAgger, the expert "
-        "driving the first round's episodes and the learner every later one (whole episodes: per-step "
-        "mixing would make action histories that never occur when the learner drives alone), 2000 labels "
-        "and 600 gradient steps per round: 10k labels is BC's budget, 20k twice it. Normalized return, mean ± 95% CI over seeds; in brackets, the "
-        "share of the `without` return that a mitigation recovers.",
-        "",
-        "| " + " | ".join(["task", "observation", "backbone", "without", "with", "significant drop",
-                           *mitigations]) + " |",
-        "|---|---|---|---|---|---|" + "---|" * len(mitigations),
-    ]
-    for row in rows:
-        cols = row["columns"]
-        cells = [_fmt(*confidence_interval(cols[c])) if c in cols else "" for c in ("without", "with")]
-        mit = []
-        for name in mitigations:
-            if name in cols:
-                mit.append(f"{_fmt(*confidence_interval(cols[name]))} ({100 * row['recovery'][name]:.0f}%)")
-            else:
-                mit.append("")
-        lines.append("| " + " | ".join([row["task"], row["observation"], row["backbone"], *cells,
-                                        "yes" if row["drop"] else "no", *mit]) + " |")
-    lines.append("")
-    dropped = [r for r in rows if r["drop"]]
-    tasks = sorted({r["task"] for r in rows})
-    if not dropped:
-        lines.append(f"- No setting shows a significant drop from the nuisance (tasks {', '.join(tasks)}; "
-                     "full observations and velocities hidden; mlp and history k=2).")
-    for r in dropped:
-        best = max(r["recovery"].items(), key=lambda kv: kv[1], default=None)
-        text = f"- {r['task']}, {r['observation']}, {r['backbone']}: significant drop"
-        if best is None:
-            text += "; no mitigation run."
-        else:
-            text += (f"; best mitigation {best[0]} recovers {100 * best[1]:.0f}% of the return without the "
-                     f"nuisance (at least 90%: {'yes' if best[1] >= 0.9 else 'no'}).")
-        lines.append(text)
-    for task in tasks:
-        if not any(r["drop"] for r in rows if r["task"] == task):
-            lines.append(f"- {task}: no setting shows a significant drop.")
-    if args.png:
-        plt = _plt()
-        columns = ["without", "with", *mitigations]
-        fig, ax = plt.subplots(figsize=(max(8, 1.1 * len(rows)) + 3, 4))
-        width = 0.8 / len(columns)
-        for j, name in enumerate(columns):
-            xs, ys, errs = [], [], []
-            for i, row in enumerate(rows):
-                if name in row["columns"]:
-                    m, h = confidence_interval(row["columns"][name])
-                    xs.append(i + (j - (len(columns) - 1) / 2) * width)
-                    ys.append(m)
-                    errs.append(0 if math.isnan(h) else h)
-            ax.bar(xs, ys, width, yerr=errs, capsize=2, label=name)
-        ax.set_xticks(range(len(rows)), [f"{r['task']}\n{r['observation']}\n{r['backbone']}" for r in rows],
-                      fontsize=7)
-        ax.set_ylabel("normalized return")
-        ax.legend(fontsize=7, loc="upper left", bbox_to_anchor=(1.0, 1.0))
-        ax.set_title("BC with and without the previous action among the inputs")
-        fig.tight_layout()
-        fig.savefig(args.png, dpi=110)
-        plt.close(fig)
-        lines += ["", f"![return with and without the previous-action nuisance]({Path(args.png).name})"]
-    return "\n".join(lines) + "\n"
 
 
 def main(argv=None) -> int:
@@ -320,13 +31,14 @@ def main(argv=None) -> int:
         missing = read_sweep(args.multirun_dir).missing_line()
         if missing:
             print(missing, file=sys.stderr)
-        body = {"memory": memory, "history": history, "copycat": copycat}[args.study](args)
+        body = SECTIONS[args.study](args.multirun_dir, doc=args.doc, png=args.png)
+    except NoRunsSelectedError as err:
+        raise SystemExit(f"error: {err}") from None
     except (ValueError, FileNotFoundError) as err:
         print(f"error: {err}", file=sys.stderr)
         return 2
     if args.doc:
-        write_doc_section(args.doc, {"memory": "nonmarkov-memory", "history": "nonmarkov-history",
-                                     "copycat": "nonmarkov-copycat"}[args.study], body)
+        write_doc_section(args.doc, DOC_SECTIONS[args.study], body)
     else:
         print(body)
     return 0

@@ -1,8 +1,20 @@
 """The BC / DAgger / GAIL comparison: labels, environment steps, curves."""
 
+import json
+
 import pytest
 
-from torchrl_il.analysis.adversarial import algo_label, comparison_rows, comparison_table, dagger_curve, gail_curve
+from torchrl_il.analysis.adversarial import (
+    adversarial_section,
+    algo_label,
+    comparison_rows,
+    comparison_table,
+    comparison_verdicts,
+    dagger_curve,
+    gail_curve,
+    load_comparison,
+    plot_comparison,
+)
 
 
 def _run(algo, seed, value, **extra):
@@ -32,3 +44,45 @@ def test_rows_count_labels_and_environment_steps():
     table = comparison_table(list(rows.values()))
     assert "| cartpole_swingup | gail | 0.600 ± " in table and "| 50,000 |" in table
     assert algo_label(results[-1]) == "dagger" and algo_label(results[4]) == "gail+bc"
+
+
+def _bc_and_gail():
+    results = [_run("bc", s, v) for s, v in ((0, 0.2), (1, 0.4))]
+    return results + [_run("gail", s, v, evaluations=[
+        {"env_steps": 40_000, "expert_labels": 10_000, "normalized_return": v}]) for s, v in ((0, 0.5), (1, 0.7))]
+
+
+def test_verdicts_compare_gail_with_bc():
+    (line,) = comparison_verdicts(comparison_rows(_bc_and_gail()))
+    assert line == ("- cartpole_swingup: GAIL (0.600) beats BC (0.300) in the mean over seeds, from the same 10,000 "
+                    "demonstration labels, with 40,000 environment steps of its own; the two 95% intervals overlap; "
+                    "every seed of it is above every seed of BC.")
+    rows = comparison_rows([_run("bc", 0, 0.9), _run("gail", 0, 0.1)])
+    assert "does not beat BC (0.900)" in comparison_verdicts(rows)[0]
+    assert comparison_verdicts(comparison_rows([_run("bc", 0, 0.9)])) == []
+
+
+def test_section_and_figure(tmp_path):
+    results = _bc_and_gail()
+    text = adversarial_section(results, png=tmp_path / "adv.png")
+    assert text.startswith("## Adversarial imitation (GAIL with a SAC learner) against BC and DAgger\n")
+    assert "\n4 runs. Each cell is the final normalized return" in text
+    assert comparison_table(comparison_rows(results)) in text
+    assert text.endswith("\n![Normalized return against environment steps](adv.png)\n")
+    plot_comparison(results, comparison_rows(results), tmp_path / "adv.png")
+    assert (tmp_path / "adv.png").stat().st_size > 1000
+
+
+def test_load_comparison_reads_every_folder(tmp_path):
+    for name, result in (("a/0", _run("bc", 0, 0.2)), ("b/0", _run("gail", 0, 0.5))):
+        (tmp_path / name).mkdir(parents=True)
+        (tmp_path / name / "results.json").write_text(json.dumps(result))
+    (tmp_path / "b" / "1").mkdir()
+    (tmp_path / "b" / "1" / "status.json").write_text(json.dumps({"status": "running"}))
+    results, missing = load_comparison([tmp_path / "a", tmp_path / "b"])
+    assert [r["algo"] for r in results] == ["bc", "gail"]
+    assert missing == [f"1 job(s) below {tmp_path / 'b'} have no results.json and are left out: "
+                       "1 (killed or still running)"]
+    (tmp_path / "c").mkdir()
+    with pytest.raises(FileNotFoundError, match="no results.json below .*c: no run there completed"):
+        load_comparison([tmp_path / "c"])

@@ -97,3 +97,20 @@ def test_chain_env_with_the_library_pieces():
     left = ~on_chain[:, 1:] & on_chain[:, :-1]
     assert bool((cost[:, :-1][left] == 1).all())  # every departure is a mistake
     assert not bool((on_chain[:, 1:] & ~on_chain[:, :-1]).any())  # and there is no way back
+
+
+@pytest.mark.parametrize("eps", [0.0, 0.1])
+def test_library_costs_of_the_noisy_expert_are_its_injected_mistakes(eps):
+    from tensordict.nn import TensorDictModule, TensorDictSequential
+
+    from torchrl_il import keys
+    from torchrl_il.analysis.chain import ChainEnv, ChainExpert, library_costs
+
+    spec = ChainEnv(1, horizon=5).action_spec_unbatched
+    expert = ChainExpert(spec)
+    acting = TensorDictSequential(expert, TensorDictModule(lambda a: a, in_keys=[keys.EXPERT_ACTION],
+                                                           out_keys=[keys.ACTION]))
+    cost = library_costs(acting, expert, eps=eps, horizon=20, rollouts=500, seed=0)
+    assert cost.shape == (500, 20)
+    # On and off the chain a flipped action is a mistake, and nothing else is.
+    assert abs(cost.float().mean().item() - eps) < 0.015

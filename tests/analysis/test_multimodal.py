@@ -1,5 +1,6 @@
 """The multimodal study: its tables from results, and the script on tiny real runs."""
 
+import json
 import subprocess
 import sys
 from pathlib import Path
@@ -8,9 +9,17 @@ import pytest
 from hydra import compose, initialize
 from omegaconf import OmegaConf
 
-from torchrl_il.analysis.multimodal import obstacle_rows, side_split, unimodal_rows
+from torchrl_il.analysis.multimodal import (
+    obstacle_rows,
+    obstacle_section,
+    side_split,
+    unimodal_rows,
+    unimodal_section,
+)
 from torchrl_il.config import register_configs
 from torchrl_il.experiment import run
+from torchrl_il.run_dir import NoRunsSelectedError
+from torchrl_il.sweeps import read_sweep
 
 ROOT = Path(__file__).resolve().parents[2]
 register_configs()
@@ -57,6 +66,29 @@ def test_unimodal_rows_give_the_ratio_to_the_gaussian():
     assert [r["policy"] for r in rows] == ["gaussian", "mog"]
     assert rows[0]["ratio"] == pytest.approx(1.0) and rows[1]["ratio"] == pytest.approx(1.0)
     assert rows[1]["mean"] == pytest.approx(0.9) and rows[1]["seeds"] == 2
+
+
+def _sweep(root, results):
+    for i, res in enumerate(results):
+        (root / str(i)).mkdir(parents=True)
+        (root / str(i) / "results.json").write_text(json.dumps(res))
+    return read_sweep(root)
+
+
+def test_unimodal_section_from_the_runs_results(tmp_path):
+    results = [_result(p, s, ([True], [1]), ([True], [1]), task="cartpole_swingup", normalized=v)
+               for p, s, v in [("gaussian", 0, 0.8), ("gaussian", 1, 1.0), ("mog", 0, 0.9), ("mog", 1, 0.7)]]
+    text = unimodal_section(_sweep(tmp_path / "runs", results), doc=Path("docs/results.md"))
+    assert f"python scripts/multimodal.py unimodal {tmp_path / 'runs'} --doc docs/results.md\n```" in text
+    assert "| cartpole_swingup | bc | gaussian | 2 | 0.900 ± 1.271 | 1.00 |" in text
+    assert "| cartpole_swingup | bc | mog | 2 | 0.800 ± 1.271 | 0.89 |" in text
+    assert text.endswith("- cartpole_swingup, bc: gaussian 0.900 (at least 0.8: yes); heads under 95% of it: mog.")
+
+
+def test_obstacle_section_needs_obstacle_runs(tmp_path):
+    sweep = _sweep(tmp_path / "runs", [_result("mog", 0, ([True], [1]), ([True], [1]), task="cartpole_swingup")])
+    with pytest.raises(NoRunsSelectedError, match=f"no point_mass_obstacle runs below {tmp_path / 'runs'}"):
+        obstacle_section(sweep)
 
 
 def test_obstacle_study_on_tiny_runs(tmp_path):

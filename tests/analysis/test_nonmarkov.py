@@ -11,20 +11,25 @@ import yaml
 from torchrl_il.analysis.nonmarkov import (
     backbone_label,
     copycat_rows,
+    copycat_section,
+    history_section,
     load_runs,
+    memory_section,
     significant_drop,
 )
+from torchrl_il.run_dir import NoRunsSelectedError
 
 ROOT = Path(__file__).resolve().parents[2]
 
 
 def write_run(root: Path, name: str, *, task="cartpole_balance", algo="bc", backbone=None, value=1.0,
-              success=None, expert="scripted", seed=0, val_loss=-1.0) -> None:
+              success=None, expert="scripted", seed=0, val_loss=-1.0, val_error=None) -> None:
     run = root / name
     (run / ".hydra").mkdir(parents=True)
     backbone = backbone or {"name": "mlp"}
     result = {"task": task, "algo": algo, "policy": "gaussian", "backbone": backbone, "seed": seed,
-              "eval": {"normalized_return": value, "success_rate": success, "val_loss": val_loss, "episodes": 10},
+              "eval": {"normalized_return": value, "success_rate": success, "val_loss": val_loss, "episodes": 10,
+                       "val_action_error": val_error},
               "data": {"demo_episodes": 10, "expert_labels": 10000}}
     (run / "results.json").write_text(json.dumps(result))
     cfg = {"expert": {"kind": expert}, "algo": {"name": algo, "mix_mode": "episode"}, "backbone": backbone,
@@ -56,6 +61,57 @@ def test_copycat_rows_find_the_drop_and_the_recovery(tmp_path):
     assert row["drop"]
     assert row["recovery"]["action dropout 0.5"] == pytest.approx((0.95 + 0.97 + 0.9) / (1.0 + 0.98 + 0.99))
     assert row["recovery"]["dagger (mix per episode, 10k labels)"] < 0.9
+
+
+def _copycat_runs(root):
+    for seed, (clean, copy, drop, dagger) in enumerate([(1.0, 0.3, 0.95, 0.6), (0.98, 0.35, 0.97, 0.7),
+                                                         (0.99, 0.25, 0.9, 0.65)]):
+        write_run(root, f"clean{seed}", value=clean, seed=seed)
+        write_run(root, f"copy{seed}", value=copy, seed=seed, backbone={"name": "mlp", "previous_action": True})
+        write_run(root, f"drop{seed}", value=drop, seed=seed,
+                  backbone={"name": "mlp", "previous_action": True, "action_dropout": 0.5})
+        write_run(root, f"dagger{seed}", value=dagger, seed=seed, algo="dagger",
+                  backbone={"name": "mlp", "previous_action": True})
+    return root
+
+
+def test_memory_section_tabulates_success_by_backbone(tmp_path):
+    for seed, mlp in enumerate((0.4, 0.5, 0.6)):
+        write_run(tmp_path / "runs", f"mlp{seed}", task="point_mass_cue", value=mlp, success=mlp, seed=seed)
+        write_run(tmp_path / "runs", f"lstm{seed}", task="point_mass_cue", value=1.0, success=1.0, seed=seed,
+                  backbone={"name": "lstm"})
+    text = memory_section(tmp_path / "runs", png=tmp_path / "m.png")
+    assert "| mlp | 3 | 50% ± 25 | 40%, 50%, 60% | 0.500 ± 0.248 | -1.00 ± 0.00 |" in text
+    assert "| lstm | 3 | 100% ± 0 | 100%, 100%, 100% | 1.000 ± 0.000 | -1.00 ± 0.00 |" in text
+    assert "- mlp (Markov): success 50%, at most 60%: yes." in text
+    assert "- lstm: success 100%, at least 90%: yes." in text
+    assert "--doc docs/results.md --png " in text and text.endswith("(m.png)\n")
+    assert (tmp_path / "m.png").stat().st_size > 1000
+    with pytest.raises(NoRunsSelectedError, match="no point_mass_cue runs below"):
+        memory_section(_copycat_runs(tmp_path / "other"))
+
+
+def test_history_section_finds_the_history_length_that_suffices(tmp_path):
+    for seed in range(2):
+        for k, error in ((1, 0.30), (2, 0.10), (4, 0.101), (8, 0.2)):
+            write_run(tmp_path, f"h{k}_{seed}", expert="delayed", seed=seed, value=1 - error,
+                      val_error=error + seed / 1000, backbone={"name": "history", "length": k})
+        write_run(tmp_path, f"gru{seed}", expert="delayed", seed=seed, value=0.5, val_error=0.05,
+                  backbone={"name": "gru"})
+    text = history_section(tmp_path, doc="page.md", png=None)
+    assert "| cartpole_balance | delayed | history k=1 | 2 |" in text
+    assert "| cartpole_balance | delayed | gru | 2 |" in text
+    line = next(l for l in text.splitlines() if l.startswith("- cartpole_balance, delayed expert"))
+    assert line.startswith("- cartpole_balance, delayed expert: the validation action error is lowest at k=2 "
+                           "(0.1005, k=1: 0.3005); it stops improving from k=2 on")
+    assert line.endswith("Best return at k=2 (0.900), k=1 (Markov) 0.700; gru: action error 0.0500, return 0.500.")
+
+
+def test_copycat_section_reports_the_drop_and_the_best_mitigation(tmp_path):
+    text = copycat_section(_copycat_runs(tmp_path))
+    assert "| task | observation | backbone | without | with | significant drop | action dropout 0.5 | " in text
+    assert ("- cartpole_balance, full, mlp: significant drop; best mitigation action dropout 0.5 recovers 95% of "
+            "the return without the nuisance (at least 90%: yes).") in text
 
 
 def run_script(*args):

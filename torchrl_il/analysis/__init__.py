@@ -1,4 +1,11 @@
-"""Analysis: the compounding-error measurements, and the multimodal study."""
+"""Analysis: the studies behind the results page, from run folders to tables and figures.
+
+One module per study: the compounding-error measurements (``compounding``, ``chain``,
+``checkpoints``), the multimodal heads (``multimodal``), memory, history and copycat
+behaviour (``nonmarkov``, ``memory``), and adversarial imitation (``adversarial``). The
+studies read run folders through :class:`torchrl_il.run_dir.RunDir` and write their
+sections of the page.
+"""
 
 from torchrl_il.analysis.chain import simulate_chain
 from torchrl_il.analysis.checkpoints import Checkpoint, held_out_eps, load_checkpoints, match_by_eps, state_drift
@@ -11,6 +18,7 @@ from torchrl_il.analysis.compounding import (
     horizon_grid,
     survival_curve,
 )
+from torchrl_il.analysis.memory import post_cue_goal_accuracy
 
 __all__ = [
     "Checkpoint",
@@ -24,6 +32,7 @@ __all__ = [
     "cumulative_cost_band",
     "fit_exponent",
     "horizon_grid",
+    "post_cue_goal_accuracy",
     "simulate_chain",
     "survival_curve",
 ]

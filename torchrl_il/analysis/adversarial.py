@@ -4,16 +4,33 @@ Environment steps count every step taken in the task to produce a run's data: fo
 the expert's steps in its demonstrations (one label each), for DAgger the same plus the
 learner's labelled rollouts (every visited state is labelled, so its steps equal its
 labels), for GAIL the demonstrations plus the learner's own steps (which nobody labels).
+:func:`adversarial_section` writes the study's section of the results page, and
+:func:`plot_comparison` its figure.
 """
 
 from __future__ import annotations
 
 import math
 from collections import defaultdict
+from collections.abc import Iterable
+from pathlib import Path
 
 from torchrl_il.evaluation.aggregate import confidence_interval
+from torchrl_il.sweeps import read_sweep
 
-__all__ = ["ALGOS", "algo_label", "comparison_rows", "comparison_table", "gail_curve", "dagger_curve"]
+__all__ = [
+    "ALGOS",
+    "COMMANDS",
+    "adversarial_section",
+    "algo_label",
+    "comparison_rows",
+    "comparison_table",
+    "comparison_verdicts",
+    "dagger_curve",
+    "gail_curve",
+    "load_comparison",
+    "plot_comparison",
+]
 
 ALGOS = ("bc", "dagger", "gail", "gail+bc")
 
@@ -92,3 +109,102 @@ def dagger_curve(results: list[dict], task: str) -> list[tuple[float, float, flo
     return _mean_curve([
         [(rd["data"]["expert_labels"], rd["eval"]["normalized_return"]) for rd in r["rounds"]] for r in runs
     ])
+
+
+def load_comparison(dirs: Iterable[str | Path]) -> tuple[list[dict], list[str]]:
+    """The finished runs' results below each folder, and a line per folder naming its jobs without results.
+
+    Raises:
+        FileNotFoundError: a folder does not exist, or no run below any of them completed.
+    """
+    dirs = list(dirs)
+    contents = [read_sweep(d, require=False) for d in dirs]
+    results = [r for c in contents for r in c.results]
+    if not results:
+        raise FileNotFoundError(f"no results.json below {', '.join(map(str, dirs))}: no run there completed")
+    return results, [c.missing_line() for c in contents if c.missing]
+
+
+def comparison_verdicts(rows: list[dict]) -> list[str]:
+    """Per task, one line for GAIL (and GAIL with BC pre-training) against BC: the means and their intervals."""
+    by = {(r["task"], r["algo"]): r for r in rows}
+    lines = []
+    for task in sorted({r["task"] for r in rows}):
+        bc = by.get((task, "bc"))
+        for label, name in (("gail", "GAIL"), ("gail+bc", "GAIL with BC pre-training")):
+            gail = by.get((task, label))
+            if bc is None or gail is None:
+                continue
+            verdict = "beats" if gail["mean"] > bc["mean"] else "does not beat"
+            overlap = abs(gail["mean"] - bc["mean"]) <= (gail["half_width"] + bc["half_width"])
+            lines.append(
+                f"- {task}: {name} ({gail['mean']:.3f}) {verdict} BC ({bc['mean']:.3f}) in the mean over seeds, "
+                f"from the same {bc['expert_labels']:,.0f} demonstration labels, with "
+                f"{gail['env_steps'] - gail['expert_labels']:,.0f} environment steps of its own"
+                + ("; the two 95% intervals overlap" if overlap else "; the two 95% intervals are apart")
+                + ("; every seed of it is above every seed of BC." if min(gail["per_seed"]) > max(bc["per_seed"])
+                   else ".")
+            )
+    return lines
+
+
+def plot_comparison(results: list[dict], rows: list[dict], png: str | Path) -> None:
+    """Normalized return against environment steps, one panel per task: GAIL's evaluations,
+    DAgger's rounds (95% CI bands), BC at its demonstrations."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    tasks = sorted({r["task"] for r in rows})
+    fig, axes = plt.subplots(1, len(tasks), figsize=(5.5 * len(tasks), 3.8), squeeze=False)
+    for ax, task in zip(axes[0], tasks):
+        for name, curve, style, color in (("GAIL", gail_curve(results, task), "-", "C0"),
+                                          ("GAIL, BC pre-trained", gail_curve(results, task, "gail+bc"), "-.", "C1"),
+                                          ("DAgger", dagger_curve(results, task), "--", "C2")):
+            if curve:
+                xs, ms, hs = zip(*curve)
+                ax.plot(xs, ms, style, color=color, marker="o", markersize=3, label=name)
+                ax.fill_between(xs, [m - h for m, h in zip(ms, hs)], [m + h for m, h in zip(ms, hs)],
+                                color=color, alpha=0.2)
+        bc = next((r for r in rows if r["task"] == task and r["algo"] == "bc"), None)
+        if bc is not None:
+            half = 0 if math.isnan(bc["half_width"]) else bc["half_width"]
+            ax.errorbar([bc["env_steps"]], [bc["mean"]], yerr=[[half]],
+                        fmt="s", color="black", capsize=3, label="BC (10 demonstrations)")
+        ax.set_xscale("log")
+        ax.set_xlabel("environment steps (demonstrations included)")
+        ax.set_ylabel("normalized return")
+        ax.set_title(task)
+        ax.legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(png, dpi=120)
+    plt.close(fig)
+
+
+#: The sweeps behind the study, and the command that writes its section.
+COMMANDS = """OMP_NUM_THREADS=1 python scripts/train.py -m +experiment=adversarial
+OMP_NUM_THREADS=1 python scripts/train.py -m +experiment=adversarial_bc
+OMP_NUM_THREADS=1 python scripts/train.py -m +experiment=adversarial_dagger
+OMP_NUM_THREADS=1 python scripts/train.py -m +experiment=adversarial_bcinit
+python scripts/adversarial.py multirun/adversarial multirun/adversarial_bc multirun/adversarial_dagger \
+multirun/adversarial_bcinit --doc docs/results.md --png docs/adversarial.png"""
+
+
+def adversarial_section(results: list[dict], *, png: str | Path | None = None) -> str:
+    """The results page's section: the commands, the table of :func:`comparison_rows`, the verdicts,
+    and the figure's link when ``png`` is given."""
+    rows = comparison_rows(results)
+    body = (
+        "## Adversarial imitation (GAIL with a SAC learner) against BC and DAgger\n\nProduced by:\n\n```bash\n"
+        f"{COMMANDS}\n```\n\n{len(results)} runs. Each cell is the final normalized return, mean ± the half-width "
+        "of the 95% Student-t confidence interval over seeds. Environment steps count every step taken in the task "
+        "to produce a run's data: BC's are its demonstrations (each one expert label), DAgger's its "
+        "demonstrations and labelled rollouts (every visited state is one label), GAIL's the demonstrations "
+        "plus its own unlabelled steps. `minutes per run` is the wall time of one run on one CPU thread, with "
+        "two to four jobs sharing the 2 cores, so it is an upper bound.\n\n"
+        + comparison_table(rows) + "\n" + "\n".join(comparison_verdicts(rows)) + "\n"
+    )
+    if png is not None:
+        body += f"\n![Normalized return against environment steps]({Path(png).name})\n"
+    return body
