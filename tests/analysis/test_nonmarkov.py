@@ -23,7 +23,7 @@ ROOT = Path(__file__).resolve().parents[2]
 
 
 def write_run(root: Path, name: str, *, task="cartpole_balance", algo="bc", backbone=None, value=1.0,
-              success=None, expert="scripted", seed=0, val_loss=-1.0, val_error=None) -> None:
+              success=None, expert="scripted", seed=0, val_loss=-1.0, val_error=None, loss=None) -> None:
     run = root / name
     (run / ".hydra").mkdir(parents=True)
     backbone = backbone or {"name": "mlp"}
@@ -33,7 +33,7 @@ def write_run(root: Path, name: str, *, task="cartpole_balance", algo="bc", back
               "data": {"demo_episodes": 10, "expert_labels": 10000}}
     (run / "results.json").write_text(json.dumps(result))
     cfg = {"expert": {"kind": expert}, "algo": {"name": algo, "mix_mode": "episode"}, "backbone": backbone,
-           "train": {"steps": 100, "batch_size": 64}}
+           "train": {"steps": 100, "batch_size": 64}, "loss": loss or {}}
     (run / ".hydra" / "config.yaml").write_text(yaml.safe_dump(cfg))
 
 
@@ -54,7 +54,7 @@ def test_copycat_rows_find_the_drop_and_the_recovery(tmp_path):
         write_run(tmp_path, f"clean{seed}", value=clean, seed=seed)
         write_run(tmp_path, f"copy{seed}", value=copy, seed=seed, backbone={"name": "mlp", "previous_action": True})
         write_run(tmp_path, f"drop{seed}", value=drop, seed=seed,
-                  backbone={"name": "mlp", "previous_action": True, "action_dropout": 0.5})
+                  backbone={"name": "mlp", "previous_action": True}, loss={"action_dropout": 0.5})
         write_run(tmp_path, f"dagger{seed}", value=dagger, seed=seed, algo="dagger",
                   backbone={"name": "mlp", "previous_action": True})
     (row,) = copycat_rows(load_runs(tmp_path))
@@ -69,7 +69,7 @@ def _copycat_runs(root):
         write_run(root, f"clean{seed}", value=clean, seed=seed)
         write_run(root, f"copy{seed}", value=copy, seed=seed, backbone={"name": "mlp", "previous_action": True})
         write_run(root, f"drop{seed}", value=drop, seed=seed,
-                  backbone={"name": "mlp", "previous_action": True, "action_dropout": 0.5})
+                  backbone={"name": "mlp", "previous_action": True}, loss={"action_dropout": 0.5})
         write_run(root, f"dagger{seed}", value=dagger, seed=seed, algo="dagger",
                   backbone={"name": "mlp", "previous_action": True})
     return root
