@@ -35,10 +35,9 @@ from torch import nn
 from torch.nn import functional as F
 from torchrl.data import Bounded, Unbounded
 
-from torchrl_il.algorithms import BCTrainer
-from torchrl_il.algorithms.bc import matmul_precision
 from torchrl_il.objectives import BehaviorCloningLoss
 from torchrl_il.policies import make_gaussian_policy
+from torchrl_il.trainers import BCTrainer, make_replay_buffer, matmul_precision
 
 DATASET_SIZE = 100_000
 LABEL_MARGIN = 1e-3
@@ -119,7 +118,7 @@ def make_trainer(data: TensorDict, batch_size: int, **options) -> BCTrainer:
     direct = options.pop("direct", True)
     policy = make_gaussian_policy(Unbounded(shape=(obs_dim,)), Bounded(-1, 1, shape=(act_dim,)))
     loss = BehaviorCloningLoss(policy, label_margin=LABEL_MARGIN, direct=direct)
-    return BCTrainer(loss, data, batch_size=batch_size, progress=False, **options)
+    return BCTrainer(loss, make_replay_buffer(data, loss, batch_size=batch_size), progress=False, **options)
 
 
 def replay_buffer_loop(trainer: BCTrainer) -> Callable[[int], None]:

@@ -32,7 +32,7 @@ import torch
 from tensordict.nn import TensorDictModule, TensorDictSequential
 
 from torchrl_il import keys
-from torchrl_il.algorithms import BCTrainer
+from torchrl_il.trainers import BCTrainer, make_replay_buffer
 from torchrl_il.analysis import (
     bc_worst_case_cost,
     cumulative_cost,
@@ -84,7 +84,8 @@ def train_library_learners(*, eps, horizon, demos, dagger_rounds, steps, seed):
         torch.manual_seed(seed)
         policy = make_deterministic_policy(env.observation_spec_unbatched[keys.OBSERVATION], action_spec,
                                            num_cells=[64, 64])
-        trainer = BCTrainer(BehaviorCloningLoss(policy), dataset, progress=False,
+        loss = BehaviorCloningLoss(policy)
+        trainer = BCTrainer(loss, make_replay_buffer(dataset, loss), progress=False,
                             generator=torch.Generator().manual_seed(seed))
         trainer.train(steps)
         return policy

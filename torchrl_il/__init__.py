@@ -3,7 +3,7 @@
 The building blocks, usable without Hydra::
 
     from torchrl_il import (make_env, make_expert, collect_demonstrations, make_policy,
-                            BehaviorCloningLoss, BCTrainer, evaluate)
+                            BehaviorCloningLoss, make_replay_buffer, BCTrainer, evaluate)
 
 and for interactive imitation (DAgger and its relatives)::
 
@@ -25,7 +25,7 @@ if "MUJOCO_GL" not in os.environ and not (os.environ.get("DISPLAY") or os.enviro
 # The public names, imported on first use (PEP 562): ``import torchrl_il.io`` does not
 # load the whole stack, and ``from torchrl_il import make_env`` loads only what it needs.
 _PUBLIC = {
-    "BCTrainer": "torchrl_il.algorithms",
+    "BCTrainer": "torchrl_il.trainers",
     "MixturePolicy": "torchrl_il.collectors",
     "collect_rollouts": "torchrl_il.collectors",
     "make_beta_schedule": "torchrl_il.collectors",
@@ -45,6 +45,7 @@ _PUBLIC = {
     "make_loss": "torchrl_il.objectives",
     "make_policy": "torchrl_il.policies",
     "build_policy": "torchrl_il.policies.backbones",
+    "make_replay_buffer": "torchrl_il.trainers",
 }
 
 
@@ -81,6 +82,7 @@ __all__ = [
     "make_expert",
     "make_loss",
     "make_policy",
+    "make_replay_buffer",
     "normalized_return",
     "register_task",
     "save_demonstrations",

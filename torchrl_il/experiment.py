@@ -110,18 +110,18 @@ def _run(cfg: DictConfig, output_dir: Path, *, group: str | None) -> dict:
         ctx = RunContext(cfg=cfg, env=env, expert=expert, logger=logger, output_dir=output_dir,
                          evaluate=evaluate_learner)
         outcome = ALGORITHMS[cfg.algo.name](ctx)
-        final = outcome["eval"]
-        learner = outcome.pop("policy", None)
+        final = outcome.eval
+        learner = outcome.policy
         final_sample = None
         if cfg.eval.sample and learner is not None:
             eval_start = time.perf_counter()
             final_sample = evaluate_learner(learner, interaction="random")
             logger.log({f"eval/sample_{k}": v for k, v in final_sample.items() if isinstance(v, (int, float))},
-                       step=outcome["step"])
+                       step=outcome.step)
             final_sample["eval_s"] = time.perf_counter() - eval_start
-        if "rounds" not in outcome:  # algorithms in rounds logged each round's evaluation
+        if outcome.rounds is None:  # algorithms in rounds logged each round's evaluation
             logger.log({f"eval/{k}": v for k, v in final.items() if isinstance(v, (int, float))},
-                       step=outcome["step"])
+                       step=outcome.step)
         results = {
             "config_hash": config_hash(cfg),
             "config": resolved,
@@ -138,20 +138,20 @@ def _run(cfg: DictConfig, output_dir: Path, *, group: str | None) -> dict:
             "random": {"return_mean": random_eval.return_mean, "return_std": random_eval.return_std},
             "eval": final,
             **({"eval_sample": final_sample} if final_sample is not None else {}),
-            "data": outcome["data"],
+            "data": outcome.data,
             "time": {
                 "total_s": time.perf_counter() - t0,
-                "train_s": outcome["train_s"],
-                "collect_s": outcome["collect_s"],
+                "train_s": outcome.train_s,
+                "collect_s": outcome.collect_s,
                 "reference_eval_s": ref_s,
             },
         }
-        if "rounds" in outcome:
-            results["rounds"] = outcome["rounds"]
-        if "evaluations" in outcome:  # evaluations along the run (algo=gail: against environment steps)
-            results["evaluations"] = outcome["evaluations"]
-        if "algo_settings" in outcome:  # the settings that tell variants of one algorithm apart
-            results["algo_settings"] = outcome["algo_settings"]
+        if outcome.rounds is not None:
+            results["rounds"] = outcome.rounds
+        if outcome.evaluations is not None:  # evaluations along the run (algo=gail: against environment steps)
+            results["evaluations"] = outcome.evaluations
+        if outcome.algo_settings is not None:  # the settings that tell variants of one algorithm apart
+            results["algo_settings"] = outcome.algo_settings
         atomic_write_json(results, output_dir / RESULTS_FILE)
         finish_job(output_dir, results["config_hash"])
     env.close()
@@ -160,7 +160,7 @@ def _run(cfg: DictConfig, output_dir: Path, *, group: str | None) -> dict:
         "disagreement %.3f, %d expert labels, %.1f s; results in %s",
         task, cfg.algo.name, cfg.policy.name, cfg.seed, final["return_mean"],
         expert_eval.return_mean, random_eval.return_mean, final["normalized_return"],
-        final["disagreement_rate"], outcome["data"]["expert_labels"], results["time"]["total_s"],
+        final["disagreement_rate"], outcome.data["expert_labels"], results["time"]["total_s"],
         output_dir / RESULTS_FILE,
     )
     return results

@@ -9,7 +9,7 @@ from tensordict import TensorDict
 
 from torchrl_il import keys
 from torchrl_il.algorithms.gail import GAILTrainer
-from torchrl_il.algorithms.sac import SACSettings
+from torchrl_il.config.schemas import SACSettings
 from torchrl_il.config import register_configs
 from torchrl_il.experiment import run
 from torchrl_il.loggers import MetricLogger

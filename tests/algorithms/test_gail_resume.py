@@ -16,7 +16,7 @@ from tensordict import TensorDict
 
 from torchrl_il import keys
 from torchrl_il.algorithms.gail import STATE_DIR, GAILTrainer, _settings
-from torchrl_il.algorithms.sac import CHECKPOINT_FILE
+from torchrl_il.trainers.sac import CHECKPOINT_FILE
 from torchrl_il.config import register_configs
 from torchrl_il.envs import make_env
 from torchrl_il.loggers import MetricLogger

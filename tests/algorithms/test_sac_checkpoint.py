@@ -9,7 +9,8 @@ from tensordict import TensorDict
 
 from torchrl_il import keys
 from torchrl_il.algorithms.gail import GAILTrainer
-from torchrl_il.algorithms.sac import SACSettings, SACTrainer
+from torchrl_il.config.schemas import SACSettings
+from torchrl_il.trainers import SoftActorCritic
 from torchrl_il.data import DatasetError
 from torchrl_il.io import CheckpointError
 from torchrl_il.loggers import MetricLogger
@@ -19,7 +20,7 @@ SETTINGS = SACSettings(total_steps=96, init_random_steps=32, num_envs=2, frames_
 
 
 def _trained(tmp_path, name="run"):
-    trainer = SACTrainer("pendulum_swingup", SETTINGS, tmp_path / name, MetricLogger(None),
+    trainer = SoftActorCritic("pendulum_swingup", SETTINGS, tmp_path / name, MetricLogger(None),
                          evaluate=lambda actor: {"return_mean": 1.5, "episodes": 1})
     trainer.train()
     trainer.evaluate()
@@ -27,7 +28,7 @@ def _trained(tmp_path, name="run"):
 
 
 def _fresh(tmp_path, name="run"):
-    return SACTrainer("pendulum_swingup", SETTINGS, tmp_path / name, MetricLogger(None))
+    return SoftActorCritic("pendulum_swingup", SETTINGS, tmp_path / name, MetricLogger(None))
 
 
 def _assert_same(a, b):

@@ -14,7 +14,7 @@ from torchrl.data import Bounded, Unbounded
 from torchrl.modules import set_recurrent_mode
 
 from torchrl_il import keys
-from torchrl_il.algorithms.bc import BCTrainer
+from torchrl_il.trainers import BCTrainer, make_replay_buffer
 from torchrl_il.collectors import MixturePolicy, add_primers, collect_rollouts
 from torchrl_il.envs import BatchedDMControlEnv, make_env
 from torchrl_il.experts import make_expert
@@ -135,7 +135,8 @@ def test_trainer_slices_stay_inside_episodes():
                           backbone={"name": "gru", "hidden_size": 8, "sequence_length": 4})
     data = torch.cat([two_episodes((5, 9, 3), seed=s) for s in range(2)])
     data.set(keys.EPISODE, torch.cat([data.get(keys.EPISODE)[:17], data.get(keys.EPISODE)[17:] + 3]))
-    trainer = BCTrainer(make_loss(policy), data, batch_size=16, progress=False)
+    loss = make_loss(policy)
+    trainer = BCTrainer(loss, make_replay_buffer(data, loss, batch_size=16), progress=False)
     for _ in range(20):
         batch = trainer._sample_sequences()
         assert batch.shape == (4, 4)
@@ -147,9 +148,9 @@ def test_trainer_slices_stay_inside_episodes():
     batch = trainer._sample_sequences()
     assert (batch.get(keys.STEP_COUNT)[:, 0] == 0).all()
     with pytest.raises(ValueError, match="sequence_length"):
-        BCTrainer(make_loss(build_policy(GAUSSIAN, Unbounded(shape=(OBS,)), Bounded(-1, 1, shape=(ACT,)),
-                                         backbone={"name": "lstm", "sequence_length": 50})),
-                  data, progress=False)
+        loss = make_loss(build_policy(GAUSSIAN, Unbounded(shape=(OBS,)), Bounded(-1, 1, shape=(ACT,)),
+                                      backbone={"name": "lstm", "sequence_length": 50}))
+        BCTrainer(loss, make_replay_buffer(data, loss), progress=False)
 
 
 def _varied_length_cartpole(seed: int) -> control.Environment:
@@ -214,7 +215,8 @@ def test_every_head_trains_and_acts_behind_every_backbone(head, backbone):
         cfg = compose("config", overrides=[f"policy={head}"])
     policy = build_policy(cfg.policy, Unbounded(shape=(OBS,)), Bounded(-1, 1, shape=(ACT,)), backbone=backbone)
     assert isinstance(policy, BackbonePolicy)
-    trainer = BCTrainer(make_loss(policy), two_episodes((6, 8)), batch_size=8, progress=False)
+    loss = make_loss(policy)
+    trainer = BCTrainer(loss, make_replay_buffer(two_episodes((6, 8)), loss, batch_size=8), progress=False)
     trainer.train(2)
     td = two_episodes((3,))[:1].clone()
     with torch.no_grad():

@@ -167,7 +167,7 @@ def test_a_folder_with_another_configs_results_is_refused(tmp_path):
 
 def test_resumable_state_is_where_the_algorithms_keep_it():
     from torchrl_il.algorithms.gail import STATE_DIR
-    from torchrl_il.algorithms.sac import CHECKPOINT_FILE
+    from torchrl_il.trainers.sac import CHECKPOINT_FILE
     from torchrl_il.data.aggregation import STATE_FILE
     from torchrl_il.sweeps import RESUMABLE_STATE
 

@@ -1,6 +1,5 @@
 """Algorithms: each a Hydra ``algo`` choice that turns expert access into a policy."""
 
-from torchrl_il.algorithms.bc import BCTrainer
 from torchrl_il.algorithms.behavioral_cloning import get_demonstrations, run_bc
 from torchrl_il.algorithms.context import RunContext
 from torchrl_il.algorithms.corrective import run_bc_corrective
@@ -9,8 +8,9 @@ from torchrl_il.algorithms.dart import run_dart
 from torchrl_il.algorithms.gail import run_gail
 from torchrl_il.algorithms.hg_dagger import run_hg_dagger
 from torchrl_il.algorithms.interactive import InteractiveRun, RoundCollector, RoundData, run_interactive
+from torchrl_il.algorithms.result import AlgorithmResult
 
-#: name -> ``algorithm(ctx) -> outcome`` (``eval``, ``data``, timings, ``step``).
+#: name -> ``algorithm(ctx) -> AlgorithmResult``.
 ALGORITHMS = {
     "bc": run_bc,
     "bc_corrective": run_bc_corrective,
@@ -23,7 +23,7 @@ ALGORITHMS = {
 
 __all__ = [
     "ALGORITHMS",
-    "BCTrainer",
+    "AlgorithmResult",
     "InteractiveRun",
     "RoundCollector",
     "RoundData",

@@ -7,13 +7,16 @@ import time
 from omegaconf import OmegaConf
 
 from torchrl_il import keys
-from torchrl_il.algorithms.bc import BCTrainer
 from torchrl_il.algorithms.context import RunContext
+from torchrl_il.algorithms.dagger import ExpertCollector
+from torchrl_il.algorithms.interactive import run_interactive
+from torchrl_il.algorithms.result import AlgorithmResult
 from torchrl_il.config import ConfigError
 from torchrl_il.policies.backbones import policy_from_config
 from torchrl_il.data import collect_demonstrations, load_demonstrations, split_by_episode
 from torchrl_il.data.demonstrations import DemoDataset
 from torchrl_il.objectives import make_loss
+from torchrl_il.trainers import BCTrainer, make_replay_buffer
 
 __all__ = ["run_bc", "get_demonstrations"]
 
@@ -47,7 +50,7 @@ def get_demonstrations(ctx: RunContext) -> DemoDataset:
     )
 
 
-def run_bc(ctx: RunContext) -> dict:
+def run_bc(ctx: RunContext) -> AlgorithmResult:
     """Collects or loads demonstrations, trains the policy by BC, and evaluates it.
 
     With ``algo.rounds > 0`` the expert's demonstrations come round by round, on
@@ -55,9 +58,6 @@ def run_bc(ctx: RunContext) -> dict:
     """
     cfg = ctx.cfg
     if cfg.algo.rounds > 0:
-        from torchrl_il.algorithms.dagger import ExpertCollector
-        from torchrl_il.algorithms.interactive import run_interactive
-
         return run_interactive(ctx, ExpertCollector())
     start = time.perf_counter()
     dataset = get_demonstrations(ctx)
@@ -74,9 +74,8 @@ def run_bc(ctx: RunContext) -> dict:
                      action_dropout=OmegaConf.select(cfg, "backbone.action_dropout", default=0.0))
     trainer = BCTrainer(
         loss,
-        train_data,
+        make_replay_buffer(train_data, loss, batch_size=cfg.train.batch_size),
         val_data=val_data,
-        batch_size=cfg.train.batch_size,
         lr=cfg.train.lr,
         val_every=cfg.train.val_every,
         eval_every=cfg.train.eval_every,
@@ -96,11 +95,11 @@ def run_bc(ctx: RunContext) -> dict:
     final = ctx.evaluate(policy)
     final["val_loss"] = metrics["train/val_loss"]
     final["val_action_error"] = metrics["train/val_action_error"]
-    return {
-        "eval": final,
-        "data": {"demo_episodes": cfg.data.num_demos, "expert_labels": int(train_data.shape[0])},
-        "policy": policy,
-        "train_s": train_s,
-        "collect_s": collect_s,
-        "step": trainer.step,
-    }
+    return AlgorithmResult(
+        eval=final,
+        data={"demo_episodes": cfg.data.num_demos, "expert_labels": int(train_data.shape[0])},
+        policy=policy,
+        train_s=train_s,
+        collect_s=collect_s,
+        step=trainer.step,
+    )

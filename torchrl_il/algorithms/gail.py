@@ -2,7 +2,7 @@
 
 A discriminator ``D(s, a)`` learns to tell the expert's demonstrations from the learner's
 replay data with TorchRL's ``GAILLoss`` (binary cross-entropy, optional gradient penalty);
-the learner is SAC (:class:`~torchrl_il.algorithms.sac.SACTrainer`) whose reward, computed
+the learner is SAC (:class:`~torchrl_il.trainers.SoftActorCritic`) whose reward, computed
 afresh for every sampled batch, is the discriminator's log-odds
 ``log D(s, a) - log(1 - D(s, a))``: positive where a transition looks like the expert's.
 The environment's own reward is never used for learning; it is only logged. The expert
@@ -28,10 +28,18 @@ from torchrl.modules import ProbabilisticActor
 from torchrl.objectives import GAILLoss
 
 from torchrl_il import keys
+from torchrl_il.algorithms.behavioral_cloning import get_demonstrations
 from torchrl_il.algorithms.context import RunContext
-from torchrl_il.algorithms.sac import CHECKPOINT_FILE, SACSettings, SACTrainer
+from torchrl_il.algorithms.result import AlgorithmResult
+from torchrl_il.config.schemas import SACSettings
+from torchrl_il.data import split_by_episode
+from torchrl_il.objectives import make_loss
+from torchrl_il.policies.backbones import policy_from_config
 from torchrl_il.policies.networks import fit_input_normalizers, make_mlp
 from torchrl_il.runs import DivergenceError, check_identity, nonfinite_value, run_identity
+from torchrl_il.trainers import BCTrainer, SoftActorCritic, make_replay_buffer
+from torchrl_il.trainers.checkpoint import none_to_nan
+from torchrl_il.trainers.sac import CHECKPOINT_FILE
 
 __all__ = ["Discriminator", "GAILTrainer", "run_gail"]
 
@@ -63,12 +71,12 @@ class Discriminator(nn.Module):
         return torch.sigmoid(self.logits(observation, action))
 
 
-class GAILTrainer(SACTrainer):
+class GAILTrainer(SoftActorCritic):
     """SAC on the discriminator's reward, with the discriminator trained alongside.
 
     Args:
         task, settings, run_dir, logger, seed, evaluate, actor: as for
-            :class:`~torchrl_il.algorithms.sac.SACTrainer`.
+            :class:`~torchrl_il.trainers.SoftActorCritic`.
         demonstrations: the expert's transitions, with ``"observation"`` and
             ``"expert_action"``.
         disc_num_cells: hidden widths of the discriminator.
@@ -169,7 +177,7 @@ class GAILTrainer(SACTrainer):
                           "learner_accuracy": learner_acc, "loss": out["loss"].item() - gp, "grad_penalty": gp}
         return self.last_disc
 
-    # -- the hooks of SACTrainer -----------------------------------------------------
+    # -- the hooks of SoftActorCritic --------------------------------------------------
 
     def after_collect(self, batch) -> None:
         self._disc_owed += batch.numel()
@@ -197,15 +205,17 @@ class GAILTrainer(SACTrainer):
         return summary
 
     def extra_state(self) -> dict:
-        return {"disc": self.disc_loss.state_dict(), "disc_optimizer": self.disc_optimizer.state_dict(),
-                "disc_updates": self.disc_updates, "disc_owed": self._disc_owed, "last_disc": self.last_disc}
+        return {"disc": self.disc_loss.state_dict(), "disc_optimizer": self.disc_optimizer.state_dict()}
 
-    def load_extra_state(self, state: dict) -> None:
+    def extra_metadata(self) -> dict:
+        return {"disc_updates": self.disc_updates, "disc_owed": self._disc_owed, "last_disc": self.last_disc}
+
+    def load_extra_state(self, state: dict, metadata: dict) -> None:
         self.disc_loss.load_state_dict(state["disc"])
         self.disc_optimizer.load_state_dict(state["disc_optimizer"])
-        self.disc_updates = state["disc_updates"]
-        self._disc_owed = state["disc_owed"]
-        self.last_disc = state["last_disc"]
+        self.disc_updates = metadata["disc_updates"]
+        self._disc_owed = metadata["disc_owed"]
+        self.last_disc = none_to_nan(metadata["last_disc"])
 
 
 def _settings(cfg) -> SACSettings:
@@ -220,22 +230,15 @@ def _settings(cfg) -> SACSettings:
 
 
 def _bc_pretrain(ctx: RunContext, actor, demos, steps: int) -> None:
-    from torchrl_il.algorithms.bc import BCTrainer
-    from torchrl_il.objectives import make_loss
-
     cfg = ctx.cfg
     loss = make_loss(actor, label_margin=cfg.algo.label_margin)
-    trainer = BCTrainer(loss, demos, batch_size=cfg.train.batch_size, lr=cfg.train.lr, logger=ctx.logger,
-                        progress=cfg.train.progress)
+    buffer = make_replay_buffer(demos, loss, batch_size=cfg.train.batch_size)
+    trainer = BCTrainer(loss, buffer, lr=cfg.train.lr, logger=ctx.logger, progress=cfg.train.progress)
     trainer.train(steps)
 
 
-def run_gail(ctx: RunContext) -> dict:
+def run_gail(ctx: RunContext) -> AlgorithmResult:
     """Demonstrations, then SAC on the discriminator's reward; resumes a run found in its directory."""
-    from torchrl_il.algorithms.behavioral_cloning import get_demonstrations
-    from torchrl_il.data import split_by_episode
-    from torchrl_il.policies.backbones import policy_from_config
-
     cfg = ctx.cfg
     if cfg.policy.name != "gaussian" or cfg.backbone.name != "mlp":
         raise ValueError(
@@ -289,14 +292,14 @@ def run_gail(ctx: RunContext) -> dict:
          "return_mean": h["return_mean"], "disc_accuracy": h.get("disc_accuracy")}
         for h in trainer.history
     ]
-    return {
-        "eval": final,
-        "data": {"demo_episodes": cfg.data.num_demos, "expert_labels": labels, "env_steps": trainer.steps},
-        "evaluations": evaluations,
-        "algo_settings": {"env_steps": a.env_steps, "bc_steps": a.bc_steps,
-                          "init_random_steps": a.init_random_steps, "grad_penalty": a.grad_penalty},
-        "policy": actor,
-        "train_s": train_s,
-        "collect_s": collect_s,
-        "step": trainer.steps,
-    }
+    return AlgorithmResult(
+        eval=final,
+        data={"demo_episodes": cfg.data.num_demos, "expert_labels": labels, "env_steps": trainer.steps},
+        policy=actor,
+        train_s=train_s,
+        collect_s=collect_s,
+        step=trainer.steps,
+        evaluations=evaluations,
+        algo_settings={"env_steps": a.env_steps, "bc_steps": a.bc_steps,
+                       "init_random_steps": a.init_random_steps, "grad_penalty": a.grad_penalty},
+    )

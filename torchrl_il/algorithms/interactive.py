@@ -33,18 +33,18 @@ from omegaconf import OmegaConf
 from tensordict import TensorDictBase
 
 from torchrl_il import keys
-from torchrl_il.algorithms.bc import BCTrainer
 from torchrl_il.algorithms.context import RunContext
+from torchrl_il.algorithms.result import AlgorithmResult
 from torchrl_il.collectors import MixturePolicy, collect_rollouts
 from torchrl_il.config import ConfigError, instantiate
 from torchrl_il.data import RoundStore, spec_summary
 from torchrl_il.data.sources import DEMONSTRATION, SOURCE_NAMES
 from torchrl_il.envs import episode_length
-from torchrl_il.io import atomic_torch_save
 from torchrl_il.objectives import make_loss
 from torchrl_il.policies import EnsemblePolicy
 from torchrl_il.policies.backbones import policy_from_config
 from torchrl_il.runs import check_identity, run_identity
+from torchrl_il.trainers import BCTrainer, make_replay_buffer, save_checkpoint
 
 __all__ = ["InteractiveRun", "RoundCollector", "RoundData", "run_interactive"]
 
@@ -179,7 +179,7 @@ def _tag(data: TensorDictBase, round_index: int, episode_offset: int) -> TensorD
     return data
 
 
-def run_interactive(ctx: RunContext, collector: RoundCollector) -> dict:
+def run_interactive(ctx: RunContext, collector: RoundCollector) -> AlgorithmResult:
     """Runs ``algo.rounds`` rounds of ``collector``; resumes a killed run where it stopped.
 
     Returns:
@@ -195,10 +195,14 @@ def run_interactive(ctx: RunContext, collector: RoundCollector) -> dict:
                                     "algo": algo.name, "specs": spec_summary(ctx.env)}) as store:
         # HG-DAgger may overshoot a round's labels by at most one batch of episodes.
         capacity = algo.rounds * (algo.labels_per_round + run.episodes_per_round * run.episode_steps)
-        trainer_kwargs = dict(batch_size=cfg.train.batch_size, lr=cfg.train.lr, logger=ctx.logger,
+        trainer_kwargs = dict(lr=cfg.train.lr, logger=ctx.logger,
                               compile=cfg.train.compile, matmul_precision=cfg.train.matmul_precision,
-                              grad_clip=cfg.train.grad_clip,
-                              progress=cfg.train.progress, capacity=capacity, storage_dir=root / "buffer")
+                              grad_clip=cfg.train.grad_clip, progress=cfg.train.progress)
+
+        def buffer_of(data: TensorDictBase):
+            # One buffer for the whole run, D <- D u D_i: room for every round's labels.
+            return make_replay_buffer(data, run.loss, batch_size=cfg.train.batch_size,
+                                      room=capacity - data.shape[0], storage_dir=root / "buffer")
         records: list[dict] = []
         totals = {"expert_labels": 0, "expert_queries": 0, "env_steps": 0, "episodes": 0,
                   "takeovers": 0, "demo_episodes": 0}
@@ -220,7 +224,7 @@ def run_interactive(ctx: RunContext, collector: RoundCollector) -> dict:
             collect_s, train_s = float(state["collect_s"]), float(state["train_s"])
             if not algo.warm_start:
                 run.policy, run.loss = run.build_learner(start - 1)
-            trainer = BCTrainer(run.loss, store.aggregate(start), **trainer_kwargs)
+            trainer = BCTrainer(run.loss, buffer_of(store.aggregate(start)), **trainer_kwargs)
             trainer.load_state_dict(state["trainer"])
             collector.load_state_dict(state["collector"])
             log.info("resuming %s from round %d of %d (%d expert labels so far)", algo.name, start,
@@ -238,13 +242,13 @@ def run_interactive(ctx: RunContext, collector: RoundCollector) -> dict:
             else:
                 if trainer is not None:
                     run.policy, run.loss = run.build_learner(r)
-                trainer = BCTrainer(run.loss, store.aggregate(r + 1), **trainer_kwargs)
+                trainer = BCTrainer(run.loss, buffer_of(store.aggregate(r + 1)), **trainer_kwargs)
             trainer.generator = torch.Generator().manual_seed(run.seed(r) + 3)
             trainer.train(algo.steps_per_round)
             collector.after_training(run, r, data)
             train_s += time.perf_counter() - t1
             # Each round's learner, for analyses across rounds (a plain state dict).
-            atomic_torch_save(run.policy.state_dict(), root / "policies" / f"round_{r:03d}.pt")
+            save_checkpoint(root / "policies" / f"round_{r:03d}.pt", run.policy.state_dict())
             evaluation = ctx.evaluate(run.policy)
             sources = transitions.get(keys.SOURCE)
             totals["expert_labels"] += data.labels
@@ -271,14 +275,14 @@ def run_interactive(ctx: RunContext, collector: RoundCollector) -> dict:
             store.commit({"round": r + 1, "records": records, "totals": totals, "trainer": trainer.state_dict(),
                           "collector": collector.state_dict(), "collect_s": collect_s, "train_s": train_s})
         trainer.save(ctx.output_dir / "checkpoint.pt")
-        return {
-            "eval": dict(records[-1]["eval"]),
-            "data": {"demo_episodes": totals["demo_episodes"], "expert_labels": totals["expert_labels"],
-                     "expert_queries": totals["expert_queries"], "env_steps": totals["env_steps"],
-                     "takeovers": totals["takeovers"], "transitions": len(trainer.buffer)},
-            "rounds": records,
-            "policy": run.policy,
-            "train_s": train_s,
-            "collect_s": collect_s,
-            "step": trainer.step,
-        }
+        return AlgorithmResult(
+            eval=dict(records[-1]["eval"]),
+            data={"demo_episodes": totals["demo_episodes"], "expert_labels": totals["expert_labels"],
+                  "expert_queries": totals["expert_queries"], "env_steps": totals["env_steps"],
+                  "takeovers": totals["takeovers"], "transitions": len(trainer.buffer)},
+            policy=run.policy,
+            train_s=train_s,
+            collect_s=collect_s,
+            step=trainer.step,
+            rounds=records,
+        )

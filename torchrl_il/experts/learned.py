@@ -142,7 +142,7 @@ def save_learned_expert(net: nn.Module, path: str | Path, metadata: dict) -> Pat
     """Exports a SAC actor's MLP (``(loc, scale)`` outputs) as ``path`` and ``path.json``.
 
     Args:
-        net: the actor's MLP, as built by :func:`torchrl_il.algorithms.sac.make_sac_actor`.
+        net: the actor's MLP, as built by :func:`torchrl_il.trainers.make_sac_actor`.
         path: the ``.pt`` file to write.
         metadata: at least ``task``, ``obs_dim``, ``action_low``, ``action_high`` and
             ``num_cells``; written as JSON next to the weights.

@@ -1,7 +1,7 @@
 """Training a learned expert: SAC on a task, then the export that the expert registry loads.
 
 :func:`train_expert` is what ``scripts/train_expert.py`` runs: it trains (or resumes) a
-:class:`~torchrl_il.algorithms.sac.SACTrainer` in ``run_dir``, keeps the actor of the best
+:class:`~torchrl_il.trainers.SoftActorCritic` in ``run_dir``, keeps the actor of the best
 evaluation during training (on seeds away from the final ones), evaluates it on seeds
 ``0 .. final_episodes - 1``, records the returns of a few short episodes for the tests to
 replay, and exports the deterministic actor with
@@ -43,7 +43,8 @@ def train_expert(cfg: DictConfig, run_dir: str | Path) -> dict:
         cfg: a :class:`~torchrl_il.config.TrainExpertConfig`.
         run_dir: the run directory: checkpoints, logs and (by default) the export.
     """
-    from torchrl_il.algorithms.sac import SACSettings, SACTrainer
+    from torchrl_il.config.schemas import SACSettings
+    from torchrl_il.trainers import SoftActorCritic
 
     task = cfg.env.name
     spec = get_task(task)
@@ -60,7 +61,7 @@ def train_expert(cfg: DictConfig, run_dir: str | Path) -> dict:
                          project=cfg.logger.project, group=run_dir.name, tags=(task, "sac", "expert"),
                          config=OmegaConf.to_container(cfg, resolve=True), mode=cfg.logger.mode)
     with logger:
-        trainer = SACTrainer(task, settings, run_dir, logger, seed=cfg.seed)
+        trainer = SoftActorCritic(task, settings, run_dir, logger, seed=cfg.seed)
         if cfg.resume:
             trainer.load()
             log.info("resumed %s at step %d", task, trainer.steps)

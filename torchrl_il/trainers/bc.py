@@ -1,85 +1,184 @@
-"""The behavioral cloning trainer: minibatch gradient steps on a fixed dataset."""
+"""The behavioral cloning trainer: minibatch gradient steps on a replay buffer the caller owns.
+
+The caller builds the buffer (:func:`make_replay_buffer` does it from a dataset, with the
+storage, sampler and batch size a loss needs) and may extend it later (DAgger's
+aggregation); the trainer owns the optimizer and the loop. What a loss needs of its data
+beyond the stored transitions is one documented hook, :class:`LossData`.
+"""
 
 from __future__ import annotations
 
-import contextlib
 import logging
 import math
 import time
-import warnings
-from collections.abc import Callable, Iterator
+from collections.abc import Callable
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Literal
 
 import torch
-from tensordict import TensorDict, TensorDictBase
+from tensordict import TensorDictBase
 from torchrl.data import LazyMemmapStorage, LazyTensorStorage, SliceSampler, TensorDictReplayBuffer
 from torchrl.objectives import LossModule
 from tqdm.auto import tqdm
 
 from torchrl_il import keys
-from torchrl_il.io import atomic_torch_save
-from torchrl_il.policies.networks import fit_input_normalizers
 from torchrl_il.loggers import MetricLogger
+from torchrl_il.objectives.backbone import BackboneLoss
+from torchrl_il.policies.networks import fit_input_normalizers
 from torchrl_il.runs import DivergenceError, nonfinite_value
+from torchrl_il.trainers.checkpoint import save_checkpoint
+from torchrl_il.trainers.fast_paths import CompiledAdamStep, matmul_precision, summed_loss
 
-__all__ = ["BCTrainer", "matmul_precision"]
-
-
-class _Called(torch.nn.Module):
-    """Holds a loss module as a child, so that its parameters can be swapped by name
-    (``LossModule`` overrides ``named_parameters`` in a way the swapping cannot use)."""
-
-    def __init__(self, module: torch.nn.Module) -> None:
-        super().__init__()
-        self.module = module
+__all__ = ["BCTrainer", "LossData", "make_replay_buffer"]
 
 log = logging.getLogger(__name__)
 
 
-@contextlib.contextmanager
-def matmul_precision(precision: Literal["float32", "bfloat16"]) -> Iterator[None]:
-    """Within the block, oneDNN computes float32 matrix products in bfloat16 (``"bfloat16"``)
-    or at full precision (``"float32"``, a no-op)."""
-    if precision == "float32":
-        yield
-        return
-    matmul = torch.backends.mkldnn.matmul
-    previous = matmul.fp32_precision
-    matmul.fp32_precision = "bf16"
-    try:
-        yield
-    finally:
-        matmul.fp32_precision = previous
+@dataclass(frozen=True)
+class LossData:
+    """What a loss needs of its training data beyond the stored transitions: the data hook.
+
+    :func:`make_replay_buffer` and :class:`BCTrainer` read it through :meth:`of`, which
+    gives a :class:`~torchrl_il.objectives.BackboneLoss` its backbone's needs and any
+    other loss the plain ones (no preparation, independent transitions, the actor's
+    input normalizers fitted on the observations). A loss of another shape passes its
+    own ``LossData`` to both.
+
+    Attributes:
+        prepare: adds the entries the loss reads that are functions of whole episodes
+            (a history window, the previous action) to flat transitions ordered by
+            episode and time; ``None``: none.
+        sequence_length: steps per training slice for a loss that trains on sequences
+            (a recurrent backbone); ``None``: independent transitions.
+        slice_from: where slices start: ``"random"`` (TorchRL's ``SliceSampler``) or
+            ``"episode_start"``.
+        fit_normalizers: fits the policy's input statistics on prepared training data.
+
+    Example:
+        >>> from torchrl.data import Bounded, Unbounded
+        >>> from torchrl_il.objectives import BehaviorCloningLoss
+        >>> from torchrl_il.policies import make_gaussian_policy
+        >>> loss = BehaviorCloningLoss(make_gaussian_policy(Unbounded(shape=(3,)), Bounded(-1, 1, shape=(1,))))
+        >>> LossData.of(loss).sequence_length is None
+        True
+    """
+
+    fit_normalizers: Callable[[TensorDictBase], None]
+    prepare: Callable[[TensorDictBase], TensorDictBase] | None = None
+    sequence_length: int | None = None
+    slice_from: Literal["random", "episode_start"] | None = None
+
+    @classmethod
+    def of(cls, loss: LossModule) -> LossData:
+        """The data hook of ``loss``."""
+        if isinstance(loss, BackboneLoss):
+            return cls(fit_normalizers=loss.fit_normalizers, prepare=loss.prepare,
+                       sequence_length=loss.sequence_length, slice_from=loss.slice_from)
+
+        def fit(data: TensorDictBase) -> None:
+            fit_input_normalizers(loss.actor_network, data.get(keys.OBSERVATION))
+
+        return cls(fit_normalizers=fit)
+
+    def prepared(self, data: TensorDictBase) -> TensorDictBase:
+        """``data`` with the entries the loss reads added (``data`` itself without ``prepare``)."""
+        return self.prepare(data) if self.prepare is not None else data
+
+
+def make_replay_buffer(
+    data: TensorDictBase,
+    loss: LossModule,
+    *,
+    batch_size: int = 256,
+    room: int = 0,
+    storage_dir: str | Path | None = None,
+    loss_data: LossData | None = None,
+) -> TensorDictReplayBuffer:
+    """A TorchRL replay buffer holding ``data`` as ``loss`` trains on it, for :class:`BCTrainer`.
+
+    The transitions are prepared for the loss (:class:`LossData`) and only the entries
+    the loss reads are stored. A loss that trains on independent transitions gets a
+    uniform draw of ``batch_size`` transitions (the trainer gathers them from the
+    storage itself); a loss that trains on sequences gets ``batch_size //
+    sequence_length`` slices per draw, from TorchRL's ``SliceSampler`` (slices anywhere
+    inside episodes) or from episode starts.
+
+    Args:
+        data: flat transitions ordered by episode and time.
+        loss: the loss the buffer feeds.
+
+    Keyword Args:
+        batch_size: transitions per gradient step.
+        room: transitions that may be added later with :meth:`BCTrainer.extend`; the
+            buffer holds ``len(data) + room``.
+        storage_dir: keep the buffer in memory-mapped files in this folder
+            (``LazyMemmapStorage``) rather than in memory (``LazyTensorStorage``).
+        loss_data: the loss's data hook; defaults to ``LossData.of(loss)``.
+
+    Example:
+        >>> import torch
+        >>> from tensordict import TensorDict
+        >>> from torchrl.data import Bounded, Unbounded
+        >>> from torchrl_il.objectives import BehaviorCloningLoss
+        >>> from torchrl_il.policies import make_gaussian_policy
+        >>> loss = BehaviorCloningLoss(make_gaussian_policy(Unbounded(shape=(3,)), Bounded(-1, 1, shape=(1,))))
+        >>> demos = TensorDict({"observation": torch.randn(100, 3), "expert_action": torch.zeros(100, 1)}, [100])
+        >>> buffer = make_replay_buffer(demos, loss, batch_size=32, room=50)
+        >>> len(buffer), buffer.storage.max_size
+        (100, 150)
+    """
+    if batch_size < 1:
+        raise ValueError(f"batch_size must be at least 1, got {batch_size}")
+    if room < 0:
+        raise ValueError(f"room must be non-negative, got {room}")
+    loss_data = loss_data if loss_data is not None else LossData.of(loss)
+    capacity = data.shape[0] + room
+    storage = (
+        LazyMemmapStorage(capacity, scratch_dir=storage_dir, existsok=True)
+        if storage_dir is not None
+        else LazyTensorStorage(capacity)
+    )
+    sampler = None
+    length = loss_data.sequence_length
+    if length is not None:
+        batch_size = max(1, batch_size // length) * length
+        if loss_data.slice_from == "random":
+            sampler = SliceSampler(slice_len=length, traj_key=keys.EPISODE, strict_length=True)
+    buffer = TensorDictReplayBuffer(
+        storage=storage, batch_size=batch_size, **({"sampler": sampler} if sampler is not None else {})
+    )
+    buffer.extend(loss_data.prepared(data).select(*loss.in_keys, strict=False))
+    return buffer
 
 
 class BCTrainer:
-    """Trains a policy by minimizing a BC loss over minibatches of a dataset.
+    """Trains a policy by minimizing a BC loss over minibatches of a replay buffer.
 
-    The trainer owns the optimizer and the loop; the loss module owns the loss.
-    Minibatches are drawn uniformly, with replacement, from a TorchRL replay buffer
-    holding the training transitions. A step costs well under a millisecond for the
-    usual MLP policies, so the loop keeps per-step overhead low: indices are drawn
-    with ``torch.randint`` and gathered straight from the buffer's preallocated
-    storage (the buffer's own ``sample`` costs about as much as a forward pass), and
-    ``compile=True`` compiles the whole step as one graph over plain tensors: the
-    gathering, the loss, its gradient (``torch.func.grad`` over
-    ``torch.func.functional_call``) and the Adam update, written into the
-    optimizer's own state so that checkpoints are those of ``torch.optim.Adam``.
+    The trainer owns the optimizer (fused ``torch.optim.Adam``) and the loop; the loss
+    module owns the loss; the caller owns the buffer (:func:`make_replay_buffer`), whose
+    batch size is the step's. Minibatches are drawn uniformly, with replacement. A step
+    costs well under a millisecond for the usual MLP policies, so the loop keeps
+    per-step overhead low: indices are drawn with ``torch.randint`` and gathered straight
+    from the buffer's preallocated storage (the buffer's own ``sample`` costs about as
+    much as a forward pass), and ``compile=True`` runs the whole step as one compiled
+    graph (:class:`~torchrl_il.trainers.fast_paths.CompiledAdamStep`), with checkpoints
+    that are those of ``torch.optim.Adam``. The policy's input normalizers are fitted on
+    the buffer's transitions when the trainer is built.
 
     Args:
         loss_module: a loss whose ``"loss_*"`` outputs are summed and minimized.
-        train_data: flat TensorDict of training transitions.
+        buffer: the training transitions, as :func:`make_replay_buffer` builds them.
 
     Keyword Args:
         val_data: held-out transitions (whole episodes) for the validation loss.
-        batch_size: transitions per gradient step.
         lr: Adam learning rate.
         val_every: validation period, in gradient steps (0: only at the end).
         eval_every: period of ``eval_fn`` calls, in gradient steps (0: never).
         eval_fn: returns ``eval/`` metrics for the current policy.
         logger: where metrics go.
-        checkpoint_path: where to write the final checkpoint (a plain state dict).
+        checkpoint_path: where to write the final checkpoint
+            (:func:`~torchrl_il.trainers.checkpoint.save_checkpoint`).
         compile: compile the whole gradient step (gathering, loss, gradient, Adam
             update) with ``torch.compile`` (compilation takes a few seconds to a
             minute, on the first step). If compilation fails the trainer warns and
@@ -93,23 +192,27 @@ class BCTrainer:
             global one).
         grad_clip: rescale each step's gradient to at most this global norm (0: never).
         progress: show a tqdm progress bar.
-        capacity: the most transitions the buffer will hold; more can be added with
-            :meth:`extend` (DAgger's aggregation). Defaults to ``len(train_data)``.
-        storage_dir: keep the buffer in memory-mapped files in this folder
-            (``LazyMemmapStorage``) rather than in memory.
+        loss_data: the loss's data hook; defaults to ``LossData.of(loss_module)``.
 
     Example:
-        >>> trainer = BCTrainer(loss, demos.data, batch_size=256)  # doctest: +SKIP
-        >>> trainer.train(1000)  # doctest: +SKIP
+        >>> import torch
+        >>> from tensordict import TensorDict
+        >>> from torchrl.data import Bounded, Unbounded
+        >>> from torchrl_il.objectives import BehaviorCloningLoss
+        >>> from torchrl_il.policies import make_gaussian_policy
+        >>> loss = BehaviorCloningLoss(make_gaussian_policy(Unbounded(shape=(3,)), Bounded(-1, 1, shape=(1,))))
+        >>> demos = TensorDict({"observation": torch.randn(100, 3), "expert_action": torch.zeros(100, 1)}, [100])
+        >>> trainer = BCTrainer(loss, make_replay_buffer(demos, loss, batch_size=32), progress=False)
+        >>> sorted(trainer.train(10))
+        ['train/action_error', 'train/loss_bc', 'train/updates_per_s', 'train/val_action_error', 'train/val_loss']
     """
 
     def __init__(
         self,
         loss_module: LossModule,
-        train_data: TensorDictBase,
+        buffer: TensorDictReplayBuffer,
         *,
         val_data: TensorDictBase | None = None,
-        batch_size: int = 256,
         lr: float = 1e-3,
         val_every: int = 0,
         eval_every: int = 0,
@@ -121,11 +224,8 @@ class BCTrainer:
         generator: torch.Generator | None = None,
         grad_clip: float = 0.0,
         progress: bool = True,
-        capacity: int | None = None,
-        storage_dir: str | Path | None = None,
+        loss_data: LossData | None = None,
     ) -> None:
-        if batch_size < 1:
-            raise ValueError(f"batch_size must be at least 1, got {batch_size}")
         if not grad_clip >= 0:
             raise ValueError(f"grad_clip must be non-negative (0: no clipping), got {grad_clip}")
         self.grad_clip = float(grad_clip)
@@ -133,47 +233,24 @@ class BCTrainer:
             raise ValueError(
                 f"matmul_precision must be 'float32' or 'bfloat16', got {matmul_precision!r}"
             )
+        if len(buffer) == 0:
+            raise ValueError("the replay buffer is empty; extend it with the training transitions first")
         self.loss_module = loss_module
-        capacity = train_data.shape[0] if capacity is None else capacity
-        if capacity < train_data.shape[0]:
-            raise ValueError(f"capacity {capacity} is below the {train_data.shape[0]} training transitions")
-        storage = (
-            LazyMemmapStorage(capacity, scratch_dir=storage_dir, existsok=True)
-            if storage_dir is not None
-            else LazyTensorStorage(capacity)
-        )
-        # A loss may add entries its policy reads (a backbone's history window, the
-        # previous action) and train on sequences (a recurrent backbone).
-        self._prepare = getattr(loss_module, "prepare", None)
-        self.sequence_length = getattr(loss_module, "sequence_length", None)
-        self.slice_from = getattr(loss_module, "slice_from", None)
-        train_data = self._prepared(train_data)
-        self.num_slices = None
-        sampler = None
-        if self.sequence_length is not None:
-            self.num_slices = max(1, batch_size // self.sequence_length)
-            if self.slice_from == "random":
-                sampler = SliceSampler(slice_len=self.sequence_length, traj_key=keys.EPISODE, strict_length=True)
-        self.buffer = TensorDictReplayBuffer(
-            storage=storage,
-            batch_size=batch_size if self.num_slices is None else self.num_slices * self.sequence_length,
-            **({"sampler": sampler} if sampler is not None else {}),
-        )
-        self.capacity = capacity
+        self.loss_data = loss_data if loss_data is not None else LossData.of(loss_module)
+        self.buffer = buffer
+        self.sequence_length = self.loss_data.sequence_length
+        self.slice_from = self.loss_data.slice_from
+        self.batch_size = buffer.batch_size
+        self.num_slices = None if self.sequence_length is None else self.batch_size // self.sequence_length
         in_keys = list(loss_module.in_keys)
         self._in_keys = in_keys
-        self.buffer.extend(train_data.select(*in_keys, strict=False))
         self._episode_starts: torch.Tensor | None = None
         if self.sequence_length is not None:
             self._check_sequences()
         # The policy's input statistics come from the data it is trained on.
-        fit = getattr(loss_module, "fit_normalizers", None)
-        if fit is not None:
-            fit(train_data)
-        else:
-            fit_input_normalizers(loss_module.actor_network, train_data.get(keys.OBSERVATION))
+        self.loss_data.fit_normalizers(self._stored())
         if val_data is not None:
-            val_data = self._prepared(val_data)
+            val_data = self.loss_data.prepared(val_data)
         self.val_data = val_data.select(*in_keys, strict=False) if val_data is not None else None
         self.optimizer = torch.optim.Adam(loss_module.parameters(), lr=lr, fused=True)
         self.val_every = val_every
@@ -187,44 +264,38 @@ class BCTrainer:
         #: last :meth:`validation_loss` (robust where a sharp likelihood makes the loss
         #: itself dominated by a few held-out transitions).
         self.val_action_error = math.nan
-        self.batch_size = batch_size
         self.matmul_precision = matmul_precision
         self.generator = generator
         # The storage's preallocated columns, all ``capacity`` rows of them (indexing
         # the storage would give the filled rows only): they stay valid when the
         # buffer is extended later, as the storage writes into them in place.
         stored = self.buffer.storage._storage
-        self._batch_keys = [key for key in in_keys if key in stored.keys(True)]
-        self._columns = [stored.get(key) for key in self._batch_keys]
-        self._compiled = None
-        if compile and self.sequence_length is None:
-            # Guards on the modules' attributes would cost more than the step; the
-            # step runs only in training mode (see ``_update``), and parameters and
-            # buffers are read afresh on every call.
-            options = {"guard_filter_fn": torch.compiler.skip_guard_on_all_nn_modules_unsafe}
-            self._compiled = torch.compile(self._fused_step, dynamic=False, fullgraph=True, options=options)
-        self._compiled_once = False
-        self._compiled_loss = None
-        self._compiled_loss_once = False
-        self._module = _Called(loss_module)
-        named = list(self._module.named_parameters())
-        self._param_names = [name for name, _ in named]
-        self._params = [param for _, param in named]
-        self._adam_cache: tuple[list[torch.Tensor], ...] | None = None
+        batch_keys = [key for key in in_keys if key in stored.keys(True)]
+        self._columns = [stored.get(key) for key in batch_keys]
+        self._step = CompiledAdamStep(loss_module, self.optimizer, batch_keys, grad_clip=self.grad_clip,
+                                      compile=compile and self.sequence_length is None)
+        self._param_names = self._step.param_names
+        self._params = self._step.params
+
+    @property
+    def capacity(self) -> int:
+        """The most transitions the buffer holds."""
+        return self.buffer.storage.max_size
+
+    def _stored(self) -> TensorDictBase:
+        """The buffer's transitions as plain tensors (a memory-mapped storage's included)."""
+        return self.buffer.storage._storage[: len(self.buffer)].apply(lambda t: t.as_subclass(torch.Tensor))
 
     def extend(self, data: TensorDictBase) -> None:
-        """Adds transitions to the training set (they are sampled from the next step on)."""
+        """Adds transitions to the buffer, prepared for the loss (sampled from the next step on)."""
         if len(self.buffer) + data.shape[0] > self.capacity:
             raise ValueError(
                 f"the buffer holds {len(self.buffer)} of {self.capacity} transitions; "
-                f"{data.shape[0]} more do not fit (raise the capacity)"
+                f"{data.shape[0]} more do not fit (raise make_replay_buffer's room)"
             )
-        self.buffer.extend(self._prepared(data).select(*self._in_keys, strict=False))
+        self.buffer.extend(self.loss_data.prepared(data).select(*self._in_keys, strict=False))
         if self.sequence_length is not None:
             self._check_sequences()
-
-    def _prepared(self, data: TensorDictBase) -> TensorDictBase:
-        return self._prepare(data) if self._prepare is not None else data
 
     def _check_sequences(self) -> None:
         """Finds the episodes long enough for a slice; refuses data with none."""
@@ -249,134 +320,18 @@ class BCTrainer:
         index = self._episode_starts[pick, None] + torch.arange(length)
         return self.buffer.storage[index.reshape(-1)].reshape(self.num_slices, length)
 
-    def _loss_terms(
-        self, index: torch.Tensor, *columns: torch.Tensor
-    ) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
-        """Gathers the minibatch ``index`` and returns the summed loss and all outputs."""
-        batch = TensorDict(batch_size=index.shape)
-        for key, column in zip(self._batch_keys, columns):
-            batch.set(key, column[index])
-        out = self.loss_module(batch)
-        loss = sum(v for k, v in out.items() if k.startswith("loss_"))
-        return loss, dict(out.items())
-
-    def _fused_step(
-        self,
-        params: list[torch.Tensor],
-        exp_avgs: list[torch.Tensor],
-        exp_avg_sqs: list[torch.Tensor],
-        steps: list[torch.Tensor],
-        index: torch.Tensor,
-        columns: list[torch.Tensor],
-    ) -> dict[str, torch.Tensor]:
-        """One Adam step on the loss of minibatch ``index``, in place; returns the outputs.
-
-        The update is ``torch.optim.Adam``'s (no weight decay, no amsgrad), on the
-        optimizer's own state tensors.
-        """
-        group = self.optimizer.param_groups[0]
-        lr, (beta1, beta2), eps = group["lr"], group["betas"], group["eps"]
-
-        # torch.func.functional_call over the same wrapper fails to compile here (the
-        # Gaussian and deterministic heads' step then falls back); swapping the
-        # parameters in with the helper functional_call itself uses compiles.
-        def loss_of(values: list[torch.Tensor]):
-            with torch.nn.utils.stateless._reparametrize_module(
-                self._module, dict(zip(self._param_names, values))
-            ):
-                loss, out = self._loss_terms(index, *columns)
-            return loss, {k: v.detach() for k, v in out.items()}
-
-        grads, out = torch.func.grad(loss_of, has_aux=True)(params)
-        if self.grad_clip:
-            norm = torch.linalg.vector_norm(torch.stack([torch.linalg.vector_norm(g) for g in grads]))
-            factor = (self.grad_clip / (norm + 1e-6)).clamp(max=1.0)
-            grads = [g * factor for g in grads]
-        for param, grad, exp_avg, exp_avg_sq, step in zip(params, grads, exp_avgs, exp_avg_sqs, steps):
-            step.add_(1)
-            exp_avg.lerp_(grad, 1 - beta1)
-            exp_avg_sq.mul_(beta2).addcmul_(grad, grad, value=1 - beta2)
-            bias_correction1 = 1 - beta1**step
-            bias_correction2 = 1 - beta2**step
-            denom = exp_avg_sq.sqrt() / bias_correction2.sqrt() + eps
-            param.sub_(lr / bias_correction1 * exp_avg / denom)
-        return out
-
-    def _adam_state(self) -> tuple[list[torch.Tensor], ...]:
-        """The parameters (detached aliases) and Adam's state tensors, created as Adam would.
-
-        Cached: rebuilt only when the optimizer's state was replaced (a checkpoint load).
-        """
-        cached = self._adam_cache
-        state = self.optimizer.state
-        first = state.get(self._params[0]) if self._params else None
-        if cached is not None and first is not None and first["exp_avg"] is cached[1][0]:
-            return cached
-        for param in self._params:
-            if not state[param]:
-                state[param] = {
-                    "step": torch.tensor(0.0),
-                    "exp_avg": torch.zeros_like(param, memory_format=torch.preserve_format),
-                    "exp_avg_sq": torch.zeros_like(param, memory_format=torch.preserve_format),
-                }
-        self._adam_cache = (
-            [param.detach() for param in self._params],
-            [state[param]["exp_avg"] for param in self._params],
-            [state[param]["exp_avg_sq"] for param in self._params],
-            [state[param]["step"] for param in self._params],
-        )
-        return self._adam_cache
-
-    def _fused_update(self, index: torch.Tensor) -> dict[str, torch.Tensor] | None:
-        """The compiled whole step, or ``None`` where it cannot compile (after a warning:
-        the loss alone is compiled instead, as for a loss that needs autograd inside)."""
-        try:
-            with torch.no_grad():
-                out = self._compiled(*self._adam_state(), index, self._columns)
-        except Exception as err:  # noqa: BLE001 - any compiler failure falls back
-            if self._compiled_once:
-                raise
-            warnings.warn(
-                f"torch.compile failed on the whole step ({type(err).__name__}: "
-                f"{str(err).splitlines()[0]}); compiling the loss alone",
-                stacklevel=3,
-            )
-            self._compiled = None
-            self._compiled_loss = torch.compile(self._loss_terms, dynamic=False)
-            return None
-        self._compiled_once = True
-        return out
-
-    def _compute_loss(self, index: torch.Tensor) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
-        if self._compiled_loss is not None:
-            try:
-                result = self._compiled_loss(index, *self._columns)
-            except Exception as err:  # noqa: BLE001 - any compiler failure falls back
-                if self._compiled_loss_once:
-                    raise
-                warnings.warn(
-                    f"torch.compile failed ({type(err).__name__}: {str(err).splitlines()[0]}); "
-                    "training eagerly",
-                    stacklevel=3,
-                )
-                self._compiled_loss = None
-            else:
-                self._compiled_loss_once = True
-                return result
-        return self._loss_terms(index, *self._columns)
-
     def _update(self) -> dict[str, torch.Tensor]:
         with matmul_precision(self.matmul_precision):
             if self.sequence_length is not None:
                 out = self.loss_module(self._sample_sequences())
-                loss = sum(v for k, v in out.items() if k.startswith("loss_"))
+                loss = summed_loss(out)
             else:
                 index = torch.randint(len(self.buffer), (self.batch_size,), generator=self.generator)
-                if self._compiled is not None and self.loss_module.training and self._plain_adam():
-                    out = self._fused_update(index)
+                if self.loss_module.training and self._step.fusable:
+                    out = self._step.fused(index, self._columns)
                     if out is not None:
                         return out
-                loss, out = self._compute_loss(index)
+                loss, out = self._step.compute_loss(index, self._columns)
             # What zero_grad(set_to_none=True) does, without its profiling wrapper,
             # which costs more than the rest of it at this step size.
             for group in self.optimizer.param_groups:
@@ -387,18 +342,6 @@ class BCTrainer:
                 torch.nn.utils.clip_grad_norm_(self._params, self.grad_clip, foreach=True)
         self.optimizer.step()
         return out
-
-    def _plain_adam(self) -> bool:
-        """Whether the optimizer is the one :meth:`_fused_step` reproduces."""
-        groups = self.optimizer.param_groups
-        group = groups[0]
-        return (
-            len(groups) == 1
-            and not group["weight_decay"]
-            and not group["amsgrad"]
-            and not group["maximize"]
-            and not isinstance(group["lr"], torch.Tensor)
-        )
 
     @torch.no_grad()
     def validation_loss(self, chunk: int = 8192) -> float:
@@ -552,5 +495,8 @@ class BCTrainer:
         self.step = int(state["step"])
 
     def save(self, path: str | Path) -> Path:
-        """Writes the checkpoint atomically; refuses non-finite parameters (see :meth:`state_dict`)."""
-        return atomic_torch_save(self.state_dict(), path)
+        """Writes the checkpoint (:func:`~torchrl_il.trainers.checkpoint.save_checkpoint`): the
+        state dicts of :meth:`state_dict` and ``NAME.json``; refuses non-finite parameters."""
+        metadata = {"kind": "bc", "lr": self.optimizer.param_groups[0]["lr"], "batch_size": self.batch_size,
+                    "transitions": len(self.buffer)}
+        return save_checkpoint(path, self.state_dict(), step=self.step, metadata=metadata)

@@ -1,3 +1,4 @@
+import json
 import os
 import subprocess
 import sys
@@ -7,7 +8,6 @@ import pytest
 import torch
 
 from torchrl_il import keys
-from torchrl_il.algorithms import BCTrainer
 from torchrl_il.data import collect_demonstrations, split_by_episode
 from torchrl_il.envs import make_env
 from torchrl_il.evaluation import evaluate
@@ -15,6 +15,7 @@ from torchrl_il.experts import make_expert
 from torchrl_il.objectives import BehaviorCloningLoss
 from torchrl_il.policies import UniformRandomPolicy, make_policy
 from torchrl_il.runs import DivergenceError
+from torchrl_il.trainers import BCTrainer, make_replay_buffer
 
 TASK = "cartpole_balance"
 ROOT = Path(__file__).resolve().parents[2]
@@ -28,11 +29,13 @@ def setup():
     return env, expert, demos
 
 
-def _trainer(env, data, val=None, policy_options=None, **kwargs):
+def _trainer(env, data, val=None, policy_options=None, batch_size=256, **kwargs):
     torch.manual_seed(0)
     policy = make_policy("gaussian", env.observation_spec[keys.OBSERVATION], env.action_spec,
                          **(policy_options or {}))
-    return policy, BCTrainer(BehaviorCloningLoss(policy), data, val_data=val, progress=False, **kwargs)
+    loss = BehaviorCloningLoss(policy)
+    buffer = make_replay_buffer(data, loss, batch_size=batch_size)
+    return policy, BCTrainer(loss, buffer, val_data=val, progress=False, **kwargs)
 
 
 def test_bc_learns_far_above_random(setup):
@@ -62,6 +65,8 @@ def test_validation_loss_falls_and_checkpoint_roundtrips(setup, tmp_path):
     assert metrics["train/val_loss"] < before - 0.5
     state = torch.load(tmp_path / "ckpt.pt", weights_only=True)
     assert state["step"] == 300
+    meta = json.loads((tmp_path / "ckpt.json").read_text())
+    assert (meta["kind"], meta["step"], meta["transitions"]) == ("bc", 300, train.shape[0])
     policy2, trainer2 = _trainer(env, train, val=val)
     trainer2.load_state_dict(state)
     assert trainer2.step == 300

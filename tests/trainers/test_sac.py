@@ -8,7 +8,8 @@ import torch
 from hydra import compose, initialize_config_dir
 
 from torchrl_il import keys
-from torchrl_il.algorithms.sac import SACSettings, SACTrainer
+from torchrl_il.config.schemas import SACSettings
+from torchrl_il.trainers import SoftActorCritic
 from torchrl_il.config import register_train_expert_config
 from torchrl_il.envs import make_env
 from torchrl_il.experts import make_expert
@@ -59,7 +60,7 @@ def test_tiny_run_trains_saves_resumes_and_exports(tmp_path):
 
 
 def test_exported_actor_is_the_deterministic_sac_actor(tmp_path):
-    trainer = SACTrainer("reacher_easy", SACSettings(total_steps=64, **TINY), tmp_path, MetricLogger(None))
+    trainer = SoftActorCritic("reacher_easy", SACSettings(total_steps=64, **TINY), tmp_path, MetricLogger(None))
     trainer.train()
     env = make_env("reacher_easy")
     from torchrl.envs import ExplorationType, set_exploration_type
@@ -80,10 +81,10 @@ def test_exported_actor_is_the_deterministic_sac_actor(tmp_path):
 
 
 def test_resume_refuses_another_task(tmp_path):
-    trainer = SACTrainer("pendulum_swingup", SACSettings(total_steps=64, **TINY), tmp_path, MetricLogger(None))
+    trainer = SoftActorCritic("pendulum_swingup", SACSettings(total_steps=64, **TINY), tmp_path, MetricLogger(None))
     trainer.train()
     trainer.save()
-    other = SACTrainer("cartpole_swingup", SACSettings(total_steps=64, **TINY), tmp_path, MetricLogger(None))
+    other = SoftActorCritic("cartpole_swingup", SACSettings(total_steps=64, **TINY), tmp_path, MetricLogger(None))
     with pytest.raises(ValueError, match="is for task 'pendulum_swingup', not 'cartpole_swingup'"):
         other.load()
     with pytest.raises(FileNotFoundError, match="no SAC checkpoint"):
