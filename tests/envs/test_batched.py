@@ -327,3 +327,25 @@ def test_collector_auto_resets_envs_that_end_at_different_steps():
     traj_ids = data["collector", "traj_ids"]
     for i, t in enumerate(first_done):
         assert traj_ids[i, t + 1] != traj_ids[i, t]
+
+
+def test_is_the_fast_path_of_serial_env():
+    """``make_env(task, num_envs=n)`` steps as TorchRL's ``SerialEnv`` over ``make_env(task, seed=seed + i)``."""
+    from torchrl.envs import SerialEnv
+
+    from torchrl_il.envs import make_env
+
+    task, steps = "cartpole_balance", 12
+    batched = make_env(task, seed=SEED, num_envs=2)
+    serial = SerialEnv(2, [functools.partial(make_env, task, seed=SEED + i) for i in range(2)])
+    actions = torch.rand(steps, 2, *batched.action_spec.shape[1:], generator=torch.Generator().manual_seed(0)) * 2 - 1
+    fast, stock = batched.reset(), serial.reset()
+    torch.testing.assert_close(fast[OBSERVATION], stock[OBSERVATION])
+    for action in actions:
+        fast = batched.step(fast.set(ACTION, action))
+        stock = serial.step(stock.set(ACTION, action))
+        for key in ((NEXT, OBSERVATION), (NEXT, REWARD), (NEXT, DONE), (NEXT, STEP_COUNT), (NEXT, EPISODE_REWARD)):
+            torch.testing.assert_close(fast[key].to(stock[key].dtype), stock[key], msg=str(key))
+        fast, stock = step_mdp(fast), step_mdp(stock)
+    serial.close()
+    batched.close()
