@@ -158,7 +158,7 @@ def test_validate_refuses_a_policy_target_that_is_not_a_policy(target, message):
 
 @pytest.mark.parametrize("name", ["lr", "gamma", "tau", "alpha_init", "updates_per_frame"])
 def test_sac_settings_refuse_non_finite_floats(name):
-    from torchrl_il.config.schemas import SACSettings
+    from torchrl_il.trainers import SACSettings
 
     with pytest.raises(ValueError, match=f"^sac.{name} must be a finite number, got nan$"):
         SACSettings(**{name: float("nan")})

@@ -21,7 +21,7 @@ from torchrl.data import LazyMemmapStorage, TensorDictReplayBuffer
 
 from torchrl_il import keys
 from torchrl_il.algorithms.gail import GAILTrainer
-from torchrl_il.algorithms.sac import SACSettings, SACTrainer
+from torchrl_il.trainers import SACSettings, SoftActorCritic
 from torchrl_il.data import DatasetError, RoundStore, load_demonstrations
 from torchrl_il.data.demonstrations import spec_summary
 from torchrl_il.envs import make_env
@@ -180,7 +180,7 @@ def test_round_folder_pickles_are_not_opened(tmp_path, marker):
 
 
 def _sac(run_dir):
-    return SACTrainer("pendulum_swingup", SETTINGS, run_dir, MetricLogger(None))
+    return SoftActorCritic("pendulum_swingup", SETTINGS, run_dir, MetricLogger(None))
 
 
 def _gail(run_dir):

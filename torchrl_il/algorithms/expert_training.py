@@ -1,7 +1,7 @@
 """Training a learned expert: SAC on a task, then the export that the expert registry loads.
 
 :func:`train_expert` is what ``scripts/train_expert.py`` runs: it trains (or resumes) a
-:class:`~torchrl_il.algorithms.sac.SACTrainer` in ``run_dir``, keeps the actor of the best
+:class:`~torchrl_il.trainers.SoftActorCritic` in ``run_dir``, keeps the actor of the best
 evaluation during training (on seeds away from the final ones), evaluates it on seeds
 ``0 .. final_episodes - 1``, records the returns of a few short episodes for the tests to
 replay, and exports the deterministic actor with
@@ -19,12 +19,12 @@ import torch
 from omegaconf import DictConfig, OmegaConf
 
 import torchrl_il
-from torchrl_il.algorithms.sac import SACSettings, SACTrainer
 from torchrl_il.envs import action_bounds, get_task
 from torchrl_il.evaluation import evaluate
 from torchrl_il.experts.learned import LearnedExpert, save_learned_expert, save_learned_metadata
 from torchrl_il.io import atomic_write_json
 from torchrl_il.loggers import make_logger
+from torchrl_il.trainers import SACSettings, SoftActorCritic
 
 __all__ = ["short_horizon_returns", "train_expert"]
 
@@ -110,7 +110,7 @@ def train_expert(cfg: DictConfig, run_dir: str | Path) -> dict:
                          project=cfg.logger.project, group=run_dir.name, tags=(task, "sac", "expert"),
                          config=OmegaConf.to_container(cfg, resolve=True), mode=cfg.logger.mode)
     with logger:
-        trainer = SACTrainer(task, settings, run_dir, logger, seed=cfg.seed)
+        trainer = SoftActorCritic(task, settings, run_dir, logger, seed=cfg.seed)
         if cfg.resume:
             trainer.load()
             log.info("resumed %s at step %d", task, trainer.steps)

@@ -14,7 +14,7 @@ from hydra.core.config_store import ConfigStore
 from omegaconf import MISSING
 
 from torchrl_il.algorithms import ALGORITHMS
-from torchrl_il.algorithms.sac import SACSettings
+from torchrl_il.trainers.sac import SACSettings
 from torchrl_il.envs import list_tasks
 from torchrl_il.experts import EXPERT_KINDS
 from torchrl_il.instantiate import ConfigError

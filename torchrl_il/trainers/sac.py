@@ -1,13 +1,24 @@
-"""Soft actor-critic from TorchRL's pieces: the trainer that learns the locomotion experts.
+"""Soft actor-critic (Haarnoja et al., 2018) from TorchRL's pieces: how the locomotion experts are learned.
 
 The agent is TorchRL's: a ``ProbabilisticActor`` with a ``TanhNormal`` head, two Q
 networks in one ``ValueOperator`` (``SACLoss`` vmaps over its copies), ``SACLoss`` with a
 learned temperature, ``SoftUpdate`` target networks, a ``Collector`` over the task's
 batched environment (uniform random actions for the first ``init_random_steps``) and a
-``TensorDictReplayBuffer``. :class:`SACTrainer` adds what a long run needs: periodic
-evaluation with the deterministic actor, checkpoints that hold everything needed to
-resume (networks, optimizer, replay buffer, counters, random states), and the export of
-the deterministic actor as a plain state dict with its metadata
+``TensorDictReplayBuffer``. The loop uses ``torchrl.trainers``' hooks for what they do
+unchanged: ``ReplayBufferTrainer`` extends the buffer with each collected batch and samples
+from it, ``TargetNetUpdaterHook`` steps the target networks after each update and
+``UpdateWeights`` passes the new weights to the collector after a batch's updates.
+
+The loop itself is ours rather than ``torchrl.trainers.Trainer``'s: updates are owed per
+collected frame after the random phase (``updates_per_frame`` may be fractional, and
+the count carries across batches and a resume), the loss and gradients are checked
+finite before each step (:class:`~torchrl_il.runs.DivergenceError`), evaluations and
+checkpoints fall on step multiples, and a checkpoint must resume exactly without
+unpickling anything: ``Trainer``'s checkpoints are pickled objects and its replay buffer
+dumps write pickles, while ours are plain state dicts and JSON
+(:mod:`torchrl_il.trainers.checkpoint`) with the buffer as checked tensor files.
+:class:`SoftActorCritic` adds periodic evaluation with the deterministic actor and the
+export of that actor as a plain state dict with its metadata
 (:func:`torchrl_il.experts.learned.save_learned_expert`).
 """
 
@@ -16,11 +27,10 @@ from __future__ import annotations
 import dataclasses
 import logging
 import math
-import os
-import shutil
 import time
 from collections.abc import Callable
 from pathlib import Path
+from typing import Any
 
 import torch
 from tensordict import TensorDict
@@ -31,10 +41,12 @@ from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
 from torchrl.envs import ExplorationType, set_exploration_type
 from torchrl.modules import MLP, NormalParamExtractor, ProbabilisticActor, TanhNormal, ValueOperator
 from torchrl.objectives import SACLoss, SoftUpdate, ValueEstimators
+from torchrl.trainers import ReplayBufferTrainer, TargetNetUpdaterHook, UpdateWeights
 from tqdm.auto import tqdm
 
 from torchrl_il import keys
 from torchrl_il.envs import action_bounds, make_env
+from torchrl_il.evaluation import evaluate as evaluate_policy
 from torchrl_il.experts.learned import actor_mlp
 from torchrl_il.data.tensor_files import (
     DatasetError,
@@ -43,23 +55,31 @@ from torchrl_il.data.tensor_files import (
     read_tensor_table,
     write_tensor_table,
 )
-from torchrl_il.io import CheckpointError, atomic_torch_save, atomic_write_json, load_torch_file
+from torchrl_il.io import CheckpointError, atomic_write_json
 from torchrl_il.loggers import MetricLogger
 from torchrl_il.runs import DivergenceError, nonfinite_value
+from torchrl_il.trainers.checkpoint import (
+    find_companion,
+    load_checkpoint,
+    load_metadata,
+    metadata_path,
+    none_to_nan,
+    save_checkpoint,
+    settle_companion,
+)
 
-__all__ = ["SACSettings", "SACTrainer", "make_sac_actor", "make_sac_qvalue"]
+__all__ = ["SACSettings", "SoftActorCritic", "make_sac_actor", "make_sac_qvalue"]
 
 log = logging.getLogger(__name__)
 
 CHECKPOINT_FILE = "checkpoint.pt"
 BUFFER_DIR = "replay_buffer"
-#: The buffer written with a checkpoint, until the checkpoint is in place.
-PENDING_BUFFER_DIR = "replay_buffer.next"
 METADATA_FILE = "metadata.json"
 TENSORS_DIR = "tensors"
 BUFFER_FORMAT = 2
-CHECKPOINT_FIELDS = ("task", "settings", "loss", "optimizer", "steps", "updates", "train_s", "history",
-                     "best_actor_state", "torch_rng")
+#: What the torch file holds (state dicts, tensors, the step) and what its JSON metadata holds.
+STATE_FIELDS = ("loss", "optimizer", "steps", "best_actor_state", "torch_rng")
+METADATA_FIELDS = ("task", "settings", "updates", "train_s", "history")
 
 
 @dataclasses.dataclass
@@ -113,14 +133,6 @@ class SACSettings:
             raise ValueError(f"sac.gamma and sac.tau must be in (0, 1], got {self.gamma}, {self.tau}")
 
 
-
-def _swap_in(pending: Path, target: Path) -> None:
-    """Replaces ``target`` by the complete folder ``pending``."""
-    if target.exists():
-        shutil.rmtree(target)
-    os.replace(pending, target)
-
-
 def make_sac_actor(obs_dim: int, action_spec, num_cells=(256, 256)) -> ProbabilisticActor:
     """TorchRL's SAC actor: an MLP to ``(loc, scale)``, a ``TanhNormal`` bounded to the action range.
 
@@ -152,7 +164,7 @@ def make_sac_qvalue(obs_dim: int, action_dim: int, num_cells=(256, 256)) -> Valu
     return ValueOperator(net, in_keys=[keys.OBSERVATION, keys.ACTION], out_keys=["state_action_value"])
 
 
-class SACTrainer:
+class SoftActorCritic:
     """Trains a SAC agent on a registered task, with checkpoints, resume and export.
 
     Args:
@@ -170,12 +182,13 @@ class SACTrainer:
     Subclasses change what SAC learns from through two hooks: :meth:`relabel` (the
     reward of a sampled batch; adversarial imitation puts the discriminator's there)
     and :meth:`after_collect` (work on each collected batch), and checkpoint their own
-    state through :meth:`extra_state` and :meth:`load_extra_state`.
+    state through :meth:`extra_state` (state dicts) and :meth:`extra_metadata` (JSON), read
+    back by :meth:`load_extra_state`.
 
     Example:
         >>> import tempfile
         >>> from torchrl_il.loggers import MetricLogger
-        >>> trainer = SACTrainer("pendulum_swingup", SACSettings(total_steps=64, init_random_steps=32,
+        >>> trainer = SoftActorCritic("pendulum_swingup", SACSettings(total_steps=64, init_random_steps=32,
         ...     num_envs=2, frames_per_batch=32, batch_size=16, eval_every=0, checkpoint_every=0,
         ...     eval_episodes=1, progress=False), tempfile.mkdtemp(), MetricLogger(None))
         >>> trainer.train()["steps"]
@@ -185,7 +198,7 @@ class SACTrainer:
     def __init__(
         self,
         task: str,
-        settings: SACSettings,
+        settings: Any,
         run_dir: str | Path,
         logger: MetricLogger,
         *,
@@ -221,6 +234,8 @@ class SACTrainer:
         self.buffer = TensorDictReplayBuffer(
             storage=LazyTensorStorage(s.buffer_size), batch_size=s.batch_size
         )
+        self._replay = ReplayBufferTrainer(self.buffer)
+        self._update_targets = TargetNetUpdaterHook(self.target_updater)
         self._evaluate = evaluate or self._default_evaluate
         self.steps = 0
         self.updates = 0
@@ -244,9 +259,7 @@ class SACTrainer:
     # -- evaluation -------------------------------------------------------------------
 
     def _default_evaluate(self, actor: nn.Module) -> dict:
-        from torchrl_il.evaluation import evaluate
-
-        result = evaluate(actor, task=self.task, episodes=self.settings.eval_episodes,
+        result = evaluate_policy(actor, task=self.task, episodes=self.settings.eval_episodes,
                           seed=self.settings.eval_seed, interaction="deterministic")
         return result.summary()
 
@@ -273,34 +286,32 @@ class SACTrainer:
     def save(self, path: str | Path | None = None) -> Path:
         """Writes a checkpoint from which :meth:`load` resumes: networks, optimizer, buffer, counters.
 
-        The checkpoint holds plain tensors, numbers and strings only (it is read back
-        with ``weights_only=True``); the replay buffer goes beside it as raw tensor
-        files and JSON (``replay_buffer/``), stamped with the step it was taken at.
-        The new buffer is written complete before the checkpoint and swapped in after
-        it, so a kill at any moment leaves a checkpoint with its own buffer on disk.
+        One checkpoint of :mod:`torchrl_il.trainers.checkpoint`: the state dicts (networks,
+        optimizer, best actor, random state) in ``checkpoint.pt``, read back with
+        ``weights_only=True``; the counters, settings and evaluation history in
+        ``checkpoint.json``; the replay buffer beside them as raw tensor files and JSON
+        (``replay_buffer/``), stamped with the step it was taken at.
         """
         path = Path(path) if path is not None else self.run_dir / CHECKPOINT_FILE
-        path.parent.mkdir(parents=True, exist_ok=True)
-        buffer_dir, pending = path.parent / BUFFER_DIR, path.parent / PENDING_BUFFER_DIR
-        self._write_buffer(pending)
-        atomic_torch_save(
-            {
-                "task": self.task,
-                "settings": dataclasses.asdict(self.settings),
-                "loss": self.loss.state_dict(),
-                "optimizer": self.optimizer.state_dict(),
-                "steps": self.steps,
-                "updates": self.updates,
-                "train_s": self.train_s,
-                "history": self.history,
-                "best_actor_state": self.best_actor_state,
-                "torch_rng": torch.get_rng_state(),
-                "extra": self.extra_state(),
-            },
-            path,
-        )
-        _swap_in(pending, buffer_dir)
-        return path
+        state = {
+            "loss": self.loss.state_dict(),
+            "optimizer": self.optimizer.state_dict(),
+            "steps": self.steps,
+            "best_actor_state": self.best_actor_state,
+            "torch_rng": torch.get_rng_state(),
+            "extra": self.extra_state(),
+        }
+        metadata = {
+            "kind": type(self).__name__,
+            "task": self.task,
+            "settings": dataclasses.asdict(self.settings),
+            "updates": self.updates,
+            "train_s": self.train_s,
+            "history": self.history,
+            "extra": self.extra_metadata(),
+        }
+        return save_checkpoint(path, state, step=self.steps, metadata=metadata,
+                               folders={BUFFER_DIR: self._write_buffer})
 
     def _write_buffer(self, folder: Path) -> None:
         n = len(self.buffer)
@@ -313,11 +324,15 @@ class SACTrainer:
                               tmp / METADATA_FILE)
 
     def extra_state(self) -> dict:
-        """What a subclass adds to the checkpoint."""
+        """The state dicts a subclass adds to the checkpoint."""
         return {}
 
-    def load_extra_state(self, state: dict) -> None:
-        """Restores what :meth:`extra_state` returned."""
+    def extra_metadata(self) -> dict:
+        """The numbers a subclass adds to the checkpoint's JSON metadata."""
+        return {}
+
+    def load_extra_state(self, state: dict, metadata: dict) -> None:
+        """Restores what :meth:`extra_state` and :meth:`extra_metadata` returned."""
 
     def load(self, path: str | Path | None = None) -> None:
         """Restores a checkpoint written by :meth:`save` for the same task and networks.
@@ -339,20 +354,27 @@ class SACTrainer:
             (path.parent / BUFFER_DIR / "storage").exists()
         stale = f"remove {path} and {path.parent / BUFFER_DIR} to start afresh"
         try:
-            state = load_torch_file(path, what="SAC checkpoint")
+            state, _ = load_checkpoint(path, what="SAC checkpoint", with_metadata=False)
         except CheckpointError as err:
             raise CheckpointError(f"{err}; if it was written by an older version, {stale}") from None
         if old_layout:
             raise CheckpointError(f"SAC checkpoint {path} was written in the old pickled layout "
                                   f"({BUFFER_DIR}/prefetch.pkl), which is not read: {stale}")
-        missing = [k for k in CHECKPOINT_FIELDS if not isinstance(state, dict) or k not in state]
+        missing = [k for k in STATE_FIELDS if k not in state]
         if missing:
             raise CheckpointError(f"SAC checkpoint {path} lacks {', '.join(missing)}: {stale}")
-        if state["task"] != self.task:
-            raise ValueError(f"checkpoint {path} is for task {state['task']!r}, not {self.task!r}")
-        if tuple(state["settings"]["num_cells"]) != tuple(self.settings.num_cells):
+        try:
+            meta = load_metadata(path, state["steps"], what="SAC checkpoint")
+        except CheckpointError as err:
+            raise CheckpointError(f"{err}: {stale}") from None
+        missing = [k for k in METADATA_FIELDS if k not in meta]
+        if missing:
+            raise CheckpointError(f"SAC checkpoint metadata {metadata_path(path)} lacks {', '.join(missing)}: {stale}")
+        if meta["task"] != self.task:
+            raise ValueError(f"checkpoint {path} is for task {meta['task']!r}, not {self.task!r}")
+        if tuple(meta["settings"]["num_cells"]) != tuple(self.settings.num_cells):
             raise ValueError(
-                f"checkpoint {path} has num_cells {state['settings']['num_cells']}, "
+                f"checkpoint {path} has num_cells {meta['settings']['num_cells']}, "
                 f"the run asks for {list(self.settings.num_cells)}"
             )
         data, writer = self._read_buffer(path, state["steps"])
@@ -363,26 +385,25 @@ class SACTrainer:
             self.buffer.storage.set(torch.arange(data.shape[0]), data)
         self.buffer._writer.load_state_dict(writer)
         self.steps = state["steps"]
-        self.updates = state["updates"]
-        self.train_s = state["train_s"]
-        self.history = list(state["history"])
+        self.updates = meta["updates"]
+        self.train_s = meta["train_s"]
+        self.history = [none_to_nan(h) for h in meta["history"]]
         self.best_actor_state = state["best_actor_state"]
         torch.set_rng_state(state["torch_rng"])
-        self.load_extra_state(state.get("extra", {}))
+        self.load_extra_state(state.get("extra", {}), meta.get("extra", {}))
 
     def _read_buffer(self, path: Path, steps: int):
         """The replay buffer written with checkpoint ``path`` (taken at ``steps``) and its writer's state."""
-        found = []
-        for folder in (path.parent / BUFFER_DIR, path.parent / PENDING_BUFFER_DIR):
-            if (folder / METADATA_FILE).is_file():
-                meta = read_json(folder / METADATA_FILE, what="replay buffer metadata")
-                found.append(meta.get("steps"))
-                if meta.get("steps") == steps:
-                    break
-        else:
-            raise DatasetError(f"no replay buffer beside {path} was taken at its step {steps} "
-                               f"(found steps {found or 'none'}); the checkpoint cannot be resumed")
+        target = path.parent / BUFFER_DIR
+
+        def stamp(folder: Path):
+            if not (folder / METADATA_FILE).is_file():
+                return None
+            return read_json(folder / METADATA_FILE, what="replay buffer metadata").get("steps")
+
+        folder = find_companion(target, steps, stamp, checkpoint=path, what="replay buffer", error=DatasetError)
         where = folder / METADATA_FILE
+        meta = read_json(where, what="replay buffer metadata")
         for name in ("format_version", "length", "capacity", "writer", "tensors"):
             if name not in meta:
                 raise DatasetError(f"replay buffer metadata {where} lacks the field {name}")
@@ -397,10 +418,9 @@ class SACTrainer:
             data = TensorDict(batch_size=[0])
         else:
             data = read_tensor_table(folder / TENSORS_DIR, meta["tensors"], length=length, where=str(where))
-        if folder.name == PENDING_BUFFER_DIR:
-            # Killed between the checkpoint and the swap: finish the swap, so that the
-            # next save may overwrite the pending folder.
-            _swap_in(folder, path.parent / BUFFER_DIR)
+        # Killed between the checkpoint and the swap: finish the swap, so that the next
+        # save may overwrite the pending folder.
+        settle_companion(folder, target)
         return data, meta["writer"]
 
     # -- training -----------------------------------------------------------------------
@@ -413,7 +433,7 @@ class SACTrainer:
         """Called with each collected batch once it is in the buffer."""
 
     def _update(self) -> dict[str, torch.Tensor]:
-        batch = self.relabel(self.buffer.sample())
+        batch = self.relabel(self._replay.sample(None))
         losses = self.loss(batch)
         terms = ("loss_actor", "loss_qvalue", "loss_alpha")
         total = losses["loss_actor"] + losses["loss_qvalue"] + losses["loss_alpha"]
@@ -435,7 +455,7 @@ class SACTrainer:
                 f"(the learning rate {self.settings.lr} may be too high)"
             )
         self.optimizer.step()
-        self.target_updater.step()
+        self._update_targets()
         self.updates += 1
         return losses
 
@@ -457,6 +477,7 @@ class SACTrainer:
             total_frames=-(-remaining // s.frames_per_batch) * s.frames_per_batch,
             init_random_frames=random_steps, exploration_type=ExplorationType.RANDOM,
         )
+        update_weights = UpdateWeights(collector)
         next_eval = self._next_multiple(s.eval_every)
         next_ckpt = self._next_multiple(s.checkpoint_every)
         updates_owed = 0.0
@@ -466,7 +487,7 @@ class SACTrainer:
         losses = None
         try:
             for batch in collector:
-                self.buffer.extend(batch.reshape(-1))
+                self._replay.extend(batch.reshape(-1))
                 previous = self.steps
                 self.steps += batch.numel()
                 bar.update(batch.numel())
@@ -479,7 +500,7 @@ class SACTrainer:
                     updates_owed -= n
                     for _ in range(n):
                         losses = self._update()
-                    collector.update_policy_weights_()
+                    update_weights()
                 done = batch["next", keys.DONE].squeeze(-1)
                 if done.any() and keys.EPISODE_REWARD in batch["next"].keys():
                     returns = batch["next", keys.EPISODE_REWARD].squeeze(-1)[done]
