@@ -292,7 +292,7 @@ def main() -> None:
         )
     # The library's own entry point, end to end: env construction, the Collector,
     # copying each batch out and the episode bookkeeping.
-    from torchrl_il.data import collect_demonstrations
+    from torchrl_il.collectors import collect_demonstrations
     from torchrl_il.envs import make_env
     from torchrl_il.experts import make_expert
 

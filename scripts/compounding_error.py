@@ -43,8 +43,7 @@ from torchrl_il.analysis import (
     survival_curve,
 )
 from torchrl_il.analysis.chain import ChainEnv, ChainExpert, ExecutionNoise
-from torchrl_il.collectors import MixturePolicy
-from torchrl_il.data import collect_episodes
+from torchrl_il.collectors import MixturePolicy, collect_episodes
 from torchrl_il.evaluation import disagreement
 from torchrl_il.io import write_doc_section
 from torchrl_il.objectives import BehaviorCloningLoss
@@ -197,7 +196,7 @@ def chain(argv: list[str]) -> None:
 def dmcontrol(argv: list[str]) -> None:
 
     from torchrl_il.analysis import held_out_eps, load_checkpoints, match_by_eps, state_drift
-    from torchrl_il.data import collect_demonstrations
+    from torchrl_il.collectors import collect_demonstrations
     from torchrl_il.envs import make_env
     from torchrl_il.evaluation import episode_costs, labelled_rollout
     from torchrl_il.experts import make_expert

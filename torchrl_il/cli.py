@@ -107,7 +107,8 @@ def _job_failed(output_dir: Path, num: int, message: str, *, with_traceback: boo
 
 def collect_entry(cfg: DictConfig) -> None:
     """Collects ``cfg.episodes`` expert episodes and writes the dataset folder ``cfg.out``."""
-    from torchrl_il.data import collect_demonstrations, save_demonstrations
+    from torchrl_il.collectors import collect_demonstrations
+    from torchrl_il.data import save_demonstrations
     from torchrl_il.envs import get_task, make_env
     from torchrl_il.experts import expert_options, make_expert
     from torchrl_il.runs import check_output_dir

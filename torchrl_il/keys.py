@@ -19,7 +19,6 @@ EPISODE = "episode"
 NEXT = "next"
 LOC = "loc"
 SCALE = "scale"
-SAMPLE_LOG_PROB = "sample_log_prob"
 # Interactive collection: who acted, where a transition came from, in which round.
 EXPERT_ACTED = "expert_acted"
 SOURCE = "source"
@@ -45,7 +44,6 @@ __all__ = [
     "NEXT",
     "LOC",
     "SCALE",
-    "SAMPLE_LOG_PROB",
     "EXPERT_ACTED",
     "SOURCE",
     "ROUND",

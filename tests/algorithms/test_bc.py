@@ -8,7 +8,8 @@ import torch
 
 from torchrl_il import keys
 from torchrl_il.algorithms import BCTrainer
-from torchrl_il.data import collect_demonstrations, split_by_episode
+from torchrl_il.collectors import collect_demonstrations
+from torchrl_il.data import split_by_episode
 from torchrl_il.envs import make_env
 from torchrl_il.evaluation import evaluate
 from torchrl_il.experts import make_expert

@@ -15,6 +15,7 @@ from torchrl_il.config import (
     register_configs,
     validate,
 )
+from torchrl_il.config.schemas import BetaScheduleConfig, ConstantBetaConfig, ExponentialBetaConfig, LinearBetaConfig
 from torchrl_il.envs import make_env
 
 register_configs()
@@ -25,7 +26,8 @@ def _compose(*overrides):
         return compose("config", overrides=list(overrides))
 
 
-@pytest.mark.parametrize("schema", [GaussianPolicyConfig, DeterministicPolicyConfig])
+@pytest.mark.parametrize("schema", [GaussianPolicyConfig, DeterministicPolicyConfig, BetaScheduleConfig,
+                                    ConstantBetaConfig, LinearBetaConfig, ExponentialBetaConfig])
 def test_schema_fields_match_target_signature(schema):
     """Every schema field but the bookkeeping ones is a keyword of its target, with the same default."""
     import hydra.utils
@@ -104,15 +106,37 @@ def test_every_algo_composes_and_validates(algo):
 
 
 @pytest.mark.parametrize("override,message", [
-    ("algo.beta_schedule=cosine", "valid choices: constant, linear, exponential, first_round"),
+    ("algo.beta_schedule._target_=torchrl_il.io.atomic_write_json",
+     "algo.beta_schedule._target_ 'torchrl_il.io.atomic_write_json' is not a beta schedule; valid targets: "
+     "torchrl_il.collectors.schedules.ConstantBeta"),
+    ("algo.beta_schedule._target_=os.system", "algo.beta_schedule._target_ 'os.system' is refused: it is outside"),
     ("algo.rounds=0", "algo.rounds must be at least 1 for algo=dagger"),
     ("algo.mix_mode=round", "valid choices: step, episode"),
-    ("algo.beta0=1.5", "algo.beta0 must be in [0, 1]"),
+    ("algo/beta_schedule=linear algo.beta_schedule.beta0=1.5", "algo.beta_schedule.beta0 must be in [0, 1]"),
+    ("algo/beta_schedule=exponential algo.beta_schedule.p=-0.1", "algo.beta_schedule.p must be in [0, 1]"),
+    ("algo/beta_schedule=linear algo.beta_schedule.rounds_to_zero=-1",
+     "algo.beta_schedule.rounds_to_zero must be at least 0"),
     ("algo.labels_per_round=0", "algo.labels_per_round must be at least 1"),
 ])
 def test_dagger_options_are_checked(override, message):
     with pytest.raises(ConfigError, match=re.escape(message)):
-        validate(_compose("algo=dagger", override))
+        validate(_compose("algo=dagger", *override.split()))
+
+
+@pytest.mark.parametrize("choice,options,expected", [
+    ("first_round", [], [1.0, 0.0, 0.0]),
+    ("constant", ["algo.beta_schedule.beta=0.3"], [0.3, 0.3, 0.3]),
+    ("linear", ["algo.beta_schedule.beta0=0.8", "algo.beta_schedule.rounds_to_zero=2"], [0.8, 0.4, 0.0]),
+    ("exponential", ["algo.beta_schedule.p=0.5"], [1.0, 0.5, 0.25]),
+])
+def test_beta_schedule_is_a_config_node_built_by_instantiate(choice, options, expected):
+    from torchrl_il.collectors import BetaSchedule
+
+    cfg = _compose("algo=dagger", f"algo/beta_schedule={choice}", *options)
+    validate(cfg)
+    schedule = instantiate(cfg.algo.beta_schedule)
+    assert isinstance(schedule, BetaSchedule)
+    assert [schedule(i) for i in range(3)] == pytest.approx(expected)
 
 
 def test_gate_options_are_checked():

@@ -4,15 +4,9 @@ import pytest
 import torch
 
 from torchrl_il import keys
-from torchrl_il.data import (
-    DatasetMismatchError,
-    collect_demonstrations,
-    load_demonstrations,
-    save_demonstrations,
-    split_by_episode,
-)
+from torchrl_il.collectors import collect_demonstrations
+from torchrl_il.data import DatasetMismatchError, load_demonstrations, save_demonstrations, split_by_episode
 from torchrl_il.envs import make_env
-from torchrl_il.evaluation import evaluate
 from torchrl_il.experts import make_expert
 
 TASK = "point_mass_easy"
@@ -22,29 +16,6 @@ TASK = "point_mass_easy"
 def demos():
     expert = make_expert(TASK, action_spec=make_env(TASK).action_spec)
     return collect_demonstrations(TASK, expert, 5, seed=40, num_envs=2)
-
-
-def test_collection_has_whole_labelled_episodes(demos):
-    data = demos.data
-    assert demos.num_episodes == 5
-    assert len(demos) == 5 * 1000
-    assert data.get(keys.EPISODE).unique().tolist() == [0, 1, 2, 3, 4]
-    # The expert acted: the executed action is its label.
-    torch.testing.assert_close(data.get(keys.ACTION), data.get(keys.EXPERT_ACTION))
-    for e in range(5):
-        ep = data[data.get(keys.EPISODE) == e]
-        steps = ep.get((keys.NEXT, keys.STEP_COUNT)).squeeze(-1)
-        assert steps.tolist() == list(range(1, 1001))
-        assert ep.get(keys.IS_INIT)[0].item() and not ep.get(keys.IS_INIT)[1:].any()
-        assert ep.get((keys.NEXT, keys.DONE))[-1].item()
-
-
-def test_collection_returns_match_evaluation(demos):
-    """Episodes are the first episodes of envs seeded seed + i (num_envs=2 here: 0,1 then 2,3, 4)."""
-    spec = make_env(TASK).action_spec
-    res = evaluate(make_expert(TASK, action_spec=spec, action_key=keys.ACTION), TASK, episodes=2, seed=40)
-    assert demos.metadata["returns"][:2] == pytest.approx(res.returns)
-    assert demos.metadata["return_mean"] == pytest.approx(sum(demos.metadata["returns"]) / 5)
 
 
 def test_save_load_roundtrip(demos, tmp_path):
@@ -87,9 +58,3 @@ def test_split_is_by_whole_episodes(demos):
     assert split_by_episode(demos, 0)[1] is None
     with pytest.raises(ValueError, match="val_episodes must be in"):
         split_by_episode(demos, 5)
-
-
-def test_bad_episode_count():
-    expert = make_expert(TASK, action_spec=make_env(TASK).action_spec)
-    with pytest.raises(ValueError, match="num_episodes must be at least 1, got -1"):
-        collect_demonstrations(TASK, expert, -1)

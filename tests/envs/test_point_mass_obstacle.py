@@ -6,7 +6,7 @@ from tensordict import TensorDict
 from tensordict.nn import TensorDictModule
 
 from torchrl_il import keys
-from torchrl_il.data import collect_demonstrations
+from torchrl_il.collectors import collect_demonstrations
 from torchrl_il.envs import TaskSpec, make_env, obstacle_outcome
 from torchrl_il.envs.point_mass_obstacle import (
     EPISODE_STEPS,

@@ -8,7 +8,7 @@ from torchrl_il.algorithms.dagger import run_dagger
 from torchrl_il.algorithms.dart import run_dart
 from torchrl_il.algorithms.gail import run_gail
 from torchrl_il.algorithms.hg_dagger import run_hg_dagger
-from torchrl_il.algorithms.interactive import InteractiveRun, RoundCollector, RoundData, run_interactive
+from torchrl_il.algorithms.interactive import InteractiveRun, run_interactive
 
 #: name -> ``algorithm(ctx) -> outcome`` (``eval``, ``data``, timings, ``step``).
 ALGORITHMS = {
@@ -25,8 +25,6 @@ __all__ = [
     "ALGORITHMS",
     "BCTrainer",
     "InteractiveRun",
-    "RoundCollector",
-    "RoundData",
     "RunContext",
     "get_demonstrations",
     "run_bc",

@@ -9,10 +9,11 @@ from omegaconf import OmegaConf
 from torchrl_il import keys
 from torchrl_il.algorithms.bc import BCTrainer
 from torchrl_il.algorithms.context import RunContext
+from torchrl_il.algorithms.interactive import run_interactive
+from torchrl_il.collectors import ExpertDemonstrations, collect_demonstrations
 from torchrl_il.config import ConfigError
 from torchrl_il.policies.backbones import policy_from_config
-from torchrl_il.data import collect_demonstrations, load_demonstrations, split_by_episode
-from torchrl_il.data.demonstrations import DemoDataset
+from torchrl_il.data import DemoDataset, load_demonstrations, split_by_episode
 from torchrl_il.objectives import make_loss
 
 __all__ = ["run_bc", "get_demonstrations"]
@@ -55,10 +56,7 @@ def run_bc(ctx: RunContext) -> dict:
     """
     cfg = ctx.cfg
     if cfg.algo.rounds > 0:
-        from torchrl_il.algorithms.dagger import ExpertCollector
-        from torchrl_il.algorithms.interactive import run_interactive
-
-        return run_interactive(ctx, ExpertCollector())
+        return run_interactive(ctx, ExpertDemonstrations())
     start = time.perf_counter()
     dataset = get_demonstrations(ctx)
     train_data, val_data = split_by_episode(dataset, cfg.data.val_episodes)

@@ -1,12 +1,14 @@
 """The round loop shared by the interactive algorithms: collect, aggregate, train, evaluate.
 
 Every interactive algorithm (DAgger, DART, expert-gated DAgger, corrective BC, and
-BC itself when it is run on the same budget) is one :class:`RoundCollector`: what
-it does to gather round ``i``'s labelled transitions. The loop around it is the
-same for all, so that they are compared on the same network, the same gradient
-steps per round and the same evaluation:
+BC itself when it is run on the same budget) is one
+:class:`~torchrl_il.collectors.LabellingStrategy`: what it does to gather round
+``i``'s labelled transitions, given the round's
+:class:`~torchrl_il.collectors.RoundContext`. The loop around it is the same for
+all, so that they are compared on the same network, the same gradient steps per
+round and the same evaluation:
 
-1. the collector gathers about ``algo.labels_per_round`` expert labels, in
+1. the strategy gathers about ``algo.labels_per_round`` expert labels, in
    episodes cut to ``algo.episode_steps`` steps, on seeds of its own per round;
 2. the transitions, tagged with their round, source and an episode id unique
    across rounds, are persisted (:class:`~torchrl_il.data.RoundStore`) and added
@@ -26,19 +28,19 @@ from __future__ import annotations
 
 import logging
 import time
-from dataclasses import dataclass, field
+from dataclasses import replace
 
 import torch
 from omegaconf import OmegaConf
-from tensordict import TensorDictBase
 
 from torchrl_il import keys
 from torchrl_il.algorithms.bc import BCTrainer
 from torchrl_il.algorithms.context import RunContext
-from torchrl_il.collectors import MixturePolicy, collect_rollouts
+from torchrl_il.collectors import LabellingStrategy, RoundContext
+from torchrl_il.collectors.rounds import TRAINER_STREAM
 from torchrl_il.config import ConfigError, instantiate
 from torchrl_il.data import RoundStore, spec_summary
-from torchrl_il.data.sources import DEMONSTRATION, SOURCE_NAMES
+from torchrl_il.data.sources import DEMONSTRATION, SOURCE_NAMES, tag_round
 from torchrl_il.envs import episode_length
 from torchrl_il.io import atomic_torch_save
 from torchrl_il.objectives import make_loss
@@ -46,7 +48,7 @@ from torchrl_il.policies import EnsemblePolicy
 from torchrl_il.policies.backbones import policy_from_config
 from torchrl_il.runs import check_identity, run_identity
 
-__all__ = ["InteractiveRun", "RoundCollector", "RoundData", "run_interactive"]
+__all__ = ["InteractiveRun", "run_interactive"]
 
 log = logging.getLogger(__name__)
 
@@ -56,63 +58,16 @@ _SEED_PER_RUN = 1_000_000
 _SEED_PER_ROUND = 10_000
 
 
-@dataclass
-class RoundData:
-    """What one round gathered.
-
-    Attributes:
-        transitions: the labelled transitions to aggregate, with ``"source"`` and a
-            per-round ``"episode"`` id (made unique across rounds by the loop).
-        expert_queries: states on which the expert was asked for its action.
-        env_steps: environment steps run.
-        episodes: episodes run (labelled or not).
-        takeovers: expert takeover segments (expert-gated DAgger).
-        info: what else to record for the round (beta, noise level, ...).
-    """
-
-    transitions: TensorDictBase
-    expert_queries: int
-    env_steps: int
-    episodes: int
-    takeovers: int = 0
-    info: dict = field(default_factory=dict)
-
-    @property
-    def labels(self) -> int:
-        return int(self.transitions.shape[0])
-
-
-class RoundCollector:
-    """One algorithm's way of gathering a round of labels; see :func:`run_interactive`.
-
-    Attributes:
-        ensemble_size: how many policy heads the learner has (an ensemble above 1).
-    """
-
-    ensemble_size: int = 1
-
-    def collect(self, run: InteractiveRun, round_index: int) -> RoundData:
-        raise NotImplementedError
-
-    def after_training(self, run: InteractiveRun, round_index: int, data: RoundData) -> None:
-        """Called once round ``round_index``'s training is done (DART fits its noise here)."""
-
-    def state_dict(self) -> dict:
-        return {}
-
-    def load_state_dict(self, state: dict) -> None:
-        pass
-
-
 class InteractiveRun:
-    """The state of one interactive run, handed to its :class:`RoundCollector`.
+    """The state of one interactive run: its config, its labelling strategy and its learner.
 
     Attributes:
         ctx: the run context (config, env, expert, logger, evaluation).
+        collector: the labelling strategy.
         policy: the current learner.
     """
 
-    def __init__(self, ctx: RunContext, collector: RoundCollector) -> None:
+    def __init__(self, ctx: RunContext, collector: LabellingStrategy) -> None:
         self.ctx = ctx
         self.cfg = ctx.cfg
         self.algo = ctx.cfg.algo
@@ -121,7 +76,6 @@ class InteractiveRun:
         self.action_spec = ctx.env.action_spec
         self.policy, self.loss = self.build_learner(0)
 
-    # -- pieces the collectors use -------------------------------------------------
     def build_learner(self, round_index: int):
         """A fresh learner and its loss, initialized from the run seed and the round."""
         torch.manual_seed(self.cfg.seed * _SEED_PER_RUN + round_index)
@@ -146,41 +100,22 @@ class InteractiveRun:
         """Episodes of ``episode_steps`` steps that make up ``labels_per_round``."""
         return max(1, self.algo.labels_per_round // self.episode_steps)
 
-    def seed(self, round_index: int, batch: int = 0) -> int:
-        return (self.cfg.data.seed + self.cfg.seed * _SEED_PER_RUN + round_index * _SEED_PER_ROUND
-                + batch * self.episodes_per_round)
+    def seed(self, round_index: int) -> int:
+        """The round's seed (see :class:`~torchrl_il.collectors.RoundContext`)."""
+        return self.cfg.data.seed + self.cfg.seed * _SEED_PER_RUN + round_index * _SEED_PER_ROUND
 
-    def mixture(self, round_index: int, **kwargs) -> MixturePolicy:
-        """The expert/learner mixture for a round, with a generator of its own."""
-        generator = torch.Generator().manual_seed(self.seed(round_index) + 1)
-        return MixturePolicy(self.ctx.expert, self.policy, action_spec=self.action_spec,
-                             generator=generator, **kwargs)
-
-    def rollouts(self, policy, round_index: int, batch: int = 0, num_episodes: int | None = None):
-        """Episodes of this round (batch ``batch``), cut to ``episode_steps`` steps."""
-        num_episodes = num_episodes or self.episodes_per_round
-        with torch.no_grad():
-            return collect_rollouts(
-                self.task, policy, num_episodes, episode_steps=self.episode_steps,
-                seed=self.seed(round_index, batch), num_envs=self.cfg.env.num_envs,
-                workers=self.algo.workers, generator_seed=self.seed(round_index, batch) + 2,
-            )
+    def round_context(self, round_index: int) -> RoundContext:
+        """What the labelling strategy needs to gather round ``round_index``."""
+        return RoundContext(
+            index=round_index, seed=self.seed(round_index), task=self.task, expert=self.ctx.expert,
+            learner=self.policy, action_spec=self.action_spec, labels=self.algo.labels_per_round,
+            episode_steps=self.episode_steps, episodes=self.episodes_per_round,
+            num_envs=self.cfg.env.num_envs, workers=self.algo.workers,
+        )
 
 
-def _tag(data: TensorDictBase, round_index: int, episode_offset: int) -> TensorDictBase:
-    n = data.shape[0]
-    data.set(keys.ROUND, torch.full((n,), round_index, dtype=torch.long))
-    if keys.SOURCE not in data.keys():
-        data.set(keys.SOURCE, torch.full((n,), DEMONSTRATION, dtype=torch.long))
-    episode = data.get(keys.EPISODE)
-    # Ids are renumbered densely within the round, then offset past earlier rounds.
-    _, dense = torch.unique(episode, return_inverse=True)
-    data.set(keys.EPISODE, dense + episode_offset)
-    return data
-
-
-def run_interactive(ctx: RunContext, collector: RoundCollector) -> dict:
-    """Runs ``algo.rounds`` rounds of ``collector``; resumes a killed run where it stopped.
+def run_interactive(ctx: RunContext, collector: LabellingStrategy) -> dict:
+    """Runs ``algo.rounds`` rounds of the labelling strategy ``collector``; resumes a killed run where it stopped.
 
     Returns:
         The algorithm outcome: the last round's evaluation, cumulative data counts,
@@ -227,8 +162,9 @@ def run_interactive(ctx: RunContext, collector: RoundCollector) -> dict:
                      algo.rounds, totals["expert_labels"])
         for r in range(start, algo.rounds):
             t0 = time.perf_counter()
-            data = collector.collect(run, r)
-            transitions = _tag(data.transitions, r, totals["episodes"])
+            context = run.round_context(r)
+            data = collector.collect(context)
+            transitions = tag_round(data.transitions, r, totals["episodes"])
             store.write_round(r, transitions)
             collect_s += time.perf_counter() - t0
             t1 = time.perf_counter()
@@ -239,9 +175,9 @@ def run_interactive(ctx: RunContext, collector: RoundCollector) -> dict:
                 if trainer is not None:
                     run.policy, run.loss = run.build_learner(r)
                 trainer = BCTrainer(run.loss, store.aggregate(r + 1), **trainer_kwargs)
-            trainer.generator = torch.Generator().manual_seed(run.seed(r) + 3)
+            trainer.generator = torch.Generator().manual_seed(run.seed(r) + TRAINER_STREAM)
             trainer.train(algo.steps_per_round)
-            collector.after_training(run, r, data)
+            collector.after_training(replace(context, learner=run.policy), data)
             train_s += time.perf_counter() - t1
             # Each round's learner, for analyses across rounds (a plain state dict).
             atomic_torch_save(run.policy.state_dict(), root / "policies" / f"round_{r:03d}.pt")

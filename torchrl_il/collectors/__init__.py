@@ -1,8 +1,12 @@
-"""Collection with the expert in the loop: the expert/learner mixture, gates, beta schedules."""
+"""Collection from environments: expert demonstrations, corrective labels, the expert/learner
+mixture and its gates, beta schedules, and the labelling strategies of interactive imitation."""
 
+from torchrl_il.collectors.corrective import collect_corrective
+from torchrl_il.collectors.demonstrations import collect_demonstrations, collect_episodes, episodes_from_batch
 from torchrl_il.collectors.gates import ACTION_SPREAD, GATES, EnsembleGate, ExpertGate, Gate
 from torchrl_il.collectors.mixture import MIXTURE_STATE, MixturePolicy, add_primers
 from torchrl_il.collectors.rollouts import TRANSITION_KEYS, collect_rollouts, make_multiprocess_collector
+from torchrl_il.collectors.rounds import LabellingStrategy, RoundContext, RoundData
 from torchrl_il.collectors.schedules import (
     BETA_SCHEDULES,
     BetaSchedule,
@@ -12,24 +16,43 @@ from torchrl_il.collectors.schedules import (
     LinearBeta,
     make_beta_schedule,
 )
+from torchrl_il.collectors.strategies import (
+    BetaMixtureRollouts,
+    CorrectiveLabels,
+    ExpertDemonstrations,
+    GatedTakeovers,
+    NoisyExpertRollouts,
+)
 
 __all__ = [
     "ACTION_SPREAD",
     "BETA_SCHEDULES",
+    "BetaMixtureRollouts",
     "BetaSchedule",
     "ConstantBeta",
+    "CorrectiveLabels",
     "EnsembleGate",
+    "ExpertDemonstrations",
     "ExpertGate",
     "ExponentialBeta",
     "FirstRoundBeta",
     "GATES",
     "Gate",
+    "GatedTakeovers",
+    "LabellingStrategy",
     "LinearBeta",
     "MIXTURE_STATE",
     "MixturePolicy",
+    "NoisyExpertRollouts",
+    "RoundContext",
+    "RoundData",
     "TRANSITION_KEYS",
     "add_primers",
+    "collect_corrective",
+    "collect_demonstrations",
+    "collect_episodes",
     "collect_rollouts",
+    "episodes_from_batch",
     "make_beta_schedule",
     "make_multiprocess_collector",
 ]

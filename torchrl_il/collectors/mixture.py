@@ -159,10 +159,6 @@ class MixturePolicy(TensorDictModuleBase):
             return [_HOLD]
         return [_EXPERT_IN_CONTROL] if self.mode == "episode" else []
 
-    def set_noise(self, expert_noise: float | torch.Tensor) -> None:
-        """Changes DART's noise level (between rounds)."""
-        self.expert_noise = torch.as_tensor(expert_noise, dtype=torch.float32).clone()
-
     def make_primer(self) -> list[TensorDictPrimer]:
         """The transforms that add the expert's, the learner's and the mixture's state."""
         primers = _primers_of(self.expert) + _primers_of(self.learner)

@@ -2,9 +2,9 @@
 
 One round of interactive imitation runs a policy (usually a :class:`MixturePolicy`)
 for a number of episodes, possibly cut short, and keeps the labelled transitions.
-In one process this is TorchRL's ``Collector`` over the batched task environment;
+In one process this is TorchRL's ``Collector`` over one (batched) environment;
 with ``workers > 0`` it is ``MultiSyncCollector``, each worker stepping its own
-batch of environments with its own copy of the policy.
+batch of environments, built by its own factory, with its own copy of the policy.
 """
 
 from __future__ import annotations
@@ -12,16 +12,18 @@ from __future__ import annotations
 import copy
 import functools
 import math
+from collections.abc import Callable, Sequence
 
 import torch
 from tensordict import TensorDictBase
 from tensordict.nn import TensorDictModuleBase
 from torchrl.collectors import MultiSyncCollector
+from torchrl.envs import EnvBase
 
 from torchrl_il import keys
+from torchrl_il.collectors.demonstrations import collect_episodes, episodes_from_batch
 from torchrl_il.collectors.mixture import add_primers
-from torchrl_il.data.demonstrations import collect_episodes, episodes_from_batch
-from torchrl_il.envs import make_env
+from torchrl_il.envs import EnvSource, as_env, make_env
 
 __all__ = ["TRANSITION_KEYS", "collect_rollouts", "make_multiprocess_collector"]
 
@@ -47,8 +49,13 @@ TRANSITION_KEYS = (
 )
 
 
-def _worker_env(task: str, seed: int, num_envs: int, episode_steps: int, policy: TensorDictModuleBase):
-    return add_primers(make_env(task, seed=seed, num_envs=num_envs, max_episode_steps=episode_steps), policy)
+def _task_env(task: str, seed: int, num_envs: int, episode_steps: int) -> EnvBase:
+    return make_env(task, seed=seed, num_envs=num_envs, max_episode_steps=episode_steps)
+
+
+def _primed_env(make: Callable[[], EnvBase], policy: TensorDictModuleBase) -> EnvBase:
+    """A worker's environment, with the state entries the policy needs."""
+    return add_primers(make(), policy)
 
 
 def _worker_policy(policy: TensorDictModuleBase, generator_seed: int | None) -> TensorDictModuleBase:
@@ -58,8 +65,16 @@ def _worker_policy(policy: TensorDictModuleBase, generator_seed: int | None) -> 
     return policy
 
 
+def _batch_size(make: Callable[[], EnvBase]) -> int:
+    env = make()
+    try:
+        return env.batch_size.numel() if env.batch_size else 1
+    finally:
+        env.close()
+
+
 def make_multiprocess_collector(
-    task: str,
+    env: str | Sequence[Callable[[], EnvBase]],
     policy: TensorDictModuleBase,
     *,
     workers: int,
@@ -72,14 +87,23 @@ def make_multiprocess_collector(
 ) -> MultiSyncCollector:
     """TorchRL's ``MultiSyncCollector``: ``workers`` processes, each with its own batch of envs.
 
-    Worker ``w`` steps a :class:`~torchrl_il.envs.BatchedDMControlEnv` of ``num_envs``
-    environments on task seeds ``seed + w * num_envs + i``, with the state entries
-    the policy needs, and its own copy of the policy (with a generator seeded
+    With a task name, worker ``w`` steps a :class:`~torchrl_il.envs.BatchedDMControlEnv`
+    of ``num_envs`` environments on task seeds ``seed + w * num_envs + i``, cut to
+    ``episode_steps``; with one factory per worker, worker ``w`` runs what factory ``w``
+    builds (``num_envs``, ``seed`` and ``episode_steps`` are then the factories'
+    business). Each worker's environment gets the state entries the policy needs, and
+    each worker its own copy of the policy (with a generator seeded
     ``generator_seed + w``). Batches stack the workers: ``[worker, env, time]``.
     """
+    if isinstance(env, str):
+        factories = [functools.partial(_task_env, env, seed + w * num_envs, num_envs, episode_steps)
+                     for w in range(workers)]
+    else:
+        factories = list(env)
+        if len(factories) != workers:
+            raise ValueError(f"{len(factories)} env factories for {workers} workers; pass one per worker")
     return MultiSyncCollector(
-        [functools.partial(_worker_env, task, seed + w * num_envs, num_envs, episode_steps, policy)
-         for w in range(workers)],
+        [functools.partial(_primed_env, make, policy) for make in factories],
         policy_factory=[functools.partial(_worker_policy, policy,
                                           None if generator_seed is None else generator_seed + w)
                         for w in range(workers)],
@@ -92,7 +116,7 @@ def make_multiprocess_collector(
 
 
 def collect_rollouts(
-    task: str,
+    env: EnvSource | Sequence[Callable[[], EnvBase]],
     policy: TensorDictModuleBase,
     num_episodes: int,
     *,
@@ -104,17 +128,23 @@ def collect_rollouts(
 ) -> TensorDictBase:
     """Runs ``policy`` for ``num_episodes`` episodes of at most ``episode_steps`` steps.
 
-    Episode ``i`` runs on task seed ``seed + i`` (``num_envs`` environments per
-    process, ``workers`` processes). The result is flat, ordered by episode, with an
+    With a task name, episode ``i`` runs on task seed ``seed + i`` (``num_envs``
+    environments per process, ``workers`` processes), cut to ``episode_steps``. The
+    result is flat, ordered by (episode within its environment, environment), with an
     ``"episode"`` id in ``0 .. num_episodes - 1`` and only :data:`TRANSITION_KEYS`.
 
     Args:
-        task: a registered task name.
+        env: a registered task name; or, in one process, a TorchRL environment (left
+            open) or a factory of one; or, with ``workers``, a factory (called once
+            per worker, so it should seed each call apart) or a list of one factory
+            per worker. Environments passed in must end their episodes within
+            ``episode_steps`` (``make_env(..., max_episode_steps=...)`` cuts them) and
+            get the state entries the policy needs appended.
         policy: writes ``"action"`` (and whatever else it records).
         num_episodes: complete episodes to collect.
         episode_steps: cut episodes short after this many steps.
-        seed: the task seed of the first environment.
-        num_envs: environments stepped together in each process.
+        seed: with a task name, the task seed of the first environment.
+        num_envs: with a task name, environments stepped together in each process.
         workers: 0 collects in this process; ``n > 0`` uses ``MultiSyncCollector``
             with ``n`` worker processes (call from under ``if __name__ == "__main__":``
             in scripts, as for any spawning code).
@@ -122,12 +152,20 @@ def collect_rollouts(
             generator seeded ``generator_seed + w`` (otherwise every copy would draw
             the same coin flips).
 
+    Raises:
+        ValueError: a count out of range, an environment instance with workers, or
+            a list of factories whose length is not ``workers``.
+
     Example:
+        >>> import functools
         >>> from torchrl_il.envs import make_env
         >>> from torchrl_il.experts import make_expert
         >>> spec = make_env("cartpole_swingup").action_spec
         >>> expert = make_expert("cartpole_swingup", action_spec=spec, action_key="action")
         >>> collect_rollouts("cartpole_swingup", expert, 2, episode_steps=50).shape
+        torch.Size([100])
+        >>> factory = functools.partial(make_env, "cartpole_swingup", num_envs=2, max_episode_steps=50)
+        >>> collect_rollouts(factory, expert, 2, episode_steps=50).shape
         torch.Size([100])
     """
     if num_episodes < 1:
@@ -135,15 +173,25 @@ def collect_rollouts(
     if workers < 0:
         raise ValueError(f"workers must be non-negative, got {workers}")
     if workers == 0:
-        env = _worker_env(task, seed, min(num_envs, num_episodes), episode_steps, policy)
+        if isinstance(env, Sequence) and not isinstance(env, str):
+            raise ValueError("a list of env factories needs workers > 0; pass one env or factory")
+        env, built = as_env(env, seed=seed, num_envs=min(num_envs, num_episodes), max_episode_steps=episode_steps)
+        env = add_primers(env, policy)
         data = collect_episodes(env, policy, num_episodes, max_steps=episode_steps)
-        env.close()
+        if built:
+            env.close()
         return data.select(*TRANSITION_KEYS, strict=False)
-    per_worker = min(num_envs, math.ceil(num_episodes / workers))
+    if isinstance(env, EnvBase):
+        raise ValueError("collect_rollouts with workers needs a task name or env factories, not an environment")
+    if isinstance(env, str):
+        per_worker = min(num_envs, math.ceil(num_episodes / workers))
+    else:
+        env = list(env) if isinstance(env, Sequence) else [env] * workers
+        per_worker = _batch_size(env[0])
     rounds = math.ceil(num_episodes / (workers * per_worker))
     frames = workers * per_worker * episode_steps
     collector = make_multiprocess_collector(
-        task, policy, workers=workers, num_envs=per_worker, frames_per_batch=frames,
+        env, policy, workers=workers, num_envs=per_worker, frames_per_batch=frames,
         total_frames=frames * rounds, episode_steps=episode_steps, seed=seed, generator_seed=generator_seed,
     )
     try:

@@ -3,7 +3,9 @@
 A schedule is a tiny callable object, ``schedule(i) -> beta``, as in the
 ``imitation`` library's ``BetaSchedule``. Ross et al. (2011) require only that the
 average beta over rounds goes to zero; ``first_round`` (the expert in round 0, the
-learner after) is the variant most often used in practice.
+learner after) is the variant most often used in practice. In a run's config a
+schedule is the node ``algo.beta_schedule``, whose ``_target_`` names one of the
+classes here (``algo/beta_schedule=exponential algo.beta_schedule.p=0.7``).
 """
 
 from __future__ import annotations
@@ -23,7 +25,12 @@ __all__ = [
 
 
 class BetaSchedule:
-    """``schedule(round_index) -> beta`` in [0, 1]."""
+    """``schedule(round_index) -> beta`` in [0, 1].
+
+    Example:
+        >>> [LinearBeta(beta0=1.0, rounds_to_zero=4)(i) for i in range(3)]
+        [1.0, 0.75, 0.5]
+    """
 
     def __call__(self, round_index: int) -> float:
         raise NotImplementedError
@@ -33,7 +40,7 @@ class BetaSchedule:
 class ConstantBeta(BetaSchedule):
     """The same beta every round."""
 
-    beta: float
+    beta: float = 1.0
 
     def __call__(self, round_index: int) -> float:
         return self.beta
@@ -43,8 +50,8 @@ class ConstantBeta(BetaSchedule):
 class LinearBeta(BetaSchedule):
     """``beta0`` in round 0, falling linearly to 0 at ``rounds_to_zero`` and staying there."""
 
-    beta0: float
-    rounds_to_zero: int
+    beta0: float = 1.0
+    rounds_to_zero: int = 5
 
     def __call__(self, round_index: int) -> float:
         if self.rounds_to_zero <= 0:
@@ -56,7 +63,7 @@ class LinearBeta(BetaSchedule):
 class ExponentialBeta(BetaSchedule):
     """``beta_i = p ** i``."""
 
-    p: float
+    p: float = 0.5
 
     def __call__(self, round_index: int) -> float:
         return self.p**round_index

@@ -21,8 +21,8 @@ from typing import Any
 
 from omegaconf import DictConfig, ListConfig, OmegaConf
 
-__all__ = ["ConfigError", "check_policy_target", "find_targets", "instantiate", "read_run_config", "resolve_target",
-           "validate"]
+__all__ = ["ConfigError", "check_beta_schedule_target", "check_policy_target", "find_targets", "instantiate",
+           "read_run_config", "resolve_target", "validate"]
 
 log = logging.getLogger(__name__)
 
@@ -130,11 +130,41 @@ def check_policy_target(cfg: DictConfig) -> None:
                           + ", ".join(f"{f.__module__}.{f.__name__}" for f in POLICIES.values()))
 
 
+#: The config ``_target_`` entries a config may hold: the policy's and DAgger's beta schedule.
+ALLOWED_TARGETS = ("policy._target_", "algo.beta_schedule._target_")
+
+
+def check_beta_schedule_target(cfg: DictConfig) -> None:
+    """Refuses an ``algo.beta_schedule._target_`` that is not a beta schedule of the package.
+
+    The target must be a :class:`~torchrl_il.collectors.BetaSchedule` subclass defined
+    in :mod:`torchrl_il.collectors.schedules`; a config without the node passes.
+
+    Raises:
+        ConfigError: in one line naming the target and the valid ones.
+    """
+    from torchrl_il.collectors import schedules
+
+    target = OmegaConf.select(cfg, "algo.beta_schedule._target_")
+    if target is None and OmegaConf.select(cfg, "algo.beta_schedule") is None:
+        return
+    try:
+        schedule = resolve_target(target)
+    except ConfigError as err:
+        raise ConfigError(f"algo.beta_schedule.{err}") from None
+    valid = [obj for obj in vars(schedules).values()
+             if isinstance(obj, type) and issubclass(obj, schedules.BetaSchedule) and obj is not schedules.BetaSchedule
+             and obj.__module__ == schedules.__name__]
+    if schedule not in valid:
+        raise ConfigError(f"algo.beta_schedule._target_ {target!r} is not a beta schedule; valid targets: "
+                          + ", ".join(f"{s.__module__}.{s.__name__}" for s in valid))
+
+
 def read_run_config(run_dir: str | Path) -> DictConfig:
     """The config a run folder's ``.hydra/config.yaml`` holds, checked before anything is built from it.
 
     A run folder is something people pass to each other: its config may build only
-    a registered policy, and may hold no other ``_target_``.
+    a registered policy and a beta schedule, and may hold no other ``_target_``.
 
     Args:
         run_dir: the run folder.
@@ -165,12 +195,13 @@ def read_run_config(run_dir: str | Path) -> DictConfig:
     for key in ("env.name", "policy"):
         if OmegaConf.select(cfg, key) is None:
             raise ConfigError(f"{path} is not a run config: it has no {key}")
-    stray = [where for where in find_targets(cfg) if where != "policy._target_"]
+    stray = [where for where in find_targets(cfg) if where not in ALLOWED_TARGETS]
     if stray:
         raise ConfigError(f"{path}: the _target_ at {stray[0]} is refused; a run config builds only its policy "
-                          "(policy._target_)")
+                          "(policy._target_) and its beta schedule (algo.beta_schedule._target_)")
     try:
         check_policy_target(cfg)
+        check_beta_schedule_target(cfg)
     except ConfigError as err:
         raise ConfigError(f"{path}: {err}") from None
     return cfg
@@ -245,7 +276,7 @@ _MINIMA = {
     "algo.episode_steps": 1,
     "algo.steps_per_round": 0,
     "algo.workers": 0,
-    "algo.rounds_to_zero": 0,
+    "algo.beta_schedule.rounds_to_zero": 0,
     "algo.hold": 0,
     "algo.ensemble_size": 1,
     "algo.max_steps_factor": 1,
@@ -261,7 +292,6 @@ _MINIMA = {
 
 # (dotted key, valid choices) of the algorithm options that name a variant.
 _ALGO_CHOICES = {
-    "algo.beta_schedule": ("constant", "linear", "exponential", "first_round"),
     "algo.mix_mode": ("step", "episode"),
     "algo.noise_fit": ("learner_error", "fixed"),
     "algo.gate": ("expert", "ensemble"),
@@ -319,7 +349,8 @@ def validate(cfg: DictConfig) -> None:
             f"backbone={backbone} (history, recurrence or the previous action) needs whole episodes in the "
             f"dataset, and algo={cfg.algo.name} stores single labelled steps; use algo=bc, dagger or dart"
         )
-    for key in ("algo.beta0", "algo.p", "algo.corrective_fraction"):
+    for key in ("algo.beta_schedule.beta", "algo.beta_schedule.beta0", "algo.beta_schedule.p",
+                "algo.corrective_fraction"):
         value = OmegaConf.select(cfg, key)
         if value is not None and not 0 <= value <= 1:
             raise ConfigError(f"{key} must be in [0, 1], got {value}")
@@ -353,10 +384,12 @@ def validate(cfg: DictConfig) -> None:
             raise ConfigError(f"unknown {key} {value!r}; valid choices: {', '.join(valid)}")
     # Hydra's own node (present when composed with it) configures Hydra, not the run.
     stray = [where for where in find_targets({k: v for k, v in container.items() if k != "hydra"})
-             if where != "policy._target_"]
+             if where not in ALLOWED_TARGETS]
     if stray:
-        raise ConfigError(f"{stray[0]} is refused: only policy._target_ names a callable")
+        raise ConfigError(f"{stray[0]} is refused: only policy._target_ and algo.beta_schedule._target_ name "
+                          "a callable")
     check_policy_target(cfg)
+    check_beta_schedule_target(cfg)
     _check_batch_size(cfg)
     _warn_untrained(cfg)
 

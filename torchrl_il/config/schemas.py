@@ -16,6 +16,10 @@ from omegaconf import MISSING
 __all__ = [
     "AlgoConfig",
     "BackboneConfig",
+    "BetaScheduleConfig",
+    "ConstantBetaConfig",
+    "ExponentialBetaConfig",
+    "LinearBetaConfig",
     "CorrectiveConfig",
     "DAggerConfig",
     "DARTConfig",
@@ -214,20 +218,58 @@ class CorrectiveConfig(AlgoConfig):
     velocity_scale: float = 0.5
 
 
+_SCHEDULES = "torchrl_il.collectors.schedules"
+
+
+@dataclass
+class BetaScheduleConfig:
+    """DAgger's beta schedule, a :class:`~torchrl_il.collectors.BetaSchedule`; ``first_round`` as it is.
+
+    The other schedules extend it with their options: choose one with
+    ``algo/beta_schedule=constant|linear|exponential|first_round``.
+    """
+
+    _target_: str = f"{_SCHEDULES}.FirstRoundBeta"
+
+
+@dataclass
+class ConstantBetaConfig(BetaScheduleConfig):
+    """``constant``: ``beta`` every round."""
+
+    _target_: str = f"{_SCHEDULES}.ConstantBeta"
+    beta: float = 1.0
+
+
+@dataclass
+class LinearBetaConfig(BetaScheduleConfig):
+    """``linear``: ``beta0`` in round 0, falling linearly to 0 at ``rounds_to_zero``."""
+
+    _target_: str = f"{_SCHEDULES}.LinearBeta"
+    beta0: float = 1.0
+    rounds_to_zero: int = 5
+
+
+@dataclass
+class ExponentialBetaConfig(BetaScheduleConfig):
+    """``exponential``: ``p ** i`` in round ``i``."""
+
+    _target_: str = f"{_SCHEDULES}.ExponentialBeta"
+    p: float = 0.5
+
+
 @dataclass
 class DAggerConfig(AlgoConfig):
     """``dagger``: the expert acts with probability beta (per ``mix_mode``), labels always.
 
-    ``beta_schedule``: ``constant`` (``beta0``), ``linear`` (``beta0`` to 0 over
-    ``rounds_to_zero`` rounds), ``exponential`` (``p ** i``) or ``first_round``.
+    ``beta_schedule`` is a config node with a ``_target_`` (:class:`BetaScheduleConfig`),
+    chosen from the ``algo/beta_schedule`` group: ``first_round`` (the default),
+    ``constant`` (``beta``), ``linear`` (``beta0`` to 0 over ``rounds_to_zero``
+    rounds) or ``exponential`` (``p ** i``).
     """
 
     name: str = "dagger"
     rounds: int = 10
-    beta_schedule: str = "first_round"
-    beta0: float = 1.0
-    p: float = 0.5
-    rounds_to_zero: int = 5
+    beta_schedule: BetaScheduleConfig = field(default_factory=BetaScheduleConfig)
     mix_mode: str = "step"
 
 
@@ -391,6 +433,10 @@ def register_configs() -> None:
         ("schema_algo", AlgoConfig),
         ("schema_algo_corrective", CorrectiveConfig),
         ("schema_algo_dagger", DAggerConfig),
+        ("schema_beta_schedule", BetaScheduleConfig),
+        ("schema_beta_schedule_constant", ConstantBetaConfig),
+        ("schema_beta_schedule_linear", LinearBetaConfig),
+        ("schema_beta_schedule_exponential", ExponentialBetaConfig),
         ("schema_algo_dart", DARTConfig),
         ("schema_algo_hg_dagger", HGDAggerConfig),
         ("schema_algo_gail", GAILConfig),

@@ -16,14 +16,11 @@ files and JSON alone.
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import torch
 from tensordict import TensorDictBase
-from tensordict.nn import TensorDictModule, TensorDictModuleBase, TensorDictSequential
-from torchrl.collectors import Collector
 from torchrl.envs import EnvBase
 
 from torchrl_il import keys
@@ -35,7 +32,6 @@ from torchrl_il.data.tensor_files import (
     read_tensordict_storage,
     write_tensor_table,
 )
-from torchrl_il.envs import make_env
 from torchrl_il.io import atomic_write_json
 
 __all__ = [
@@ -43,9 +39,6 @@ __all__ = [
     "DatasetError",
     "DatasetMismatchError",
     "check_fits",
-    "collect_demonstrations",
-    "collect_episodes",
-    "episodes_from_batch",
     "load_demonstrations",
     "read_metadata",
     "read_transitions",
@@ -105,75 +98,6 @@ class DemoDataset:
 
     def __len__(self) -> int:
         return self.data.shape[0]
-
-
-class _CopyToAction(TensorDictModule):
-    """Executes the expert's label: ``"action" <- "expert_action"``."""
-
-    def __init__(self) -> None:
-        super().__init__(lambda a: a, in_keys=[keys.EXPERT_ACTION], out_keys=[keys.ACTION])
-
-
-def collect_episodes(
-    env: EnvBase, policy: TensorDictModuleBase, num_episodes: int, *, max_steps: int = 1000
-) -> TensorDictBase:
-    """Runs a TorchRL ``Collector`` until ``num_episodes`` complete episodes are in.
-
-    Every environment of the batch runs episodes back to back. Episodes are told
-    apart by ``"is_init"`` and ordered by (episode index within its environment,
-    environment index), so the result is deterministic for a seeded env, and the
-    first ``num_envs`` episodes are the first episodes of task seeds ``seed + i``.
-
-    Returns:
-        A flat TensorDict of transitions with an ``"episode"`` id (0..num_episodes-1).
-    """
-    num_envs = env.batch_size.numel() if env.batch_size else 1
-    rounds = math.ceil(num_episodes / num_envs)
-    frames_per_batch = num_envs * max_steps
-    # The batch is copied out of the collector's reused buffer, and episodes come
-    # from the init flags, so the collector's own per-step bookkeeping is not needed.
-    collector = Collector(
-        env,
-        policy,
-        frames_per_batch=frames_per_batch,
-        total_frames=frames_per_batch * rounds,
-        split_trajs=False,
-        trust_policy=True,
-        track_traj_ids=False,
-        return_same_td=True,
-    )
-    batches = [batch.reshape(num_envs, -1).clone() for batch in collector]
-    collector.shutdown()
-    data = torch.cat(batches, 1) if len(batches) > 1 else batches[0]  # [env, time]
-    return episodes_from_batch(data, num_episodes, max_steps=max_steps)
-
-
-def episodes_from_batch(data: TensorDictBase, num_episodes: int, *, max_steps: int = 1000) -> TensorDictBase:
-    """The first ``num_episodes`` complete episodes of an ``[env, time]`` batch, flat.
-
-    Episodes are told apart by ``"is_init"`` and ordered by (episode index within
-    its environment, environment index); each transition gets its ``"episode"`` id.
-    """
-    num_envs = data.shape[0]
-    index_in_env = data.get(keys.IS_INIT).squeeze(-1).long().cumsum(1) - 1
-    order_key = index_in_env * num_envs + torch.arange(num_envs).unsqueeze(1)
-    data = data.reshape(-1)
-    order_key = order_key.reshape(-1)
-    done = data.get((keys.NEXT, keys.DONE)).reshape(-1)
-    finished = torch.unique(order_key[done])
-    if finished.numel() < num_episodes:
-        raise RuntimeError(
-            f"collected {finished.numel()} complete episodes, expected {num_episodes}: "
-            f"episodes longer than max_steps={max_steps}?"
-        )
-    kept = finished[:num_episodes]  # torch.unique sorts
-    episode_of = torch.full((int(order_key.max()) + 1,), -1, dtype=torch.long)
-    episode_of[kept] = torch.arange(num_episodes)
-    episode = episode_of[order_key]
-    mask = episode >= 0
-    data = data[mask]
-    data.set(keys.EPISODE, episode[mask])
-    return data[torch.argsort(data.get(keys.EPISODE), stable=True)]
 
 
 def save_demonstrations(dataset: DemoDataset, path: str | Path, *, replace: bool = False) -> Path:
@@ -380,65 +304,6 @@ def load_demonstrations(path: str | Path, *, task: str | None = None, env: EnvBa
         raise DatasetError(f"dataset {path} holds no transitions ({path / METADATA_FILE})")
     data = read_transitions(path, metadata)
     return DemoDataset(data, {k: v for k, v in metadata.items() if k != TABLE_FIELD})
-
-
-def collect_demonstrations(
-    task: str,
-    expert: TensorDictModuleBase,
-    num_episodes: int,
-    *,
-    seed: int = 0,
-    num_envs: int = 16,
-    expert_name: str = "scripted",
-) -> DemoDataset:
-    """Collects expert episodes with a TorchRL ``Collector`` over the batched task env.
-
-    The expert acts (``"action"`` is its label) and its label is kept as
-    ``"expert_action"``, the training target.
-
-    Args:
-        task: a registered task name.
-        expert: writes ``"expert_action"`` from ``"observation"``.
-        num_episodes: how many complete episodes.
-        seed: the first environment's task seed (environment i gets ``seed + i``).
-        num_envs: environments stepped together.
-        expert_name: recorded in the metadata.
-
-    Example:
-        >>> from torchrl_il.envs import make_env
-        >>> from torchrl_il.experts import make_expert
-        >>> env = make_env("cartpole_balance")
-        >>> demos = collect_demonstrations("cartpole_balance", make_expert(
-        ...     "cartpole_balance", action_spec=env.action_spec), 2)
-        >>> demos.num_episodes
-        2
-    """
-    if num_episodes < 1:
-        raise ValueError(f"num_episodes must be at least 1, got {num_episodes}")
-    env = make_env(task, seed=seed, num_envs=min(num_envs, num_episodes))
-    primer = getattr(expert, "make_primer", lambda: None)()
-    if primer is not None:
-        env = env.append_transform(primer)
-    policy = TensorDictSequential(expert, _CopyToAction())
-    data = collect_episodes(env, policy, num_episodes)
-    done = data.get((keys.NEXT, keys.DONE)).reshape(-1)
-    returns = data.get((keys.NEXT, keys.EPISODE_REWARD)).reshape(-1)[done]
-    env.close()
-    import torchrl_il
-
-    metadata = {
-        "format_version": FORMAT_VERSION,
-        "task": task,
-        "expert": expert_name,
-        "specs": spec_summary(env),
-        "episodes": num_episodes,
-        "transitions": data.shape[0],
-        "returns": returns.tolist(),
-        "return_mean": returns.mean().item(),
-        "seed": seed,
-        "library_version": torchrl_il.__version__,
-    }
-    return DemoDataset(data, metadata)
 
 
 def split_by_episode(

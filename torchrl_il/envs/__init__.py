@@ -1,7 +1,7 @@
 """Tasks: dm-control environments, their registry and the batched fast path."""
 
 from torchrl_il.envs.batched import BatchedDMControlEnv
-from torchrl_il.envs.make import make_env
+from torchrl_il.envs.make import EnvSource, as_env, make_env
 from torchrl_il.envs.point_mass_obstacle import obstacle_outcome
 from torchrl_il.envs.registry import (
     TaskSpec,
@@ -20,10 +20,12 @@ from torchrl_il.envs import tasks as _builtin_tasks  # noqa: F401  (registers th
 
 __all__ = [
     "BatchedDMControlEnv",
+    "EnvSource",
     "PreviousAction",
     "TaskSpec",
     "action_bounds",
     "angle_dims",
+    "as_env",
     "episode_length",
     "get_task",
     "list_tasks",

@@ -2,6 +2,9 @@
 
 from __future__ import annotations
 
+from collections.abc import Callable
+from typing import Union
+
 from torchrl.envs import (
     CatTensors,
     Compose,
@@ -20,7 +23,11 @@ from torchrl_il.envs.batched import BatchedDMControlEnv
 from torchrl_il.envs.registry import get_task
 from torchrl_il.envs.transforms import PreviousAction
 
-__all__ = ["make_env"]
+__all__ = ["EnvSource", "as_env", "make_env"]
+
+#: What a collection or evaluation function runs on: an environment, a factory that
+#: builds one (TorchRL's ``create_env_fn``), or a registered task name as a shortcut.
+EnvSource = Union[EnvBase, Callable[[], EnvBase], str]
 
 
 def make_env(
@@ -90,3 +97,32 @@ def make_env(
         transforms.append(PreviousAction())
     env = TransformedEnv(base, Compose(*transforms))
     return env
+
+
+def as_env(env: EnvSource, **make_env_kwargs) -> tuple[EnvBase, bool]:
+    """The environment ``env`` stands for, and whether the caller built it.
+
+    A task name is built with :func:`make_env` and ``make_env_kwargs``; a factory is
+    called with no arguments; an environment is returned as it is. The caller closes
+    what it built (the second value) and leaves a given environment open.
+
+    Raises:
+        TypeError: ``env`` is none of the three, or the factory built no ``EnvBase``.
+
+    Example:
+        >>> env, built = as_env("cartpole_swingup", num_envs=2)
+        >>> env.batch_size, built
+        (torch.Size([2]), True)
+        >>> as_env(env)[1]
+        False
+    """
+    if isinstance(env, str):
+        return make_env(env, **make_env_kwargs), True
+    if isinstance(env, EnvBase):
+        return env, False
+    if callable(env):
+        built = env()
+        if not isinstance(built, EnvBase):
+            raise TypeError(f"the env factory {env!r} returned {type(built).__name__}, not a TorchRL EnvBase")
+        return built, True
+    raise TypeError(f"expected a TorchRL EnvBase, a factory of one or a task name, got {type(env).__name__}")

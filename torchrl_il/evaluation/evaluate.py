@@ -22,7 +22,7 @@ from torchrl.data import TensorSpec
 from torchrl.envs import EnvBase
 
 from torchrl_il import keys
-from torchrl_il.envs import action_bounds, get_task, make_env
+from torchrl_il.envs import EnvSource, action_bounds, as_env, get_task
 
 __all__ = [
     "INTERACTIONS",
@@ -115,29 +115,43 @@ def normalized_return(learner: float, expert: float, random: float) -> float:
     return (learner - random) / (expert - random)
 
 
+def _episodes_of(env: EnvBase) -> int:
+    return env.batch_size.numel() if env.batch_size else 1
+
+
 def labelled_rollout(
     policy: TensorDictModuleBase,
-    task: str,
+    env: EnvSource | None = None,
     *,
-    episodes: int = 10,
+    task: str | None = None,
+    episodes: int | None = None,
     seed: int = 0,
     expert: TensorDictModuleBase | None = None,
     max_steps: int = 1000,
     interaction: str = "deterministic",
 ) -> tuple[TensorDictBase, TensorSpec]:
-    """The policy's own episodes on seeds ``seed ..``, the expert labelling every state.
+    """The policy's own episodes, one per environment of the batch, the expert labelling every state.
+
+    With a task name, episode ``i`` runs on task seed ``seed + i`` (``episodes``
+    environments, 10 by default); an environment or factory runs one episode per
+    environment of its batch. See :func:`evaluate` for the arguments.
 
     Returns:
         ``([episodes, T] transitions, the action spec)``; with an expert they hold its
         ``"expert_action"`` on each visited state.
     """
-    if episodes < 1:
+    if env is None:
+        env = task
+    if env is None:
+        raise ValueError("labelled_rollout needs an env, an env factory or a task name")
+    if episodes is not None and episodes < 1:
         raise ValueError(f"episodes must be at least 1, got {episodes}")
     _interaction(interaction)
-    env = make_env(task, seed=seed, num_envs=episodes)
-    modules = [policy]
-    if expert is not None:
-        modules.append(expert)
+    env, built = as_env(env, seed=seed, num_envs=10 if episodes is None else episodes)
+    if episodes is not None and episodes != _episodes_of(env):
+        raise ValueError(f"episodes={episodes}, but the environment runs {_episodes_of(env)} side by side "
+                         "(one episode per environment of its batch)")
+    modules = [policy] if expert is None else [policy, expert]
     for module in modules:
         primer = getattr(module, "make_primer", lambda: None)()
         for transform in primer if isinstance(primer, (list, tuple)) else [primer]:
@@ -145,7 +159,10 @@ def labelled_rollout(
                 env = env.append_transform(transform)
     # The policy acts; the expert, after it, only labels the same states.
     data = rollout(env, TensorDictSequential(*modules), max_steps=max_steps, interaction=interaction)
-    env.close()
+    if not env.batch_size:
+        data = data.unsqueeze(0)
+    if built:
+        env.close()
     return data, env.action_spec
 
 
@@ -177,26 +194,34 @@ def episode_costs(data: TensorDictBase, action_spec: TensorSpec, tolerance: floa
 
 def evaluate(
     policy: TensorDictModuleBase,
-    task: str,
+    env: EnvSource | None = None,
     *,
-    episodes: int = 10,
+    task: str | None = None,
+    episodes: int | None = None,
     seed: int = 0,
     expert: TensorDictModuleBase | None = None,
     tolerance: float = 0.1,
     max_steps: int = 1000,
     interaction: str = "deterministic",
 ) -> EvalResult:
-    """Evaluates a policy on fixed seeds: episode ``i`` runs on task seed ``seed + i``.
+    """Evaluates a policy on fixed seeds: with a task name, episode ``i`` runs on task seed ``seed + i``.
 
-    All episodes run side by side in one batched environment. With an ``expert``
-    (writing ``"expert_action"``), it is queried on every state the policy visits
-    and the disagreement rate is measured.
+    All episodes run side by side in one batched environment, one per environment.
+    With an ``expert`` (writing ``"expert_action"``), it is queried on every state the
+    policy visits and the disagreement rate is measured.
 
     Args:
         policy: writes ``"action"``.
-        task: a registered task name.
-        episodes: how many episodes (one per seed).
-        seed: the first seed.
+        env: a registered task name (built as ``make_env(env, seed=seed,
+            num_envs=episodes)``), a TorchRL environment (left open, with the
+            policy's and the expert's state entries appended where they have any),
+            or a factory of one; ``None`` takes ``task``.
+        task: the registered task whose success test and outcomes are reported;
+            defaults to ``env`` when it is a name (without one, ``success_rate``
+            and ``outcomes`` are ``None``).
+        episodes: how many episodes: 10 by default with a task name; an environment
+            runs one per environment of its batch (``episodes``, if given, must agree).
+        seed: with a task name, the first seed.
         expert: the expert to compare against, or ``None``.
         tolerance: the disagreement threshold, a fraction of the action range.
         max_steps: the episode length cap.
@@ -207,12 +232,17 @@ def evaluate(
         >>> from torchrl_il.envs import make_env
         >>> from torchrl_il.experts import make_expert
         >>> spec = make_env("cartpole_balance").action_spec
-        >>> res = evaluate(make_expert("cartpole_balance", action_spec=spec, action_key="action"),
-        ...                "cartpole_balance", episodes=2)
-        >>> res.return_mean > 900
+        >>> expert = make_expert("cartpole_balance", action_spec=spec, action_key="action")
+        >>> evaluate(expert, "cartpole_balance", episodes=2).return_mean > 900
+        True
+        >>> env = make_env("cartpole_balance", seed=0, num_envs=2)
+        >>> evaluate(expert, env, task="cartpole_balance").returns == evaluate(
+        ...     expert, "cartpole_balance", episodes=2).returns
         True
     """
-    data, action_spec = labelled_rollout(policy, task, episodes=episodes, seed=seed, expert=expert,
+    if isinstance(env, str):
+        task = env if task is None else task
+    data, action_spec = labelled_rollout(policy, env, task=task, episodes=episodes, seed=seed, expert=expert,
                                          max_steps=max_steps, interaction=interaction)
     alive = alive_mask(data)
     rewards = data.get((keys.NEXT, keys.REWARD)).squeeze(-1) * alive
@@ -220,9 +250,11 @@ def evaluate(
     result = EvalResult(
         return_mean=returns.mean().item(),
         return_std=returns.std(unbiased=False).item(),
-        episodes=episodes,
+        episodes=data.shape[0],
         returns=returns.tolist(),
     )
+    if task is None:
+        return _with_disagreement(result, data, action_spec, alive, expert, tolerance)
     spec = get_task(task)
     observations = None
     if spec.success_from == "observations" or spec.outcomes is not None:
@@ -232,6 +264,11 @@ def evaluate(
         result.success_rate = spec.success(judged).float().mean().item()
     if spec.outcomes is not None:
         result.outcomes = {name: value.tolist() for name, value in spec.outcomes(observations).items()}
+    return _with_disagreement(result, data, action_spec, alive, expert, tolerance)
+
+
+def _with_disagreement(result: EvalResult, data: TensorDictBase, action_spec: TensorSpec, alive: torch.Tensor,
+                       expert: TensorDictModuleBase | None, tolerance: float) -> EvalResult:
     if expert is not None:
         cost = episode_costs(data, action_spec, tolerance)
         result.disagreement_rate = (cost.sum() / alive.sum()).item()

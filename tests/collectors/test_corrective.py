@@ -3,7 +3,7 @@ import torch
 from tensordict import TensorDict
 
 from torchrl_il import keys
-from torchrl_il.data import collect_corrective, collect_demonstrations
+from torchrl_il.collectors import collect_corrective, collect_demonstrations
 from torchrl_il.data.sources import CORRECTIVE, DEMONSTRATION
 from torchrl_il.envs import make_env
 from torchrl_il.experts import make_expert

@@ -20,7 +20,7 @@ from tensordict import TensorDict, TensorDictBase
 from tensordict.nn import TensorDictModuleBase
 
 from torchrl_il import keys
-from torchrl_il.data.sources import CORRECTIVE, DEMONSTRATION
+from torchrl_il.data.sources import CORRECTIVE, DEMONSTRATION, set_source
 from torchrl_il.envs import BatchedDMControlEnv, make_env
 
 __all__ = ["collect_corrective"]
@@ -42,7 +42,7 @@ def collect_corrective(
     """Collects expert episodes and expert labels on perturbed states near them.
 
     The expert drives ``num_episodes`` episodes, as in
-    :func:`~torchrl_il.data.collect_demonstrations` (environment ``i`` has task seed
+    :func:`~torchrl_il.collectors.collect_demonstrations` (environment ``i`` has task seed
     ``seed + i``, episode ``k`` is episode ``k // num_envs`` of environment
     ``k % num_envs``), and the physics state (``qpos``, ``qvel``, ``act``) of every
     step is recorded. Then ``num_labels`` demonstration steps are drawn uniformly,
@@ -88,7 +88,7 @@ def collect_corrective(
 
     Returns:
         ``(demos, corrective)``. ``demos`` is a flat TensorDict of transitions with the
-        entries of :func:`~torchrl_il.data.collect_episodes` (``"observation"``,
+        entries of :func:`~torchrl_il.collectors.collect_episodes` (``"observation"``,
         ``"action"``, ``"expert_action"``, ``"episode"``, ``("next", ...)``) and
         ``"source"`` = :data:`~torchrl_il.data.sources.DEMONSTRATION`. ``corrective``
         is a flat TensorDict of ``num_labels`` entries: ``"observation"`` (float32,
@@ -135,11 +135,10 @@ def collect_corrective(
         corrective = TensorDict({keys.OBSERVATION: observation}, batch_size=[num_labels])
         expert(corrective)
     env.close()
-    corrective.set(keys.SOURCE, torch.full((num_labels,), CORRECTIVE, dtype=torch.int64))
+    set_source(corrective, CORRECTIVE)
     corrective.set(keys.EPISODE, episode)
     corrective.set(keys.STEP_COUNT, step.unsqueeze(-1))
-    demos.set(keys.SOURCE, torch.full((demos.shape[0],), DEMONSTRATION, dtype=torch.int64))
-    return demos, corrective
+    return set_source(demos, DEMONSTRATION), corrective
 
 
 def _collect_with_states(
