@@ -1,6 +1,6 @@
-"""A run folder's ``.hydra/config.yaml`` can build only a registered policy: any other target is refused.
+"""A run folder's ``.hydra/config.yaml`` builds only a registered policy and a beta schedule.
 
-The analysis loaders instantiate the policy a run's config names; a config edited
+Any other target is refused. The analysis loaders instantiate the policy a run's config names; a config edited
 to name ``os.system``, ``builtins.exec``, ``builtins.open``, a name re-exported into
 one of the package's modules, or to hide a ``_target_`` in an option, is refused in
 one line naming the file and the target, and the marker the target would create
@@ -16,7 +16,7 @@ from omegaconf import OmegaConf
 
 from torchrl_il.analysis import load_checkpoints
 from torchrl_il.analysis.multimodal import load_policy
-from torchrl_il.config import ConfigError
+from torchrl_il.config import ConfigError, read_run_config
 from tests.security.test_checkpoints import make_run, multimodal_script_error, run_config
 
 
@@ -90,6 +90,24 @@ def test_a_target_elsewhere_in_the_config_is_refused(tmp_path):
     with pytest.raises(ConfigError, match=r"the _target_ at env\._target_ is refused"):
         load_policy(run_dir)
     assert not marker.exists()
+
+
+@pytest.mark.parametrize("target,message", [
+    ("os.system", "algo.beta_schedule._target_ 'os.system' is refused: it is outside the torchrl_il package"),
+    ("torchrl_il.io.atomic_write_json", "algo.beta_schedule._target_ 'torchrl_il.io.atomic_write_json' is not a "
+                                        "beta schedule"),
+])
+def test_a_beta_schedule_target_must_be_a_beta_schedule(tmp_path, target, message):
+    cfg = OmegaConf.to_container(run_config())
+    cfg["algo"]["beta_schedule"] = {"_target_": "torchrl_il.collectors.schedules.ExponentialBeta", "p": 0.5}
+    run_dir = make_run(tmp_path / "good", cfg=OmegaConf.create(cfg))
+    assert read_run_config(run_dir).algo.beta_schedule.p == 0.5
+    cfg["algo"]["beta_schedule"] = {"_target_": target, "command": f"touch {tmp_path / 'marker'}"}
+    run_dir = make_run(tmp_path / "bad", cfg=OmegaConf.create(cfg))
+    with pytest.raises(ConfigError) as err:
+        load_policy(run_dir)
+    assert "\n" not in str(err.value) and message in str(err.value)
+    assert not (tmp_path / "marker").exists()
 
 
 def test_unreadable_run_config_is_refused_in_one_line(tmp_path):
