@@ -91,7 +91,7 @@ def test_no_module_imports_a_layer_above_its_own():
             continue
         for line, module in _imports(path):
             there = _layer(module)
-            if there is not None and RANK[there] > RANK[here]:
+            if there in RANK and RANK[there] > RANK[here]:
                 upward.append(f"{path.relative_to(ROOT)}:{line}: {here} imports {module}")
     assert not upward, "\n".join(upward)
 

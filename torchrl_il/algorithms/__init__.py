@@ -7,7 +7,7 @@ from torchrl_il.algorithms.dagger import run_dagger
 from torchrl_il.algorithms.dart import run_dart
 from torchrl_il.algorithms.gail import run_gail
 from torchrl_il.algorithms.hg_dagger import run_hg_dagger
-from torchrl_il.algorithms.interactive import InteractiveRun, RoundCollector, RoundData, run_interactive
+from torchrl_il.algorithms.interactive import InteractiveRun, run_interactive
 from torchrl_il.algorithms.result import AlgorithmResult
 
 #: name -> ``algorithm(ctx) -> AlgorithmResult``.
@@ -25,8 +25,6 @@ __all__ = [
     "ALGORITHMS",
     "AlgorithmResult",
     "InteractiveRun",
-    "RoundCollector",
-    "RoundData",
     "RunContext",
     "get_demonstrations",
     "run_bc",

@@ -7,11 +7,10 @@ import time
 
 from torchrl_il import keys
 from torchrl_il.algorithms.context import RunContext
-from torchrl_il.algorithms.dagger import ExpertCollector
 from torchrl_il.algorithms.interactive import run_interactive
 from torchrl_il.algorithms.result import AlgorithmResult
-from torchrl_il.data import collect_demonstrations, load_demonstrations, split_by_episode
-from torchrl_il.data.demonstrations import DemoDataset
+from torchrl_il.collectors import ExpertDemonstrations, collect_demonstrations
+from torchrl_il.data import DemoDataset, load_demonstrations, split_by_episode
 from torchrl_il.instantiate import ConfigError
 from torchrl_il.objectives import build_learner
 from torchrl_il.trainers import BCTrainer, make_replay_buffer
@@ -56,7 +55,7 @@ def run_bc(ctx: RunContext) -> AlgorithmResult:
     """
     cfg = ctx.cfg
     if cfg.algo.rounds > 0:
-        return run_interactive(ctx, ExpertCollector())
+        return run_interactive(ctx, ExpertDemonstrations())
     start = time.perf_counter()
     dataset = get_demonstrations(ctx)
     train_data, val_data = split_by_episode(dataset, cfg.data.val_episodes)

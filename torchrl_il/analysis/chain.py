@@ -33,7 +33,7 @@ from torchrl_il.analysis.compounding import (
     survival_curve,
 )
 from torchrl_il.collectors import MixturePolicy
-from torchrl_il.data import collect_episodes
+from torchrl_il.collectors import collect_episodes
 from torchrl_il.evaluation import disagreement
 from torchrl_il.experts.base import Expert
 from torchrl_il.objectives import BehaviorCloningLoss

@@ -25,7 +25,7 @@ from tensordict.nn import InteractionType, set_interaction_type
 from torchrl_il import keys
 from torchrl_il.analysis.compounding import cumulative_cost, fit_exponent, horizon_grid, survival_curve
 from torchrl_il.config import read_run_config
-from torchrl_il.data import collect_demonstrations
+from torchrl_il.collectors import collect_demonstrations
 from torchrl_il.envs import action_bounds, make_env
 from torchrl_il.evaluation import disagreement, episode_costs, labelled_rollout
 from torchrl_il.experts import make_expert

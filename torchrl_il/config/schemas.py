@@ -24,6 +24,10 @@ __all__ = [
     "AlgoConfig",
     "AutoregressiveLossConfig",
     "BackboneConfig",
+    "BetaScheduleConfig",
+    "ConstantBetaConfig",
+    "ExponentialBetaConfig",
+    "LinearBetaConfig",
     "CVAELossConfig",
     "HEAD_LOSS_CONFIGS",
     "LossConfig",
@@ -331,20 +335,58 @@ class CorrectiveConfig(AlgoConfig):
         _in_unit_interval(node, "algo", ("corrective_fraction",))
 
 
+_SCHEDULES = "torchrl_il.collectors.schedules"
+
+
+@dataclass
+class BetaScheduleConfig:
+    """DAgger's beta schedule, a :class:`~torchrl_il.collectors.BetaSchedule`; ``first_round`` as it is.
+
+    The other schedules extend it with their options: choose one with
+    ``algo/beta_schedule=constant|linear|exponential|first_round``.
+    """
+
+    _target_: str = f"{_SCHEDULES}.FirstRoundBeta"
+
+
+@dataclass
+class ConstantBetaConfig(BetaScheduleConfig):
+    """``constant``: ``beta`` every round."""
+
+    _target_: str = f"{_SCHEDULES}.ConstantBeta"
+    beta: float = 1.0
+
+
+@dataclass
+class LinearBetaConfig(BetaScheduleConfig):
+    """``linear``: ``beta0`` in round 0, falling linearly to 0 at ``rounds_to_zero``."""
+
+    _target_: str = f"{_SCHEDULES}.LinearBeta"
+    beta0: float = 1.0
+    rounds_to_zero: int = 5
+
+
+@dataclass
+class ExponentialBetaConfig(BetaScheduleConfig):
+    """``exponential``: ``p ** i`` in round ``i``."""
+
+    _target_: str = f"{_SCHEDULES}.ExponentialBeta"
+    p: float = 0.5
+
+
 @dataclass
 class DAggerConfig(AlgoConfig):
     """``dagger``: the expert acts with probability beta (per ``mix_mode``), labels always.
 
-    ``beta_schedule``: ``constant`` (``beta0``), ``linear`` (``beta0`` to 0 over
-    ``rounds_to_zero`` rounds), ``exponential`` (``p ** i``) or ``first_round``.
+    ``beta_schedule`` is a config node with a ``_target_`` (:class:`BetaScheduleConfig`),
+    chosen from the ``algo/beta_schedule`` group: ``first_round`` (the default),
+    ``constant`` (``beta``), ``linear`` (``beta0`` to 0 over ``rounds_to_zero``
+    rounds) or ``exponential`` (``p ** i``).
     """
 
     name: str = "dagger"
     rounds: int = 10
-    beta_schedule: str = "first_round"
-    beta0: float = 1.0
-    p: float = 0.5
-    rounds_to_zero: int = 5
+    beta_schedule: BetaScheduleConfig = field(default_factory=BetaScheduleConfig)
     mix_mode: str = "step"
 
     interactive = True
@@ -352,10 +394,11 @@ class DAggerConfig(AlgoConfig):
     @classmethod
     def check(cls, node: Any) -> None:
         super().check(node)
-        _at_least(node, "algo", {"rounds_to_zero": 0})
-        _one_of(node, "algo", {"beta_schedule": ("constant", "linear", "exponential", "first_round"),
-                               "mix_mode": ("step", "episode")})
-        _in_unit_interval(node, "algo", ("beta0", "p"))
+        _one_of(node, "algo", {"mix_mode": ("step", "episode")})
+        schedule = node.get("beta_schedule")
+        if schedule is not None:
+            _at_least(schedule, "algo.beta_schedule", {"rounds_to_zero": 0})
+            _in_unit_interval(schedule, "algo.beta_schedule", ("beta", "beta0", "p"))
 
 
 @dataclass
@@ -572,6 +615,10 @@ def register_configs() -> None:
         ("schema_algo", AlgoConfig),
         ("schema_algo_corrective", CorrectiveConfig),
         ("schema_algo_dagger", DAggerConfig),
+        ("schema_beta_schedule", BetaScheduleConfig),
+        ("schema_beta_schedule_constant", ConstantBetaConfig),
+        ("schema_beta_schedule_linear", LinearBetaConfig),
+        ("schema_beta_schedule_exponential", ExponentialBetaConfig),
         ("schema_algo_dart", DARTConfig),
         ("schema_algo_hg_dagger", HGDAggerConfig),
         ("schema_algo_gail", GAILConfig),

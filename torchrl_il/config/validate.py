@@ -17,9 +17,10 @@ from omegaconf.errors import OmegaConfBaseException
 from yaml import YAMLError
 
 from torchrl_il.instantiate import ConfigError, find_targets, resolve_target
+from torchrl_il.collectors import schedules
 from torchrl_il.policies import POLICIES
 
-__all__ = ["check_policy_target", "read_run_config", "validate"]
+__all__ = ["ALLOWED_TARGETS", "check_beta_schedule_target", "check_policy_target", "read_run_config", "validate"]
 
 log = logging.getLogger(__name__)
 
@@ -40,11 +41,39 @@ def check_policy_target(cfg: DictConfig) -> None:
                           + ", ".join(f"{f.__module__}.{f.__name__}" for f in POLICIES.values()))
 
 
+#: The config ``_target_`` entries a config may hold: the policy's and DAgger's beta schedule.
+ALLOWED_TARGETS = ("policy._target_", "algo.beta_schedule._target_")
+
+
+def check_beta_schedule_target(cfg: DictConfig) -> None:
+    """Refuses an ``algo.beta_schedule._target_`` that is not a beta schedule of the package.
+
+    The target must be a :class:`~torchrl_il.collectors.BetaSchedule` subclass defined
+    in :mod:`torchrl_il.collectors.schedules`; a config without the node passes.
+
+    Raises:
+        ConfigError: in one line naming the target and the valid ones.
+    """
+    target = OmegaConf.select(cfg, "algo.beta_schedule._target_")
+    if target is None and OmegaConf.select(cfg, "algo.beta_schedule") is None:
+        return
+    try:
+        schedule = resolve_target(target)
+    except ConfigError as err:
+        raise ConfigError(f"algo.beta_schedule.{err}") from None
+    valid = [obj for obj in vars(schedules).values()
+             if isinstance(obj, type) and issubclass(obj, schedules.BetaSchedule) and obj is not schedules.BetaSchedule
+             and obj.__module__ == schedules.__name__]
+    if schedule not in valid:
+        raise ConfigError(f"algo.beta_schedule._target_ {target!r} is not a beta schedule; valid targets: "
+                          + ", ".join(f"{s.__module__}.{s.__name__}" for s in valid))
+
+
 def read_run_config(run_dir: str | Path) -> DictConfig:
     """The config a run folder's ``.hydra/config.yaml`` holds, checked before anything is built from it.
 
     A run folder is something people pass to each other: its config may build only
-    a registered policy, and may hold no other ``_target_``.
+    a registered policy and a beta schedule, and may hold no other ``_target_``.
 
     Args:
         run_dir: the run folder.
@@ -72,12 +101,13 @@ def read_run_config(run_dir: str | Path) -> DictConfig:
     for key in ("env.name", "policy"):
         if OmegaConf.select(cfg, key) is None:
             raise ConfigError(f"{path} is not a run config: it has no {key}")
-    stray = [where for where in find_targets(cfg) if where != "policy._target_"]
+    stray = [where for where in find_targets(cfg) if where not in ALLOWED_TARGETS]
     if stray:
         raise ConfigError(f"{path}: the _target_ at {stray[0]} is refused; a run config builds only its policy "
-                          "(policy._target_)")
+                          "(policy._target_) and its beta schedule (algo.beta_schedule._target_)")
     try:
         check_policy_target(cfg)
+        check_beta_schedule_target(cfg)
     except ConfigError as err:
         raise ConfigError(f"{path}: {err}") from None
     return cfg
@@ -181,9 +211,11 @@ def validate(cfg: DictConfig) -> None:
     _check_across_groups(cfg)
     # Hydra's own node (present when composed with it) configures Hydra, not the run.
     stray = [where for where in find_targets({k: v for k, v in container.items() if k != "hydra"})
-             if where != "policy._target_"]
+             if where not in ALLOWED_TARGETS]
     if stray:
-        raise ConfigError(f"{stray[0]} is refused: only policy._target_ names a callable")
+        raise ConfigError(f"{stray[0]} is refused: only policy._target_ and algo.beta_schedule._target_ name "
+                          "a callable")
     check_policy_target(cfg)
+    check_beta_schedule_target(cfg)
     _check_batch_size(cfg)
     _warn_untrained(cfg)
