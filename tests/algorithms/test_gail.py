@@ -77,7 +77,8 @@ def test_tiny_run_trains_saves_and_resumes(tmp_path):
     assert all(0 <= e["disc_accuracy"] <= 1 and e["expert_labels"] == 1000 for e in res["evaluations"])
     assert "normalized_return" in res["evaluations"][0]
     state = torch.load(tmp_path / "gail" / "checkpoint.pt", weights_only=True)
-    assert state["steps"] == 256 and state["extra"]["disc_updates"] > 0
+    meta = json.loads((tmp_path / "gail" / "checkpoint.json").read_text())
+    assert state["steps"] == 256 and meta["extra"]["disc_updates"] > 0
     # The same run directory with a longer budget continues from the checkpoint.
     longer = run(_cfg("algo.bc_steps=20", "algo.env_steps=384"), tmp_path)
     assert longer["data"]["env_steps"] == 384

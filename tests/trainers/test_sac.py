@@ -37,7 +37,8 @@ def test_tiny_run_trains_saves_resumes_and_exports(tmp_path):
     first = train_expert(_cfg(tmp_path), tmp_path)
     assert first["training"]["steps"] == 224  # whole batches of 32
     state = torch.load(tmp_path / "checkpoint.pt", weights_only=True)
-    assert state["steps"] == 224 and state["updates"] == 224 - 64
+    meta = json.loads((tmp_path / "checkpoint.json").read_text())
+    assert state["steps"] == 224 and meta["step"] == 224 and meta["updates"] == 224 - 64
     assert (tmp_path / "replay_buffer").is_dir()
     # Resume to a longer budget: the counters, buffer and networks continue.
     resumed = train_expert(_cfg(tmp_path, "sac.total_steps=320", "resume=true"), tmp_path)
