@@ -68,6 +68,54 @@ def run(cfg: DictConfig, output_dir: str | Path, *, group: str | None = None) ->
         return _run(cfg, output_dir, group=group)
 
 
+def _run_logger(cfg: DictConfig, output_dir: Path, group: str | None, resolved: dict):
+    """The run's metric logger, named after its task, algorithm, head, backbone and seed."""
+    task = cfg.env.name
+    backbone_name = OmegaConf.select(cfg, "backbone.name", default="mlp")
+    backbone_tag = "" if backbone_name == "mlp" else f"-{backbone_name}"
+    return make_logger(
+        cfg.logger.kind,
+        log_dir=output_dir,
+        exp_name=f"{task}-{cfg.algo.name}-{cfg.policy.name}{backbone_tag}-s{cfg.seed}",
+        project=cfg.logger.project,
+        group=group,
+        tags=(task, cfg.algo.name, cfg.policy.name, *([backbone_name] if backbone_tag else [])),
+        config=resolved,
+        mode=cfg.logger.mode,
+    )
+
+
+def _results(cfg: DictConfig, resolved: dict, expert_eval, random_eval, outcome, final_sample: dict | None,
+             times: dict) -> dict:
+    """What ``results.json`` holds."""
+    results = {
+        "config_hash": config_hash(cfg),
+        "config": resolved,
+        "task": cfg.env.name,
+        "algo": cfg.algo.name,
+        "policy": cfg.policy.name,
+        "backbone": OmegaConf.to_container(cfg.backbone, resolve=True) if "backbone" in cfg else {"name": "mlp"},
+        "seed": int(cfg.seed),
+        "expert": {
+            "return_mean": expert_eval.return_mean,
+            "return_std": expert_eval.return_std,
+            "episodes": expert_eval.episodes,
+        },
+        "random": {"return_mean": random_eval.return_mean, "return_std": random_eval.return_std},
+        "eval": outcome.eval,
+        **({"eval_sample": final_sample} if final_sample is not None else {}),
+        "data": outcome.data,
+        "time": times,
+    }
+    if outcome.rounds is not None:
+        results["rounds"] = outcome.rounds
+    if outcome.evaluations is not None:  # evaluations along the run (algo=gail: against environment steps)
+        results["evaluations"] = outcome.evaluations
+    if outcome.algo_settings is not None:  # the settings that tell variants of one algorithm apart
+        results["algo_settings"] = outcome.algo_settings
+    return results
+
+
 def _run(cfg: DictConfig, output_dir: Path, *, group: str | None) -> dict:
     """:func:`run` in its locked run folder."""
     start_job(cfg, output_dir)
@@ -80,19 +128,7 @@ def _run(cfg: DictConfig, output_dir: Path, *, group: str | None) -> dict:
     expert = make_expert(task, cfg.expert.kind, action_spec=env.action_spec,
                          **expert_options(cfg.expert, seed=cfg.seed))
     resolved = OmegaConf.to_container(cfg, resolve=True)
-    backbone_name = OmegaConf.select(cfg, "backbone.name", default="mlp")
-    backbone_tag = "" if backbone_name == "mlp" else f"-{backbone_name}"
-    logger = make_logger(
-        cfg.logger.kind,
-        log_dir=output_dir,
-        exp_name=f"{task}-{cfg.algo.name}-{cfg.policy.name}{backbone_tag}-s{cfg.seed}",
-        project=cfg.logger.project,
-        group=group,
-        tags=(task, cfg.algo.name, cfg.policy.name, *([backbone_name] if backbone_tag else [])),
-        config=resolved,
-        mode=cfg.logger.mode,
-    )
-    with logger:
+    with _run_logger(cfg, output_dir, group, resolved) as logger:
         eval_kwargs = dict(
             task=task, episodes=cfg.eval.episodes, seed=cfg.eval.seed, tolerance=cfg.eval.tolerance
         )
@@ -111,47 +147,19 @@ def _run(cfg: DictConfig, output_dir: Path, *, group: str | None) -> dict:
                          evaluate=evaluate_learner)
         outcome = ALGORITHMS[cfg.algo.name](ctx)
         final = outcome.eval
-        learner = outcome.policy
         final_sample = None
-        if cfg.eval.sample and learner is not None:
+        if cfg.eval.sample and outcome.policy is not None:
             eval_start = time.perf_counter()
-            final_sample = evaluate_learner(learner, interaction="random")
+            final_sample = evaluate_learner(outcome.policy, interaction="random")
             logger.log({f"eval/sample_{k}": v for k, v in final_sample.items() if isinstance(v, (int, float))},
                        step=outcome.step)
             final_sample["eval_s"] = time.perf_counter() - eval_start
         if outcome.rounds is None:  # algorithms in rounds logged each round's evaluation
             logger.log({f"eval/{k}": v for k, v in final.items() if isinstance(v, (int, float))},
                        step=outcome.step)
-        results = {
-            "config_hash": config_hash(cfg),
-            "config": resolved,
-            "task": task,
-            "algo": cfg.algo.name,
-            "policy": cfg.policy.name,
-            "backbone": OmegaConf.to_container(cfg.backbone, resolve=True) if "backbone" in cfg else {"name": "mlp"},
-            "seed": int(cfg.seed),
-            "expert": {
-                "return_mean": expert_eval.return_mean,
-                "return_std": expert_eval.return_std,
-                "episodes": expert_eval.episodes,
-            },
-            "random": {"return_mean": random_eval.return_mean, "return_std": random_eval.return_std},
-            "eval": final,
-            **({"eval_sample": final_sample} if final_sample is not None else {}),
-            "data": outcome.data,
-            "time": {
-                "total_s": time.perf_counter() - t0,
-                "train_s": outcome.train_s,
-                "collect_s": outcome.collect_s,
-                "reference_eval_s": ref_s,
-            },
-        }
-        if outcome.rounds is not None:
-            results["rounds"] = outcome.rounds
-        if outcome.evaluations is not None:  # evaluations along the run (algo=gail: against environment steps)
-            results["evaluations"] = outcome.evaluations
-        if outcome.algo_settings is not None:  # the settings that tell variants of one algorithm apart
-            results["algo_settings"] = outcome.algo_settings
+        times = {"total_s": time.perf_counter() - t0, "train_s": outcome.train_s, "collect_s": outcome.collect_s,
+                 "reference_eval_s": ref_s}
+        results = _results(cfg, resolved, expert_eval, random_eval, outcome, final_sample, times)
         atomic_write_json(results, output_dir / RESULTS_FILE)
         finish_job(output_dir, results["config_hash"])
     env.close()

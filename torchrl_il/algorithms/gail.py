@@ -47,7 +47,9 @@ STATE_DIR = "gail"
 #: where GAILLoss reads the learner's (collector's) transitions
 COLLECTOR_OBSERVATION = "collector_observation"
 COLLECTOR_ACTION = "collector_action"
-D_PROBABILITY = "d_logits"  # GAILLoss's name for the discriminator's output, a probability
+#: Where the discriminator writes D(s, a), a probability: GAILLoss reads it under this key,
+#: although TorchRL names it "d_logits".
+DISCRIMINATOR_PROBABILITY = "d_logits"
 
 
 class Discriminator(nn.Module):
@@ -111,11 +113,11 @@ class GAILTrainer(SoftActorCritic):
         self.discriminator = Discriminator(self.obs_dim, action_dim, disc_num_cells)
         fit_input_normalizers(self.discriminator, torch.cat([self.expert_obs, self.expert_act], -1))
         module = TensorDictModule(self.discriminator, in_keys=[keys.OBSERVATION, keys.ACTION],
-                                  out_keys=[D_PROBABILITY])
+                                  out_keys=[DISCRIMINATOR_PROBABILITY])
         self.disc_loss = GAILLoss(module, use_grad_penalty=grad_penalty > 0, gp_lambda=grad_penalty)
         self.disc_loss.set_keys(expert_observation=keys.OBSERVATION, expert_action=keys.ACTION,
                                 collector_observation=COLLECTOR_OBSERVATION, collector_action=COLLECTOR_ACTION,
-                                discriminator_pred=D_PROBABILITY)
+                                discriminator_pred=DISCRIMINATOR_PROBABILITY)
         self.disc_optimizer = torch.optim.Adam(self.disc_loss.parameters(), lr=disc_lr)
         self.disc_every = disc_every
         self.reward_clip = reward_clip
@@ -217,13 +219,14 @@ class GAILTrainer(SoftActorCritic):
 
 
 def _settings(cfg) -> SACSettings:
-    a = cfg.algo
+    algo = cfg.algo
     return SACSettings(
-        total_steps=a.env_steps, init_random_steps=a.init_random_steps, num_envs=cfg.env.num_envs,
-        frames_per_batch=a.frames_per_batch, updates_per_frame=a.updates_per_frame,
-        batch_size=cfg.train.batch_size, buffer_size=a.buffer_size, num_cells=list(a.critic_num_cells),
-        lr=a.sac_lr, gamma=a.gamma, tau=a.tau, alpha_init=a.alpha_init, eval_every=a.eval_every,
-        eval_episodes=cfg.eval.episodes, eval_seed=cfg.eval.seed, checkpoint_every=a.checkpoint_every, progress=cfg.train.progress,
+        total_steps=algo.env_steps, init_random_steps=algo.init_random_steps, num_envs=cfg.env.num_envs,
+        frames_per_batch=algo.frames_per_batch, updates_per_frame=algo.updates_per_frame,
+        batch_size=cfg.train.batch_size, buffer_size=algo.buffer_size, num_cells=list(algo.critic_num_cells),
+        lr=algo.sac_lr, gamma=algo.gamma, tau=algo.tau, alpha_init=algo.alpha_init, eval_every=algo.eval_every,
+        eval_episodes=cfg.eval.episodes, eval_seed=cfg.eval.seed, checkpoint_every=algo.checkpoint_every,
+        progress=cfg.train.progress,
     )
 
 
@@ -258,25 +261,25 @@ def run_gail(ctx: RunContext) -> AlgorithmResult:
             "backbone.previous_action=false, backbone.angles=raw"
         )
     fit_input_normalizers(actor, demos.get(keys.OBSERVATION))
-    a = cfg.algo
+    algo = cfg.algo
     trainer = GAILTrainer(
         cfg.env.name, _settings(cfg), state_dir, ctx.logger, demonstrations=demos, seed=cfg.seed,
-        evaluate=ctx.evaluate, actor=actor, disc_num_cells=tuple(a.disc_num_cells),
-        disc_lr=a.disc_lr, disc_every=a.disc_every, grad_penalty=a.grad_penalty, reward_clip=a.reward_clip,
+        evaluate=ctx.evaluate, actor=actor, disc_num_cells=tuple(algo.disc_num_cells),
+        disc_lr=algo.disc_lr, disc_every=algo.disc_every, grad_penalty=algo.grad_penalty, reward_clip=algo.reward_clip,
     )
     labels = int(demos.shape[0])
     ctx.logger.log({"data/demo_episodes": cfg.data.num_demos, "data/expert_labels": labels}, step=0)
     if (state_dir / CHECKPOINT_FILE).exists():
         trainer.load()
-        if trainer.steps > a.env_steps:
+        if trainer.steps > algo.env_steps:
             raise ValueError(
                 f"run folder {ctx.output_dir} already holds a checkpoint at {trainer.steps} environment steps "
-                f"and algo.env_steps={a.env_steps} asks for fewer; pass algo.env_steps={trainer.steps} or more, "
+                f"and algo.env_steps={algo.env_steps} asks for fewer; pass algo.env_steps={trainer.steps} or more, "
                 "or use another run folder"
             )
         log.info("resumed gail at %d environment steps", trainer.steps)
-    elif a.bc_steps > 0:
-        _bc_pretrain(ctx, bc_loss, demos, a.bc_steps)
+    elif algo.bc_steps > 0:
+        _bc_pretrain(ctx, bc_loss, demos, algo.bc_steps)
     train_start = time.perf_counter()
     trainer.train()
     # The final evaluation is the trainer's at the last step (made now if it has none there).
@@ -291,14 +294,8 @@ def run_gail(ctx: RunContext) -> AlgorithmResult:
          "return_mean": h["return_mean"], "disc_accuracy": h.get("disc_accuracy")}
         for h in trainer.history
     ]
+    settings = {key: algo[key] for key in ("env_steps", "bc_steps", "init_random_steps", "grad_penalty")}
     return AlgorithmResult(
-        eval=final,
-        data={"demo_episodes": cfg.data.num_demos, "expert_labels": labels, "env_steps": trainer.steps},
-        policy=actor,
-        train_s=train_s,
-        collect_s=collect_s,
-        step=trainer.steps,
-        evaluations=evaluations,
-        algo_settings={"env_steps": a.env_steps, "bc_steps": a.bc_steps,
-                       "init_random_steps": a.init_random_steps, "grad_penalty": a.grad_penalty},
-    )
+        eval=final, data={"demo_episodes": cfg.data.num_demos, "expert_labels": labels, "env_steps": trainer.steps},
+        policy=actor, train_s=train_s, collect_s=collect_s, step=trainer.steps, evaluations=evaluations,
+        algo_settings=settings)

@@ -106,6 +106,53 @@ class InteractiveRun:
         )
 
 
+_TOTALS = ("expert_labels", "expert_queries", "env_steps", "episodes", "takeovers", "demo_episodes")
+
+
+def _check_resumable(ctx: RunContext, state: dict | None) -> None:
+    """Refuses a run folder of another run, or one with more finished rounds than asked for."""
+    algo = ctx.cfg.algo
+    check_identity(ctx.output_dir, run_identity(ctx.cfg), resuming=state is not None)
+    if state is not None and int(state["round"]) > algo.rounds:
+        raise ConfigError(
+            f"run folder {ctx.output_dir} already holds {int(state['round'])} finished rounds and "
+            f"algo.rounds={algo.rounds} asks for fewer; pass algo.rounds={int(state['round'])} or more, "
+            "or use another run folder"
+        )
+
+
+def _add_counts(totals: dict, data, transitions: TensorDictBase) -> dict:
+    """Adds a round's counts to the run's totals; returns the round's transitions per source."""
+    sources = transitions.get(keys.SOURCE)
+    for key in ("expert_labels", "expert_queries", "env_steps", "episodes", "takeovers"):
+        totals[key] += getattr(data, "labels" if key == "expert_labels" else key)
+    demo = transitions.get(keys.EPISODE)[sources == DEMONSTRATION]
+    totals["demo_episodes"] += int(demo.unique().numel())
+    return {SOURCE_NAMES[int(s)]: int((sources == s).sum()) for s in sources.unique()}
+
+
+def _log_round(ctx: RunContext, r: int, data, totals: dict, evaluation: dict) -> None:
+    algo = ctx.cfg.algo
+    ctx.logger.log({f"eval/{k}": v for k, v in evaluation.items() if isinstance(v, (int, float))},
+                   step=totals["expert_labels"])
+    ctx.logger.log({f"data/{k}": v for k, v in totals.items()} | {"data/round": r}, step=r)
+    log.info("%s round %d/%d: %d labels (%d total), normalized return %.3f", algo.name, r + 1,
+             algo.rounds, data.labels, totals["expert_labels"], evaluation["normalized_return"])
+
+
+def _resume(run: InteractiveRun, store: RoundStore, state: dict, new_trainer) -> BCTrainer:
+    """The trainer and strategy of a killed run, as its last committed round left them."""
+    algo, start = run.algo, int(state["round"])
+    if not algo.warm_start:
+        run.policy, run.loss = run.build_learner(start - 1)
+    trainer = new_trainer(store.aggregate(start))
+    trainer.load_state_dict(state["trainer"])
+    run.collector.load_state_dict(state["collector"])
+    log.info("resuming %s from round %d of %d (%d expert labels so far)", algo.name, start,
+             algo.rounds, int(state["totals"]["expert_labels"]))
+    return trainer
+
+
 def run_interactive(ctx: RunContext, collector: LabellingStrategy) -> AlgorithmResult:
     """Runs ``algo.rounds`` rounds of the labelling strategy ``collector``; resumes a killed run where it stopped.
 
@@ -122,40 +169,21 @@ def run_interactive(ctx: RunContext, collector: LabellingStrategy) -> AlgorithmR
                                     "algo": algo.name, "specs": spec_summary(ctx.env)}) as store:
         # HG-DAgger may overshoot a round's labels by at most one batch of episodes.
         capacity = algo.rounds * (algo.labels_per_round + run.episodes_per_round * run.episode_steps)
-        trainer_kwargs = dict(lr=cfg.train.lr, logger=ctx.logger,
-                              compile=cfg.train.compile, matmul_precision=cfg.train.matmul_precision,
-                              grad_clip=cfg.train.grad_clip, progress=cfg.train.progress)
 
-        def buffer_of(data: TensorDictBase):
+        def new_trainer(data: TensorDictBase) -> BCTrainer:
             # One buffer for the whole run, D <- D u D_i: room for every round's labels.
-            return make_replay_buffer(data, run.loss, batch_size=cfg.train.batch_size,
-                                      room=capacity - data.shape[0], storage_dir=root / "buffer")
-        records: list[dict] = []
-        totals = {"expert_labels": 0, "expert_queries": 0, "env_steps": 0, "episodes": 0,
-                  "takeovers": 0, "demo_episodes": 0}
-        collect_s = train_s = 0.0
-        trainer: BCTrainer | None = None
-        start = 0
+            buffer = make_replay_buffer(data, run.loss, batch_size=cfg.train.batch_size,
+                                        room=capacity - data.shape[0], storage_dir=root / "buffer")
+            return BCTrainer(run.loss, buffer, lr=cfg.train.lr, logger=ctx.logger, compile=cfg.train.compile,
+                             matmul_precision=cfg.train.matmul_precision, grad_clip=cfg.train.grad_clip,
+                             progress=cfg.train.progress)
+
         state = store.load_state()
-        check_identity(ctx.output_dir, run_identity(cfg), resuming=state is not None)
-        if state is not None and int(state["round"]) > algo.rounds:
-            raise ConfigError(
-                f"run folder {ctx.output_dir} already holds {int(state['round'])} finished rounds and "
-                f"algo.rounds={algo.rounds} asks for fewer; pass algo.rounds={int(state['round'])} or more, "
-                "or use another run folder"
-            )
-        if state is not None:
-            start = int(state["round"])
-            records = list(state["records"])
-            totals = dict(state["totals"])
-            collect_s, train_s = float(state["collect_s"]), float(state["train_s"])
-            if not algo.warm_start:
-                run.policy, run.loss = run.build_learner(start - 1)
-            trainer = BCTrainer(run.loss, buffer_of(store.aggregate(start)), **trainer_kwargs)
-            trainer.load_state_dict(state["trainer"])
-            collector.load_state_dict(state["collector"])
-            log.info("resuming %s from round %d of %d (%d expert labels so far)", algo.name, start,
-                     algo.rounds, totals["expert_labels"])
+        _check_resumable(ctx, state)
+        records: list[dict] = list(state["records"]) if state is not None else []
+        totals = dict(state["totals"]) if state is not None else dict.fromkeys(_TOTALS, 0)
+        collect_s, train_s = (float(state["collect_s"]), float(state["train_s"])) if state is not None else (0.0, 0.0)
+        start, trainer = (0, None) if state is None else (int(state["round"]), _resume(run, store, state, new_trainer))
         for r in range(start, algo.rounds):
             t0 = time.perf_counter()
             context = run.round_context(r)
@@ -170,7 +198,7 @@ def run_interactive(ctx: RunContext, collector: LabellingStrategy) -> AlgorithmR
             else:
                 if trainer is not None:
                     run.policy, run.loss = run.build_learner(r)
-                trainer = BCTrainer(run.loss, buffer_of(store.aggregate(r + 1)), **trainer_kwargs)
+                trainer = new_trainer(store.aggregate(r + 1))
             trainer.generator = torch.Generator().manual_seed(run.seed(r) + TRAINER_STREAM)
             trainer.train(algo.steps_per_round)
             collector.after_training(replace(context, learner=run.policy), data)
@@ -178,39 +206,15 @@ def run_interactive(ctx: RunContext, collector: LabellingStrategy) -> AlgorithmR
             # Each round's learner, for analyses across rounds (a plain state dict).
             save_checkpoint(root / "policies" / f"round_{r:03d}.pt", run.policy.state_dict())
             evaluation = ctx.evaluate(run.policy)
-            sources = transitions.get(keys.SOURCE)
-            totals["expert_labels"] += data.labels
-            totals["expert_queries"] += data.expert_queries
-            totals["env_steps"] += data.env_steps
-            totals["episodes"] += data.episodes
-            totals["takeovers"] += data.takeovers
-            demo = transitions.get(keys.EPISODE)[sources == DEMONSTRATION]
-            totals["demo_episodes"] += int(demo.unique().numel())
-            record = {
-                "round": r,
-                "eval": evaluation,
-                "data": {**totals, "round_labels": data.labels,
-                         "sources": {SOURCE_NAMES[int(s)]: int((sources == s).sum()) for s in sources.unique()}},
-                **{k: float(v) for k, v in data.info.items()},
-                "gradient_steps": trainer.step,
-            }
-            records.append(record)
-            ctx.logger.log({f"eval/{k}": v for k, v in evaluation.items() if isinstance(v, (int, float))},
-                           step=totals["expert_labels"])
-            ctx.logger.log({f"data/{k}": v for k, v in totals.items()} | {"data/round": r}, step=r)
-            log.info("%s round %d/%d: %d labels (%d total), normalized return %.3f", algo.name, r + 1,
-                     algo.rounds, data.labels, totals["expert_labels"], evaluation["normalized_return"])
+            sources = _add_counts(totals, data, transitions)
+            records.append({"round": r, "eval": evaluation,
+                            "data": {**totals, "round_labels": data.labels, "sources": sources},
+                            **{k: float(v) for k, v in data.info.items()}, "gradient_steps": trainer.step})
+            _log_round(ctx, r, data, totals, evaluation)
             store.commit({"round": r + 1, "records": records, "totals": totals, "trainer": trainer.state_dict(),
                           "collector": collector.state_dict(), "collect_s": collect_s, "train_s": train_s})
         trainer.save(ctx.output_dir / "checkpoint.pt")
-        return AlgorithmResult(
-            eval=dict(records[-1]["eval"]),
-            data={"demo_episodes": totals["demo_episodes"], "expert_labels": totals["expert_labels"],
-                  "expert_queries": totals["expert_queries"], "env_steps": totals["env_steps"],
-                  "takeovers": totals["takeovers"], "transitions": len(trainer.buffer)},
-            policy=run.policy,
-            train_s=train_s,
-            collect_s=collect_s,
-            step=trainer.step,
-            rounds=records,
-        )
+        data = {key: totals[key] for key in ("demo_episodes", "expert_labels", "expert_queries", "env_steps",
+                                            "takeovers")} | {"transitions": len(trainer.buffer)}
+        return AlgorithmResult(eval=dict(records[-1]["eval"]), data=data, policy=run.policy, train_s=train_s,
+                               collect_s=collect_s, step=trainer.step, rounds=records)

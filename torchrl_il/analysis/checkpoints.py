@@ -30,7 +30,7 @@ from torchrl_il.envs import action_bounds, make_env
 from torchrl_il.evaluation import disagreement, episode_costs, labelled_rollout
 from torchrl_il.experts import make_expert
 from torchrl_il.io import CheckpointError, load_torch_file
-from torchrl_il.policies.backbones import policy_from_config
+from torchrl_il.objectives import build_learner
 from torchrl_il.sweeps import read_sweep
 
 __all__ = [
@@ -76,7 +76,7 @@ class Checkpoint:
     def policy(self):
         cfg = OmegaConf.create(self.cfg)
         env = make_env(self.task)
-        policy = policy_from_config(cfg, env.observation_spec[keys.OBSERVATION], env.action_spec)
+        policy, _ = build_learner(cfg, env.observation_spec[keys.OBSERVATION], env.action_spec)
         env.close()
         load_policy_weights(policy, self.path, load_torch_file(self.path, what="round policy"), what="round policy")
         return policy.eval()

@@ -38,7 +38,7 @@ from torchrl_il.evaluation.evaluate import labelled_rollout
 from torchrl_il.experts import expert_options, make_expert
 from torchrl_il.io import CheckpointError, atomic_write_json, load_torch_file
 from torchrl_il.policies import UniformRandomPolicy
-from torchrl_il.policies.backbones import policy_from_config
+from torchrl_il.objectives import build_learner
 from torchrl_il.run_dir import NoRunsSelectedError, RunDir
 from torchrl_il.sweeps import SweepContents, read_sweep
 
@@ -160,7 +160,7 @@ def load_policy(run_dir: str | Path):
     if not isinstance(state, dict) or "policy" not in state:
         raise CheckpointError(f"checkpoint {path} has no 'policy' entry: it is not a BC checkpoint")
     env = make_env(cfg.env.name)
-    policy = policy_from_config(cfg, env.observation_spec[keys.OBSERVATION], env.action_spec)
+    policy, _ = build_learner(cfg, env.observation_spec[keys.OBSERVATION], env.action_spec)
     env.close()
     load_policy_weights(policy, path, state["policy"], what="checkpoint")
     return policy.eval()

@@ -22,7 +22,7 @@ from torchrl.modules.utils import get_primers_from_module
 from torchrl_il import keys
 from torchrl_il.collectors.gates import Gate
 from torchrl_il.envs.registry import action_bounds
-from torchrl_il.policies.direct import deterministic_action_fn
+from torchrl_il.policies.mode_function import deterministic_action_fn
 
 __all__ = ["MIXTURE_STATE", "MixturePolicy", "add_primers"]
 
@@ -136,7 +136,7 @@ class MixturePolicy(TensorDictModuleBase):
             InteractionType.DETERMINISTIC if learner_interaction == "deterministic" else InteractionType.RANDOM
         )
         # The learner's mode as a plain function of the observation, where the policy
-        # allows it (see torchrl_il.policies.direct); the same action, less overhead.
+        # allows it (see torchrl_il.policies.mode_function); the same action, less overhead.
         self._direct = deterministic_action_fn(learner) if learner_interaction == "deterministic" else None
         low, high = action_bounds(action_spec)
         self.register_buffer("low", low, persistent=False)

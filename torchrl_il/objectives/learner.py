@@ -38,7 +38,7 @@ from torchrl_il.policies.multimodal import (
     SVGDPolicy,
 )
 
-__all__ = ["HEAD_LOSSES", "LOSS_OPTIONS", "build_learner", "loss_options", "make_loss"]
+__all__ = ["HEAD_LOSSES", "LOSS_OPTIONS", "build_learner", "ensemble_size_of", "loss_options", "make_loss"]
 
 #: multimodal policy class -> the loss module class that trains it (a subclass of a
 #: listed class is trained by the listed class's loss).
@@ -129,8 +129,15 @@ def loss_options(cfg: DictConfig) -> dict[str, Any]:
     return OmegaConf.to_container(node, resolve=True) if node is not None else {}
 
 
+def ensemble_size_of(cfg: DictConfig) -> int:
+    """The learner's members a run's config asks for: ``algo.ensemble_size`` under the ensemble gate, else 1."""
+    if OmegaConf.select(cfg, "algo.gate") == "ensemble":
+        return int(OmegaConf.select(cfg, "algo.ensemble_size"))
+    return 1
+
+
 def build_learner(cfg: DictConfig, observation_spec: TensorSpec, action_spec: TensorSpec, *,
-                  ensemble_size: int = 1) -> tuple[TensorDictModuleBase, LossModule]:
+                  ensemble_size: int | None = None) -> tuple[TensorDictModuleBase, LossModule]:
     """A run's learner: the policy its config names and the loss that trains it.
 
     The policy is the ``policy`` head behind the ``backbone`` (see
@@ -145,7 +152,8 @@ def build_learner(cfg: DictConfig, observation_spec: TensorSpec, action_spec: Te
         action_spec: the task's action spec.
 
     Keyword Args:
-        ensemble_size: members of an ensemble; 1 builds the policy alone.
+        ensemble_size: members of an ensemble; 1 builds the policy alone; ``None`` reads
+            it from the config (:func:`ensemble_size_of`).
 
     Returns:
         ``(policy, loss)``.
@@ -161,6 +169,8 @@ def build_learner(cfg: DictConfig, observation_spec: TensorSpec, action_spec: Te
         >>> [type(m).__name__ for m in policy.members], type(loss).__name__
         (['BackbonePolicy', 'BackbonePolicy'], 'EnsembleBCLoss')
     """
+    if ensemble_size is None:
+        ensemble_size = ensemble_size_of(cfg)
     if ensemble_size > 1:
         members = [policy_from_config(cfg, observation_spec, action_spec) for _ in range(ensemble_size)]
         policy: TensorDictModuleBase = EnsemblePolicy(members, action_spec=action_spec)

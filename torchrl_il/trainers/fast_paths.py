@@ -37,7 +37,7 @@ from torchrl.objectives import LossModule
 
 from torchrl_il.policies.gaussian import tanh_normal_parts
 from torchrl_il.objectives.bc import tanh_normal_log_prob
-from torchrl_il.policies.direct import deterministic_action_fn
+from torchrl_il.policies.mode_function import deterministic_action_fn
 
 __all__ = [
     "CompiledAdamStep",
