@@ -12,57 +12,9 @@ The exit status is 1 when a case differs, is missing from the record or fails to
 import argparse
 import sys
 import time
-from collections import Counter
 from pathlib import Path
 
-from torchrl_il.io import atomic_write_json
-from torchrl_il.testing.behaviour import (
-    BehaviourError,
-    classify,
-    default_record_path,
-    load_record,
-    record_payload,
-    run_cases,
-    select_cases,
-)
-
-FAILING = ("DIFFERS", "missing", "failed")
-
-
-def _record(args) -> int:
-    cases = select_cases(args.only)
-    kept = load_record(args.out) if args.only and args.out.is_file() else {}
-    metrics, failed = dict(kept), 0
-    for case, result, seconds in run_cases(cases, jobs=args.jobs, timeout=args.timeout):
-        if isinstance(result, BehaviourError):
-            failed += 1
-            print(f"{case.name}: failed ({seconds:.1f} s): {result}", flush=True)
-            continue
-        metrics[case.name] = result
-        print(f"{case.name}: recorded {len(result)} values ({seconds:.1f} s)", flush=True)
-    if failed:
-        print(f"{failed} of {len(cases)} cases failed; {args.out} left as it was")
-        return 1
-    atomic_write_json(record_payload(metrics), args.out)
-    print(f"recorded {len(cases)} cases in {args.out}")
-    return 0
-
-
-def _compare(args) -> int:
-    recorded = load_record(args.record)
-    cases = select_cases(args.only)
-    counts: Counter = Counter()
-    for case, result, seconds in run_cases(cases, jobs=args.jobs, timeout=args.timeout):
-        if isinstance(result, BehaviourError):
-            counts["failed"] += 1
-            print(f"{case.name}: failed ({seconds:.1f} s): {result}", flush=True)
-            continue
-        comparison = classify(case.name, recorded.get(case.name), result)
-        counts[comparison.status] += 1
-        print(f"{comparison.line(case.name)} ({seconds:.1f} s)", flush=True)
-    order = ("same", "close", "expected difference", "DIFFERS", "missing", "failed")
-    print(f"{len(cases)} cases: " + ", ".join(f"{counts[k]} {k}" for k in order))
-    return 1 if any(counts[k] for k in FAILING) else 0
+from torchrl_il.testing.behaviour import compare, default_record_path, record
 
 
 def main(argv=None) -> int:
@@ -82,7 +34,8 @@ def main(argv=None) -> int:
         parser.error(f"--jobs must be at least 1, got {args.jobs}")
     start = time.perf_counter()
     try:
-        status = _record(args) if args.command == "record" else _compare(args)
+        status = (record(only=args.only, out=args.out, jobs=args.jobs, timeout=args.timeout) if args.command == "record"
+                  else compare(only=args.only, record_path=args.record, jobs=args.jobs, timeout=args.timeout))
     except ValueError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2

@@ -30,13 +30,18 @@ import subprocess
 import sys
 import tempfile
 import time
+from collections import Counter
 from collections.abc import Iterable, Mapping
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Literal
 
+from torchrl_il.io import atomic_write_json
+
 __all__ = [
+    "compare",
+    "record",
     "CASES",
     "ANALYSIS_CASES",
     "SYNTHETIC_RUNS",
@@ -636,3 +641,51 @@ def load_record(path: Path) -> dict[str, dict[str, Any]]:
         raise BehaviourError(f"record {path} does not exist; run: python scripts/behaviour.py record") from None
     except (OSError, json.JSONDecodeError, KeyError, TypeError, AttributeError) as exc:
         raise BehaviourError(f"record {path} is not a behaviour record: {exc}") from None
+
+
+FAILING = ("DIFFERS", "missing", "failed")
+
+
+def record(*, only: str | None, out: Path, jobs: int, timeout: float) -> int:
+    """Runs the cases (those whose name contains ``only``) and writes their metrics to ``out``.
+
+    Prints one line per case; with ``only``, the other cases' record is kept. Returns the
+    exit status: 1 when a case failed (the record is then left as it was), else 0.
+    """
+    cases = select_cases(only)
+    kept = load_record(out) if only and out.is_file() else {}
+    metrics, failed = dict(kept), 0
+    for case, result, seconds in run_cases(cases, jobs=jobs, timeout=timeout):
+        if isinstance(result, BehaviourError):
+            failed += 1
+            print(f"{case.name}: failed ({seconds:.1f} s): {result}", flush=True)
+            continue
+        metrics[case.name] = result
+        print(f"{case.name}: recorded {len(result)} values ({seconds:.1f} s)", flush=True)
+    if failed:
+        print(f"{failed} of {len(cases)} cases failed; {out} left as it was")
+        return 1
+    atomic_write_json(record_payload(metrics), out)
+    print(f"recorded {len(cases)} cases in {out}")
+    return 0
+
+
+def compare(*, only: str | None, record_path: Path, jobs: int, timeout: float) -> int:
+    """Reruns the cases and prints how each stands against the record at ``record_path``.
+
+    Returns the exit status: 1 when a case differs, is missing from the record or fails, else 0.
+    """
+    recorded = load_record(record_path)
+    cases = select_cases(only)
+    counts: Counter = Counter()
+    for case, result, seconds in run_cases(cases, jobs=jobs, timeout=timeout):
+        if isinstance(result, BehaviourError):
+            counts["failed"] += 1
+            print(f"{case.name}: failed ({seconds:.1f} s): {result}", flush=True)
+            continue
+        comparison = classify(case.name, recorded.get(case.name), result)
+        counts[comparison.status] += 1
+        print(f"{comparison.line(case.name)} ({seconds:.1f} s)", flush=True)
+    order = ("same", "close", "expected difference", "DIFFERS", "missing", "failed")
+    print(f"{len(cases)} cases: " + ", ".join(f"{counts[k]} {k}" for k in order))
+    return 1 if any(counts[k] for k in FAILING) else 0
