@@ -43,6 +43,7 @@ _PUBLIC = {
     "make_expert": "torchrl_il.experts",
     "BehaviorCloningLoss": "torchrl_il.objectives",
     "make_loss": "torchrl_il.objectives",
+    "build_learner": "torchrl_il.objectives",
     "make_policy": "torchrl_il.policies",
     "build_policy": "torchrl_il.policies.backbones",
     "make_replay_buffer": "torchrl_il.trainers",
@@ -68,6 +69,7 @@ def __dir__() -> list[str]:
 __all__ = [
     "BCTrainer",
     "BehaviorCloningLoss",
+    "build_learner",
     "build_policy",
     "MixturePolicy",
     "RoundStore",
