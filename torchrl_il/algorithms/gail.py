@@ -188,6 +188,8 @@ class GAILTrainer(SoftActorCritic):
         stats = None
         for i in range(steps):
             stats = self.discriminator_step(stats=i == steps - 1)
+        # The discriminator's statistics about every 100 of its updates (once per batch that crosses
+        # a multiple of 100), as the SAC losses are logged: enough points for a curve, few host syncs.
         if stats is not None and self.disc_updates % 100 < max(1, batch.numel() // self.disc_every):
             self.logger.log({f"train/disc_{k}": v for k, v in stats.items()}, step=self.steps)
 

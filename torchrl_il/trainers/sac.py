@@ -505,6 +505,8 @@ class SoftActorCritic:
                 if done.any() and keys.EPISODE_REWARD in batch["next"].keys():
                     returns = batch["next", keys.EPISODE_REWARD].squeeze(-1)[done]
                     self.logger.log({"train/episode_return": returns.mean().item()}, step=self.steps)
+                # The losses about every 1000 updates (once per batch that crosses a multiple of 1000):
+                # each .item() waits for the update, and a point per update would swamp the dashboard.
                 if losses is not None and self.updates % 1000 < s.frames_per_batch * s.updates_per_frame:
                     self.logger.log(
                         {"train/loss_actor": losses["loss_actor"].item(),
