@@ -12,13 +12,13 @@ from torchrl.envs import TensorDictPrimer
 from torchrl_il import keys
 from torchrl_il.objectives import CVAELoss, SVGDLoss, make_loss
 from torchrl_il.objectives.stein import median_bandwidth, svgd_direction
-from torchrl_il.policies.multimodal import LATENT, make_cvae_policy, make_svgd_policy
+from torchrl_il.policies.multimodal import LATENT, CVAEPolicy, SVGDPolicy
 from torchrl_il.policies.networks import fit_input_normalizers
 
 OBS = Unbounded(shape=(3,))
 ACT = Bounded(-1.0, 1.0, shape=(2,))
 WIDE_ACT = Bounded(low=torch.tensor([-1.0, -2.0]), high=torch.tensor([1.0, 0.5]), shape=(2,))
-HEADS = {"cvae": make_cvae_policy, "svgd": make_svgd_policy}
+HEADS = {"cvae": CVAEPolicy, "svgd": SVGDPolicy}
 
 # The toy: a constant observation and two diagonal modes.
 MODES = torch.tensor([[0.5, 0.5], [-0.5, -0.5]])
@@ -126,7 +126,7 @@ def test_cvae_elbo_below_importance_sampled_likelihood(fitted, trained):
     if trained:
         policy, data = fitted["cvae"]
     else:
-        policy, data = make_cvae_policy(OBS, ACT, num_cells=(64, 64)), _toy(256, torch.Generator().manual_seed(1))
+        policy, data = CVAEPolicy(OBS, ACT, num_cells=(64, 64)), _toy(256, torch.Generator().manual_seed(1))
     observation, action = data[keys.OBSERVATION][:256], data[keys.EXPERT_ACTION][:256]
     with torch.no_grad():
         elbo = policy.elbo(observation, action)
@@ -207,12 +207,12 @@ def test_latent_is_drawn_on_init_and_carried(name):
 @pytest.mark.parametrize(
     ("factory", "options", "message"),
     [
-        (make_svgd_policy, {"num_particles": 4}, "num_particles"),
-        (make_svgd_policy, {"latent_dim": 0}, "latent_dim"),
-        (make_svgd_policy, {"encoder_noise_dim": 0}, "encoder_noise_dim"),
-        (make_cvae_policy, {"latent_dim": 0}, "latent_dim"),
-        (make_cvae_policy, {"scale_lb": 0.0}, "scale_lb"),
-        (make_cvae_policy, {"activation": "swish"}, "activation"),
+        (SVGDPolicy, {"num_particles": 4}, "num_particles"),
+        (SVGDPolicy, {"latent_dim": 0}, "latent_dim"),
+        (SVGDPolicy, {"encoder_noise_dim": 0}, "encoder_noise_dim"),
+        (CVAEPolicy, {"latent_dim": 0}, "latent_dim"),
+        (CVAEPolicy, {"scale_lb": 0.0}, "scale_lb"),
+        (CVAEPolicy, {"activation": "swish"}, "activation"),
     ],
 )
 def test_bad_options_raise(factory, options, message):
@@ -221,14 +221,14 @@ def test_bad_options_raise(factory, options, message):
 
 
 def test_make_loss_builds_each_heads_loss_with_its_options():
-    cvae = make_cvae_policy(OBS, WIDE_ACT, num_cells=(16,))
+    cvae = CVAEPolicy(OBS, WIDE_ACT, num_cells=(16,))
     assert isinstance(make_loss(cvae), CVAELoss) and make_loss(cvae).kl_weight == 0.25
     assert make_loss(cvae, kl_weight=1.0).kl_weight == 1.0
     with pytest.raises(ValueError, match="kl_weight"):
         CVAELoss(cvae, kl_weight=-1.0)
     with pytest.raises(ValueError, match="unknown option 'bandwidth' of CVAELoss; valid options: kl_weight"):
         make_loss(cvae, bandwidth=1.0)
-    svgd = make_svgd_policy(OBS, WIDE_ACT, num_cells=(16,), num_particles=10)
+    svgd = SVGDPolicy(OBS, WIDE_ACT, num_cells=(16,), num_particles=10)
     assert isinstance(make_loss(svgd), SVGDLoss) and make_loss(svgd, bandwidth=0.5).bandwidth == 0.5
     with pytest.raises(ValueError, match="bandwidth must be positive"):
         make_loss(svgd, bandwidth=-1.0)
@@ -237,7 +237,7 @@ def test_make_loss_builds_each_heads_loss_with_its_options():
 
 def test_cvae_loss_is_the_weighted_negative_elbo():
     torch.manual_seed(0)
-    policy = make_cvae_policy(OBS, WIDE_ACT, num_cells=(16,))
+    policy = CVAEPolicy(OBS, WIDE_ACT, num_cells=(16,))
     td = TensorDict({keys.OBSERVATION: torch.randn(64, 3), keys.EXPERT_ACTION: WIDE_ACT.rand((64,))}, [64])
     out = CVAELoss(policy, kl_weight=0.5)(td)
     assert set(out.keys()) == {"loss_bc", "kl", "reconstruction", "action_error"}
@@ -248,7 +248,7 @@ def test_cvae_loss_is_the_weighted_negative_elbo():
 
 def test_svgd_loss_trains_encoder_and_decoder_separately():
     torch.manual_seed(0)
-    policy = make_svgd_policy(OBS, WIDE_ACT, num_cells=(16,))
+    policy = SVGDPolicy(OBS, WIDE_ACT, num_cells=(16,))
     td = TensorDict({keys.OBSERVATION: torch.randn(64, 3), keys.EXPERT_ACTION: WIDE_ACT.rand((64,))}, [64])
     out = SVGDLoss(policy)(td)
     assert set(out.keys()) == {"loss_bc", "loss_encoder", "particle_spread", "action_error"}

@@ -159,7 +159,7 @@ class MoGPolicyConfig(PolicyConfig):
 
 @dataclass
 class CVAEPolicyConfig(PolicyConfig):
-    _target_: str = "torchrl_il.policies.multimodal.make_cvae_policy"
+    _target_: str = "torchrl_il.policies.multimodal.CVAEPolicy"
     name: str = "cvae"
     latent_dim: int = 2
     scale_lb: float = 1e-3
@@ -177,7 +177,7 @@ class RealNVPPolicyConfig(PolicyConfig):
 
 @dataclass
 class SVGDPolicyConfig(PolicyConfig):
-    _target_: str = "torchrl_il.policies.multimodal.make_svgd_policy"
+    _target_: str = "torchrl_il.policies.multimodal.SVGDPolicy"
     name: str = "svgd"
     latent_dim: int = 2
     num_particles: int = 16

@@ -34,8 +34,8 @@ class CVAELoss(HeadLoss):
         >>> import torch
         >>> from tensordict import TensorDict
         >>> from torchrl.data import Bounded, Unbounded
-        >>> from torchrl_il.policies.multimodal import make_cvae_policy
-        >>> policy = make_cvae_policy(Unbounded(shape=(3,)), Bounded(-1, 1, shape=(2,)), num_cells=(16,))
+        >>> from torchrl_il.policies.multimodal import CVAEPolicy
+        >>> policy = CVAEPolicy(Unbounded(shape=(3,)), Bounded(-1, 1, shape=(2,)), num_cells=(16,))
         >>> loss = CVAELoss(policy, kl_weight=0.5)
         >>> out = loss(TensorDict({"observation": torch.zeros(8, 3), "expert_action": torch.zeros(8, 2)}, [8]))
         >>> sorted(out.keys())

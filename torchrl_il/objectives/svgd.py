@@ -47,8 +47,8 @@ class SVGDLoss(HeadLoss):
         >>> import torch
         >>> from tensordict import TensorDict
         >>> from torchrl.data import Bounded, Unbounded
-        >>> from torchrl_il.policies.multimodal import make_svgd_policy
-        >>> policy = make_svgd_policy(Unbounded(shape=(3,)), Bounded(-1, 1, shape=(2,)), num_cells=(16,))
+        >>> from torchrl_il.policies.multimodal import SVGDPolicy
+        >>> policy = SVGDPolicy(Unbounded(shape=(3,)), Bounded(-1, 1, shape=(2,)), num_cells=(16,))
         >>> loss = SVGDLoss(policy)
         >>> out = loss(TensorDict({"observation": torch.zeros(8, 3), "expert_action": torch.zeros(8, 2)}, [8]))
         >>> sorted(out.keys())

@@ -11,10 +11,10 @@ from torchrl_il.policies.deterministic import make_deterministic_policy
 from torchrl_il.policies.gaussian import make_gaussian_policy
 from torchrl_il.policies.multimodal import (
     make_autoregressive_policy,
-    make_cvae_policy,
+    CVAEPolicy,
     make_mog_policy,
     make_realnvp_policy,
-    make_svgd_policy,
+    SVGDPolicy,
 )
 
 __all__ = ["POLICIES", "make_policy"]
@@ -24,9 +24,9 @@ POLICIES: dict[str, Callable[..., TensorDictModuleBase]] = {
     "gaussian": make_gaussian_policy,
     "deterministic": make_deterministic_policy,
     "mog": make_mog_policy,
-    "cvae": make_cvae_policy,
+    "cvae": CVAEPolicy,
     "realnvp": make_realnvp_policy,
-    "svgd": make_svgd_policy,
+    "svgd": SVGDPolicy,
     "autoregressive": make_autoregressive_policy,
 }
 

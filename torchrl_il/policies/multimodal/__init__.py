@@ -2,10 +2,10 @@
 
 from torchrl_il.policies.multimodal.autoregressive import AutoregressivePolicy, make_autoregressive_policy
 from torchrl_il.policies.multimodal.base import LATENT, POLICY_STATE, MultimodalPolicy
-from torchrl_il.policies.multimodal.cvae import CVAEPolicy, LatentGaussianDecoder, make_cvae_policy
+from torchrl_il.policies.multimodal.cvae import CVAEPolicy, LatentGaussianDecoder
 from torchrl_il.policies.multimodal.mog import MixtureOfGaussiansPolicy, make_mog_policy
 from torchrl_il.policies.multimodal.realnvp import RealNVPPolicy, make_realnvp_policy
-from torchrl_il.policies.multimodal.svgd import SVGDPolicy, make_svgd_policy
+from torchrl_il.policies.multimodal.svgd import SVGDPolicy
 
 __all__ = [
     "LATENT",
@@ -18,8 +18,6 @@ __all__ = [
     "RealNVPPolicy",
     "SVGDPolicy",
     "make_autoregressive_policy",
-    "make_cvae_policy",
     "make_mog_policy",
     "make_realnvp_policy",
-    "make_svgd_policy",
 ]

@@ -26,7 +26,7 @@ from torchrl_il import keys
 from torchrl_il.policies.multimodal.base import MultimodalPolicy
 from torchrl_il.policies.networks import ACTIVATIONS
 
-__all__ = ["CVAEPolicy", "LatentGaussianDecoder", "make_cvae_policy", "standard_normal_log_prob"]
+__all__ = ["CVAEPolicy", "LatentGaussianDecoder", "standard_normal_log_prob"]
 
 _HALF_LOG_2PI = 0.5 * math.log(2 * math.pi)
 
@@ -241,34 +241,3 @@ class CVAEPolicy(MultimodalPolicy):
 
     def extra_repr(self) -> str:
         return f"{super().extra_repr()}, latent_dim={self.latent_dim}"
-
-
-def make_cvae_policy(
-    observation_spec: TensorSpec,
-    action_spec: TensorSpec,
-    *,
-    num_cells: Sequence[int] = (256, 256),
-    activation: Literal["relu", "tanh", "elu", "gelu"] = "relu",
-    latent_dim: int = 2,
-    scale_lb: float = 1e-3,
-    observation_key: str = keys.OBSERVATION,
-    action_key: str = keys.ACTION,
-) -> CVAEPolicy:
-    """A conditional VAE head (see :class:`CVAEPolicy`), trained by :class:`~torchrl_il.objectives.CVAELoss`.
-
-    Example:
-        >>> from torchrl.data import Bounded, Unbounded
-        >>> policy = make_cvae_policy(Unbounded(shape=(3,)), Bounded(-1, 1, shape=(2,)), num_cells=(16,))
-        >>> policy.latent_dim
-        2
-    """
-    return CVAEPolicy(
-        observation_spec,
-        action_spec,
-        num_cells=num_cells,
-        activation=activation,
-        latent_dim=latent_dim,
-        scale_lb=scale_lb,
-        observation_key=observation_key,
-        action_key=action_key,
-    )

@@ -25,7 +25,7 @@ from torchrl_il.policies.multimodal.base import MultimodalPolicy
 from torchrl_il.policies.multimodal.cvae import LatentGaussianDecoder, _check_common
 from torchrl_il.policies.networks import ACTIVATIONS
 
-__all__ = ["MIN_PARTICLES", "SVGDPolicy", "make_svgd_policy"]
+__all__ = ["MIN_PARTICLES", "SVGDPolicy"]
 
 #: Fewer particles than this give a median bandwidth too noisy to track a posterior.
 MIN_PARTICLES = 8
@@ -129,38 +129,3 @@ class SVGDPolicy(MultimodalPolicy):
 
     def extra_repr(self) -> str:
         return f"{super().extra_repr()}, latent_dim={self.latent_dim}, num_particles={self.num_particles}"
-
-
-def make_svgd_policy(
-    observation_spec: TensorSpec,
-    action_spec: TensorSpec,
-    *,
-    num_cells: Sequence[int] = (256, 256),
-    activation: Literal["relu", "tanh", "elu", "gelu"] = "relu",
-    latent_dim: int = 2,
-    num_particles: int = 16,
-    encoder_noise_dim: int | None = None,
-    scale_lb: float = 1e-3,
-    observation_key: str = keys.OBSERVATION,
-    action_key: str = keys.ACTION,
-) -> SVGDPolicy:
-    """An amortized-SVGD latent head (see :class:`SVGDPolicy`), trained by :class:`~torchrl_il.objectives.SVGDLoss`.
-
-    Example:
-        >>> from torchrl.data import Bounded, Unbounded
-        >>> policy = make_svgd_policy(Unbounded(shape=(3,)), Bounded(-1, 1, shape=(2,)), num_cells=(16,))
-        >>> policy.num_particles
-        16
-    """
-    return SVGDPolicy(
-        observation_spec,
-        action_spec,
-        num_cells=num_cells,
-        activation=activation,
-        latent_dim=latent_dim,
-        num_particles=num_particles,
-        encoder_noise_dim=encoder_noise_dim,
-        scale_lb=scale_lb,
-        observation_key=observation_key,
-        action_key=action_key,
-    )
