@@ -49,3 +49,26 @@ def test_the_loss_node_reaches_the_loss():
 def test_an_option_of_another_heads_loss_is_refused():
     with pytest.raises(Exception, match="kl_weight"):
         _compose("policy=gaussian", "loss.kl_weight=0.5")
+
+
+def test_an_ensemble_behind_a_backbone_trains():
+    from tensordict import TensorDict
+
+    from torchrl_il.trainers import BCTrainer, make_replay_buffer
+
+    cfg = _compose("env=reacher_easy", "algo=hg_dagger_ensemble", "algo.ensemble_size=2", "backbone.angles=sincos",
+                   "policy.num_cells=[16]")
+    observation_spec, action_spec = _specs("reacher_easy")
+    policy, loss = build_learner(cfg, observation_spec, action_spec)
+    assert len(policy.members) == 2  # the size read from the config
+    n = 64
+    data = TensorDict({keys.OBSERVATION: torch.randn(n, 6), keys.EXPERT_ACTION: torch.rand(n, 2) * 2 - 1,
+                       keys.EPISODE: torch.zeros(n, dtype=torch.long), keys.STEP_COUNT: torch.arange(n)[:, None],
+                       keys.IS_INIT: (torch.arange(n) == 0)[:, None]}, [n])
+    trainer = BCTrainer(loss, make_replay_buffer(data, loss, batch_size=16), progress=False)
+    out = trainer.train(5)
+    assert torch.isfinite(torch.tensor(out["train/loss_bc"]))
+    # Each member's input statistics were fitted on the (cos, sin) features, not left at identity.
+    for member in policy.members:
+        normalizer = next(m for m in member.head.modules() if type(m).__name__ == "InputNormalizer")
+        assert normalizer.loc.shape[-1] == 8 and not torch.allclose(normalizer.loc, torch.zeros(8))

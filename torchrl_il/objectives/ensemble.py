@@ -9,9 +9,7 @@ from tensordict import TensorDict, TensorDictBase
 from torch import nn
 from torchrl.objectives import LossModule
 
-from torchrl_il import keys
 from torchrl_il.policies.ensemble import EnsemblePolicy
-from torchrl_il.policies.networks import fit_input_normalizers
 
 __all__ = ["EnsembleBCLoss"]
 
@@ -38,23 +36,6 @@ class EnsembleBCLoss(LossModule):
             raise ValueError(f"{len(actor_network.members)} members need as many losses, got {len(member_losses)}")
         self.actor_network = actor_network
         self.member_losses = nn.ModuleList(member_losses)
-        # Members behind a backbone see the same features (the ensemble's members share
-        # one backbone configuration, and a window backbone has no parameters), so the
-        # dataset is prepared once, by the first member's loss.
-        first = self.member_losses[0]
-        self.sequence_length = getattr(first, "sequence_length", None)
-        self.slice_from = getattr(first, "slice_from", None)
-        if hasattr(first, "prepare"):
-            self.prepare = first.prepare
-
-    def fit_normalizers(self, data: TensorDictBase) -> None:
-        """Fits every member's input statistics on the prepared training data."""
-        for loss in self.member_losses:
-            fit = getattr(loss, "fit_normalizers", None)
-            if fit is not None:
-                fit(data)
-            else:
-                fit_input_normalizers(loss.actor_network, data.get(keys.OBSERVATION))
 
     @property
     def in_keys(self):

@@ -25,6 +25,7 @@ from tqdm.auto import tqdm
 from torchrl_il import keys
 from torchrl_il.loggers import MetricLogger
 from torchrl_il.objectives.backbone import BackboneLoss
+from torchrl_il.objectives.ensemble import EnsembleBCLoss
 from torchrl_il.policies.networks import fit_input_normalizers
 from torchrl_il.runs import DivergenceError, nonfinite_value
 from torchrl_il.trainers.checkpoint import save_checkpoint
@@ -40,7 +41,8 @@ class LossData:
     """What a loss needs of its training data beyond the stored transitions: the data hook.
 
     :func:`make_replay_buffer` and :class:`BCTrainer` read it through :meth:`of`, which
-    gives a :class:`~torchrl_il.objectives.BackboneLoss` its backbone's needs and any
+    gives a :class:`~torchrl_il.objectives.BackboneLoss` its backbone's needs, an
+    :class:`~torchrl_il.objectives.EnsembleBCLoss` its members' and any
     other loss the plain ones (no preparation, independent transitions, the actor's
     input normalizers fitted on the observations). A loss of another shape passes its
     own ``LossData`` to both.
@@ -75,6 +77,18 @@ class LossData:
         if isinstance(loss, BackboneLoss):
             return cls(fit_normalizers=loss.fit_normalizers, prepare=loss.prepare,
                        sequence_length=loss.sequence_length, slice_from=loss.slice_from)
+        if isinstance(loss, EnsembleBCLoss):
+            # The members sit behind one backbone configuration (a window backbone has no
+            # parameters), so the first member's preparation serves all; each fits its own inputs.
+            members = [cls.of(member) for member in loss.member_losses]
+
+            def fit_members(data: TensorDictBase) -> None:
+                for member in members:
+                    member.fit_normalizers(data)
+
+            first = members[0]
+            return cls(fit_normalizers=fit_members, prepare=first.prepare, sequence_length=first.sequence_length,
+                       slice_from=first.slice_from)
 
         def fit(data: TensorDictBase) -> None:
             fit_input_normalizers(loss.actor_network, data.get(keys.OBSERVATION))
