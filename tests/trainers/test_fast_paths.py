@@ -16,30 +16,12 @@ from tensordict import TensorDict
 from torchrl.data import Bounded, Unbounded
 
 from torchrl_il.objectives import BehaviorCloningLoss, make_loss
-from torchrl_il.policies import make_deterministic_policy, make_gaussian_policy
+from torchrl_il.policies import make_deterministic_policy
 from torchrl_il.policies.multimodal import make_mog_policy
 from torchrl_il.trainers import BCTrainer, make_replay_buffer
 from torchrl_il.trainers import fast_paths
 from torchrl_il.trainers.fast_paths import adam_update_, deterministic_action_fn, tanh_normal_parts, tanh_normal_log_prob
-
-OBS_DIM = 5
-
-
-def _data(n: int, act_dim: int, low: float = -1.0, high: float = 1.0, seed: int = 0) -> TensorDict:
-    gen = torch.Generator().manual_seed(seed)
-    action = low + (high - low) * torch.rand(n, act_dim, generator=gen)
-    # A bang-bang expert: a third of the labels exactly on a bound.
-    on_bound = torch.rand(n, act_dim, generator=gen) < 1 / 3
-    action = torch.where(on_bound, torch.where(action > (low + high) / 2, high, low), action)
-    return TensorDict(
-        {"observation": torch.randn(n, OBS_DIM, generator=gen), "expert_action": action}, [n]
-    )
-
-
-def _gaussian(act_dim: int, low: float = -1.0, high: float = 1.0):
-    torch.manual_seed(0)
-    return make_gaussian_policy(Unbounded(shape=(OBS_DIM,)), Bounded(low, high, shape=(act_dim,)))
-
+from tests.objectives.test_bc_loss import OBS_DIM, _data, _gaussian
 
 
 def _trainer(loss: BehaviorCloningLoss, data: TensorDict, **options) -> BCTrainer:
