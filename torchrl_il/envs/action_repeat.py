@@ -13,6 +13,8 @@ from collections.abc import Callable
 
 from dm_control.rl import control
 
+from torchrl_il.envs.registry import seeds_task_only
+
 __all__ = ["RepeatedActionTask", "repeated_suite_builder"]
 
 
@@ -92,6 +94,7 @@ def repeated_suite_builder(domain: str, task: str, repeat: int) -> Callable[[int
     if repeat < 1:
         raise ValueError(f"action repeat must be at least 1, got {repeat}")
 
+    @seeds_task_only
     def build(seed: int) -> control.Environment:
         from dm_control import suite
 

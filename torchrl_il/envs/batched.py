@@ -10,6 +10,7 @@ bookkeeping of those transforms is kept as numpy counters, so that one batched
 step builds one TensorDict of a few tensors.
 """
 
+import copy
 from collections.abc import Callable
 
 import numpy as np
@@ -20,6 +21,8 @@ from tensordict import TensorDict, TensorDictBase
 from torchrl.data import Bounded, Categorical, Composite, Unbounded
 from torchrl.envs import EnvBase
 
+from torchrl_il.envs.batch_forms import batch_form
+from torchrl_il.envs.registry import SEEDS_TASK_ONLY
 from torchrl_il.keys import (
     ACTION,
     DONE,
@@ -36,6 +39,42 @@ from torchrl_il.keys import (
 # TorchRL's own control entries: a partial reset mask and a partial step mask.
 _RESET = "_reset"
 _STEP = "_step"
+
+def _random_states(task) -> list[np.random.RandomState]:
+    # The task's random states, and those of the tasks it wraps (a wrapper keeps the
+    # wrapped task as an attribute, as RepeatedActionTask does).
+    found, seen, todo = [], set(), [task]
+    while todo:
+        obj = todo.pop()
+        if id(obj) in seen:
+            continue
+        seen.add(id(obj))
+        for value in vars(obj).values():
+            if isinstance(value, np.random.RandomState):
+                if id(value) not in seen:
+                    seen.add(id(value))
+                    found.append(value)
+            elif isinstance(value, control.Task):
+                todo.append(value)
+    return found
+
+
+def _reseed_task(task, seed: int) -> None:
+    # RandomState.seed(s) leaves a state equal to RandomState(s), the cached Gaussian
+    # included, and keeps the objects a wrapper and its task may share.
+    for state in _random_states(task):
+        state.seed(seed)
+
+
+def _copy_environment(env: control.Environment, seed: int) -> control.Environment:
+    """A copy of a freshly built, never reset ``env`` whose task is seeded ``seed``."""
+    clone = copy.copy(env)
+    physics = env.physics.copy(share_model=False)
+    physics.legacy_step = env.physics.legacy_step
+    clone._physics = physics
+    clone._task = copy.deepcopy(env.task)
+    _reseed_task(clone._task, seed)
+    return clone
 
 
 class BatchedDMControlEnv(EnvBase):
@@ -76,6 +115,9 @@ class BatchedDMControlEnv(EnvBase):
             truncation, as the task's own time limit is); ``None`` keeps the
             task's limit.
         device: Device of the returned tensors; stepping is on the CPU.
+        batch_forms: compute rewards and observations with the task's batch
+            form where it has one (:mod:`torchrl_il.envs.batch_forms`, the same
+            values), rather than environment by environment.
 
     Examples:
         >>> from dm_control import suite
@@ -96,6 +138,7 @@ class BatchedDMControlEnv(EnvBase):
         seed: int = 0,
         max_episode_steps: int | None = None,
         device: torch.device | str | None = None,
+        batch_forms: bool = True,
     ) -> None:
         if max_episode_steps is not None and max_episode_steps < 1:
             raise ValueError(f"max_episode_steps must be at least 1, got {max_episode_steps}")
@@ -103,7 +146,8 @@ class BatchedDMControlEnv(EnvBase):
         self.max_episode_steps = max_episode_steps
         self.env_fn = env_fn
         self.num_envs = num_envs
-        self._envs = [env_fn(seed + i) for i in range(num_envs)]
+        self.use_batch_forms = batch_forms
+        self._envs = self._build(seed)
         self._obs_layout = self._observation_layout(self._envs[0])
         obs_dim = self._obs_layout[-1][1].stop if self._obs_layout else 0
         self._obs = np.zeros((num_envs, obs_dim), dtype=np.float64)
@@ -118,6 +162,38 @@ class BatchedDMControlEnv(EnvBase):
         # Tensors move only when a non-CPU device was asked for.
         self._to_device = self.device is not None and self.device.type != "cpu"
 
+    @property
+    def copies_environments(self) -> bool:
+        """Whether the builder's seed only seeds the task (:data:`SEEDS_TASK_ONLY`)."""
+        return bool(getattr(self.env_fn, SEEDS_TASK_ONLY, False))
+
+    def _build(self, seed: int) -> list[control.Environment]:
+        # Environment i is env_fn(seed + i); where only the task's random state
+        # depends on the seed, the first one's compiled model is copied.
+        first = self.env_fn(seed)
+        if self.copies_environments:
+            return [first] + [_copy_environment(first, seed + i) for i in range(1, self.num_envs)]
+        return [first] + [self.env_fn(seed + i) for i in range(1, self.num_envs)]
+
+    def reseed(self, seed: int) -> None:
+        """Makes the batch what ``BatchedDMControlEnv(env_fn, num_envs, seed=seed)`` builds, without rebuilding.
+
+        The next reset starts the episodes a freshly built batch would start
+        (environment ``i`` on task seed ``seed + i``). For a builder marked
+        :data:`SEEDS_TASK_ONLY` the tasks' random states are re-seeded in place (the
+        physics is reset at every episode start); any other builder is called again.
+        Unlike ``set_seed``, nothing is reset here: the environment must be reset
+        before it steps, as ``Collector`` and ``rollout`` do.
+        """
+        if self.copies_environments:
+            for i, env in enumerate(self._envs):
+                _reseed_task(env.task, seed + i)
+        else:
+            self._envs = self._build(seed)
+            self._bind_envs()
+        self._step_count.fill(0)
+        self._episode_reward.fill(0.0)
+
     def _bind_envs(self) -> None:
         # What the step loop touches, unpacked once rather than looked up per
         # environment per step.
@@ -129,6 +205,8 @@ class BatchedDMControlEnv(EnvBase):
             (env.task, env.physics, env._n_sub_steps, self._obs[i])
             for i, env in enumerate(self._envs)
         ]
+        layout = {key: columns for key, columns, _ in self._observation_layout(self._envs[0])}
+        self._batch_form = batch_form(self._envs, layout) if self.use_batch_forms else None
 
     @staticmethod
     def _observation_layout(
@@ -249,18 +327,21 @@ class BatchedDMControlEnv(EnvBase):
         self._step_count += 1
         at_limit = (self._step_count >= self._step_limits).tolist()
         obs_layout = self._obs_layout
+        form = self._batch_form
         for i, (task, physics, n_sub_steps, obs_row) in enumerate(self._per_env):
             # The body of control.Environment.step, in its order. physics.step
             # keeps its check_invalid_state, so a diverging simulation raises
-            # PhysicsError as it does there.
+            # PhysicsError as it does there. With a batch form, the reward and
+            # observation (functions of the physics alone) come after the loop.
             task.before_step(actions[i], physics)
             physics.step(n_sub_steps)
             task.after_step(physics)
-            reward[i] = task.get_reward(physics)
-            observation = task.get_observation(physics)
-            for key, columns, ravel in obs_layout:
-                value = observation[key]
-                obs_row[columns] = value.ravel() if ravel else value
+            if form is None:
+                reward[i] = task.get_reward(physics)
+                observation = task.get_observation(physics)
+                for key, columns, ravel in obs_layout:
+                    value = observation[key]
+                    obs_row[columns] = value.ravel() if ravel else value
             # As TorchRL's DMControlEnv reads the last TimeStep: a discount
             # close to 1 (the time limit, by default) is a truncation, any
             # other discount a termination.
@@ -273,6 +354,9 @@ class BatchedDMControlEnv(EnvBase):
                         truncated[i] = True
                     else:
                         terminated[i] = True
+        if form is not None:
+            reward[:] = form.reward()
+            form.observe(self._obs)
         reward32 = reward.astype(np.float32)
         self._episode_reward += reward32
         return self._tensordict(
@@ -330,6 +414,6 @@ class BatchedDMControlEnv(EnvBase):
         # never left mid-episode on the old seeds.
         if seed is None:
             return
-        self._envs = [self.env_fn(seed + i) for i in range(self.num_envs)]
+        self._envs = self._build(seed)
         self._bind_envs()
         self.reset()

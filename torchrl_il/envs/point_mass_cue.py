@@ -31,6 +31,7 @@ from dm_control.suite import base
 from dm_control.utils import rewards
 
 from torchrl_il.envs.point_mass_arena import arena_mjcf, build_arena_environment
+from torchrl_il.envs.registry import seeds_task_only
 
 __all__ = [
     "CONTROL_TIMESTEP",
@@ -159,6 +160,7 @@ class PointMassCue(base.Task):
         )
 
 
+@seeds_task_only
 def build_point_mass_cue(seed: int | None = None) -> control.Environment:
     """Builds the ``point_mass_cue`` dm-control environment.
 

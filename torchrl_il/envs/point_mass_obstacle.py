@@ -28,6 +28,7 @@ from dm_control.suite import base
 from dm_control.utils import rewards
 
 from torchrl_il.envs.point_mass_arena import arena_mjcf, build_arena_environment
+from torchrl_il.envs.registry import seeds_task_only
 
 __all__ = [
     "EPISODE_STEPS",
@@ -139,6 +140,7 @@ class PointMassObstacle(base.Task):
         )
 
 
+@seeds_task_only
 def build_point_mass_obstacle(seed: int | None = None) -> control.Environment:
     """Builds the ``point_mass_obstacle`` dm-control environment.
 

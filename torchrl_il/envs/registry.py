@@ -16,11 +16,13 @@ from typing import Literal
 import torch
 
 __all__ = [
+    "SEEDS_TASK_ONLY",
     "TaskSpec",
     "action_bounds",
     "angle_dims",
     "episode_length",
     "register_task",
+    "seeds_task_only",
     "get_task",
     "list_tasks",
     "observation_layout",
@@ -91,10 +93,25 @@ class TaskSpec:
 
 _TASKS: dict[str, TaskSpec] = {}
 
+#: The attribute that marks a builder whose seed only seeds its task's random state
+#: (``builder(seed)`` builds the same physics and task for every seed, the task's
+#: ``numpy.random.RandomState`` aside), as dm-control's suite builders do. A batch of
+#: such a builder's environments compiles its model once and copies it, and a
+#: batch re-seeds in place (:meth:`BatchedDMControlEnv.reseed`) instead of rebuilding.
+SEEDS_TASK_ONLY = "seeds_task_only"
+
+
+def seeds_task_only(builder: Callable[[int], object]) -> Callable[[int], object]:
+    """Marks ``builder`` as one whose seed only seeds its task's random state (see :data:`SEEDS_TASK_ONLY`)."""
+    setattr(builder, SEEDS_TASK_ONLY, True)
+    return builder
+
+
 
 def suite_builder(domain: str, task: str) -> Callable[[int], object]:
     """Returns ``builder(seed)`` loading a dm-control suite task with that task seed."""
 
+    @seeds_task_only
     def build(seed: int):
         from dm_control import suite
 
