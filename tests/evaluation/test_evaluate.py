@@ -51,3 +51,67 @@ def test_bad_episode_count():
     spec = make_env("cartpole_balance").action_spec
     with pytest.raises(ValueError, match="episodes must be at least 1"):
         evaluate(UniformRandomPolicy(spec), "cartpole_balance", episodes=0)
+
+
+def _compose(*overrides: str):
+    from hydra import compose, initialize
+
+    from torchrl_il.config import register_configs
+
+    register_configs()
+    with initialize(version_base=None, config_path="../../conf"):
+        return compose(config_name="config", overrides=list(overrides))
+
+
+@pytest.mark.parametrize("overrides,interaction", [
+    (("policy=gaussian",), "deterministic"),
+    (("policy=gaussian",), "random"),
+    (("policy=deterministic",), "deterministic"),
+    (("policy=mog",), "deterministic"),
+    (("policy=gaussian", "backbone=lstm"), "deterministic"),
+    (("policy=gaussian", "backbone=history"), "random"),
+])
+def test_evaluation_on_the_collection_path_equals_env_rollout(overrides, interaction):
+    # The evaluation steps through TorchRL's Collector with the learner's plain mode
+    # function; it must visit the states, and record the actions, that TorchRL's
+    # env.rollout of the policy followed by the expert does.
+    from tensordict.nn import TensorDictSequential
+
+    from torchrl_il.evaluation import labelled_rollout, rollout
+    from torchrl_il.objectives import build_learner
+
+    task = "cartpole_swingup"
+    env = make_env(task)
+    policy, _ = build_learner(_compose(f"env={task}", *overrides), env.observation_spec[keys.OBSERVATION],
+                              env.action_spec)
+    expert = make_expert(task, action_spec=env.action_spec)
+    torch.manual_seed(0)
+    data, _ = labelled_rollout(policy, task, episodes=3, seed=4, expert=expert, max_steps=80, interaction=interaction)
+    torch.manual_seed(0)
+    batch = make_env(task, seed=4, num_envs=3)
+    for module in (policy, expert):
+        primer = getattr(module, "make_primer", lambda: None)()
+        for transform in primer if isinstance(primer, (list, tuple)) else [primer]:
+            if transform is not None:
+                batch = batch.append_transform(transform)
+    reference = rollout(batch, TensorDictSequential(policy, expert), max_steps=80, interaction=interaction)
+    for key in (keys.OBSERVATION, keys.ACTION, keys.EXPERT_ACTION, (keys.NEXT, keys.REWARD), (keys.NEXT, keys.DONE)):
+        assert torch.equal(data.get(key), reference.get(key)), key
+
+
+def test_a_generator_policy_draws_as_in_env_rollout():
+    # The collector must not call the policy before the first step: a uniform random
+    # policy would draw from its generator, and the random reference would change.
+    from tensordict.nn import TensorDictSequential
+
+    from torchrl_il.evaluation import labelled_rollout, rollout
+
+    task = "reacher_easy"
+    spec = make_env(task).action_spec
+    expert = make_expert(task, "noisy", action_spec=spec, seed=3)
+    data, _ = labelled_rollout(UniformRandomPolicy(spec, seed=1), task, episodes=2, expert=expert, max_steps=40)
+    reference = rollout(make_env(task, num_envs=2), TensorDictSequential(UniformRandomPolicy(spec, seed=1),
+                                                                         make_expert(task, "noisy", action_spec=spec,
+                                                                                     seed=3)), max_steps=40)
+    for key in (keys.ACTION, keys.EXPERT_ACTION, (keys.NEXT, keys.OBSERVATION)):
+        assert torch.equal(data.get(key), reference.get(key)), key

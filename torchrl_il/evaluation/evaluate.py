@@ -12,21 +12,19 @@ from dataclasses import asdict, dataclass
 
 import torch
 from tensordict import TensorDictBase
-from tensordict.nn import (
-    InteractionType,
-    TensorDictModuleBase,
-    TensorDictSequential,
-    set_interaction_type,
-)
-from torchrl.data import TensorSpec
+from tensordict.nn import InteractionType, TensorDictModuleBase, set_interaction_type
+from torchrl.collectors import Collector
+from torchrl.data import Composite, TensorSpec
 from torchrl.envs import EnvBase
 
 from torchrl_il import keys
 from torchrl_il.envs import EnvSource, action_bounds, as_env, get_task
+from torchrl_il.policies.mode_function import deterministic_action_fn
 
 __all__ = [
     "INTERACTIONS",
     "EvalResult",
+    "LabelledPolicy",
     "alive_mask",
     "disagreement",
     "episode_costs",
@@ -119,6 +117,74 @@ def _episodes_of(env: EnvBase) -> int:
     return env.batch_size.numel() if env.batch_size else 1
 
 
+class LabelledPolicy(TensorDictModuleBase):
+    """The evaluation's step: the policy acts, and the expert labels the state it acted on.
+
+    The same work per step as the collection mixture with the learner in control:
+    under the deterministic rule, a head of :mod:`torchrl_il.policies` acts through
+    its plain mode function (:func:`~torchrl_il.policies.mode_function.deterministic_action_fn`,
+    the same action without the TensorDict round trip); any other policy, and any
+    policy when sampling, acts through its TensorDict interface.
+
+    ``spec`` declares the two entries an evaluation reads, ``"action"`` and
+    ``"expert_action"``; with it, TorchRL's ``Collector`` does not call the policy
+    once more to find its outputs, a call that would draw from the policy's random
+    state (a sampling policy's, a uniform random policy's generator) before the
+    first step. What else the policy and the expert write (a recurrent state, the
+    expert's memory) travels through the environment's primers as usual.
+
+    Args:
+        policy: writes ``"action"``.
+        expert: writes ``"expert_action"``, or ``None``.
+        action_spec: the environment's (batched) action spec.
+        interaction: ``"deterministic"`` or ``"random"``.
+    """
+
+    def __init__(self, policy: TensorDictModuleBase, expert: TensorDictModuleBase | None = None, *,
+                 action_spec: TensorSpec, interaction: str = "deterministic") -> None:
+        super().__init__()
+        self.policy = policy
+        self.expert = expert
+        self.interaction = _interaction(interaction)
+        self._direct = deterministic_action_fn(policy) if self.interaction is InteractionType.DETERMINISTIC else None
+        modules = [policy] if expert is None else [policy, expert]
+        self.in_keys = list(dict.fromkeys(k for m in modules for k in m.in_keys))
+        self.out_keys = [keys.ACTION] if expert is None else [keys.ACTION, keys.EXPERT_ACTION]
+        self.spec = Composite({key: action_spec.clone() for key in self.out_keys},
+                              shape=action_spec.shape[:-1])
+
+    def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
+        with set_interaction_type(self.interaction):
+            if self._direct is not None:
+                in_key, mode = self._direct
+                tensordict.set(keys.ACTION, mode(tensordict.get(in_key)))
+            else:
+                self.policy(tensordict)
+            if self.expert is not None:
+                self.expert(tensordict)
+        return tensordict
+
+
+def _side_by_side(env: EnvBase, policy: LabelledPolicy, max_steps: int) -> TensorDictBase:
+    """``max_steps`` steps of every environment of the batch, through TorchRL's ``Collector``.
+
+    The collection path (:func:`~torchrl_il.collectors.collect_episodes`): one batch of
+    ``[num_envs, max_steps]`` frames, an environment that is done reset in place, as
+    ``env.rollout(max_steps, break_when_any_done=False)`` does; the same transitions.
+    """
+    num_envs = _episodes_of(env)
+    frames = num_envs * max_steps
+    collector = Collector(env, policy, frames_per_batch=frames, total_frames=frames, split_trajs=False,
+                          trust_policy=True, track_traj_ids=False, return_same_td=True,
+                          exploration_type=policy.interaction)
+    try:
+        with torch.no_grad():
+            batch = next(iter(collector)).clone()
+    finally:
+        collector.shutdown(close_env=False)
+    return batch.reshape(num_envs, max_steps) if env.batch_size else batch.reshape(1, max_steps)
+
+
 def labelled_rollout(
     policy: TensorDictModuleBase,
     env: EnvSource | None = None,
@@ -158,9 +224,8 @@ def labelled_rollout(
             if transform is not None:
                 env = env.append_transform(transform)
     # The policy acts; the expert, after it, only labels the same states.
-    data = rollout(env, TensorDictSequential(*modules), max_steps=max_steps, interaction=interaction)
-    if not env.batch_size:
-        data = data.unsqueeze(0)
+    data = _side_by_side(env, LabelledPolicy(policy, expert, action_spec=env.action_spec, interaction=interaction),
+                         max_steps)
     if built:
         env.close()
     return data, env.action_spec
