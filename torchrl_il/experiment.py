@@ -8,17 +8,21 @@ once everything succeeded.
 
 from __future__ import annotations
 
+import hashlib
 import logging
 import time
 from pathlib import Path
 
+import mujoco
 import torch
 from omegaconf import DictConfig, OmegaConf
 
 from torchrl_il.algorithms import ALGORITHMS, RunContext
 from torchrl_il.config import validate
-from torchrl_il.envs import make_env
-from torchrl_il.evaluation import evaluate, normalized_return
+from torchrl_il import __version__
+from torchrl_il.envs import EnvPool, make_env
+from torchrl_il.evaluation import EvalResult, evaluate, normalized_return
+from torchrl_il.evaluation.reference import ReferenceCache
 from torchrl_il.experts import expert_options, make_expert
 from torchrl_il.io import atomic_write_json
 from torchrl_il.loggers import make_logger
@@ -26,7 +30,7 @@ from torchrl_il.policies import UniformRandomPolicy
 from torchrl_il.runs import RunFolder, check_output_dir
 from torchrl_il.sweeps import config_hash, finish_job, skip_if_finished, start_job
 
-__all__ = ["RESULTS_FILE", "run"]
+__all__ = ["RESULTS_FILE", "reference_key", "run"]
 
 RESULTS_FILE = "results.json"
 CHECKPOINT_FILE = "checkpoint.pt"
@@ -116,6 +120,38 @@ def _results(cfg: DictConfig, resolved: dict, expert_eval, random_eval, outcome,
     return results
 
 
+def reference_key(cfg: DictConfig, policy: str) -> dict:
+    """What the reference evaluation ``policy`` (``"expert"`` or ``"random"``) of a run depends on.
+
+    The task, the expert's kind and settings (with the run seed, which seeds a noisy
+    expert and the random policy), the evaluation seeds and episodes, and the
+    versions of the library and the simulator. A ``learned`` expert read from a file
+    is keyed by the file's content. Two runs with the same key get the same returns.
+    """
+    options = expert_options(cfg.expert, seed=cfg.seed)
+    if options.get("path"):
+        options["path_sha256"] = hashlib.sha256(Path(options["path"]).read_bytes()).hexdigest()
+    return {"policy": policy, "task": cfg.env.name, "expert": cfg.expert.kind, "expert_options": options,
+            "eval_seed": int(cfg.eval.seed), "episodes": int(cfg.eval.episodes), "max_steps": 1000,
+            "versions": {"torchrl_il": __version__, "mujoco": mujoco.__version__, "torch": torch.__version__}}
+
+
+def _references(cfg: DictConfig, expert, eval_env) -> tuple[EvalResult, EvalResult]:
+    """The expert's and the random policy's evaluations on the run's evaluation seeds, from the cache where there."""
+    task, cache = cfg.env.name, ReferenceCache.default()
+
+    def expert_eval() -> EvalResult:
+        policy = make_expert(task, cfg.expert.kind, action_spec=expert.action_spec, action_key="action",
+                             **expert_options(cfg.expert, seed=cfg.seed))
+        return evaluate(policy, eval_env(), task=task)
+
+    def random_eval() -> EvalResult:
+        return evaluate(UniformRandomPolicy(expert.action_spec, seed=cfg.seed), eval_env(), task=task)
+
+    return (cache.evaluate(reference_key(cfg, "expert"), expert_eval),
+            cache.evaluate(reference_key(cfg, "random"), random_eval))
+
+
 def _run(cfg: DictConfig, output_dir: Path, *, group: str | None) -> dict:
     """:func:`run` in its locked run folder."""
     start_job(cfg, output_dir)
@@ -128,23 +164,23 @@ def _run(cfg: DictConfig, output_dir: Path, *, group: str | None) -> dict:
     expert = make_expert(task, cfg.expert.kind, action_spec=env.action_spec,
                          **expert_options(cfg.expert, seed=cfg.seed))
     resolved = OmegaConf.to_container(cfg, resolve=True)
-    with _run_logger(cfg, output_dir, group, resolved) as logger:
-        eval_kwargs = dict(
-            task=task, episodes=cfg.eval.episodes, seed=cfg.eval.seed, tolerance=cfg.eval.tolerance
-        )
+    # The run's batched environments, built once: every evaluation re-seeds the same batch.
+    envs = EnvPool()
+    with _run_logger(cfg, output_dir, group, resolved) as logger, envs:
+        def eval_env():
+            return envs.get(task, seed=cfg.eval.seed, num_envs=cfg.eval.episodes)
+
+        eval_kwargs = dict(task=task, tolerance=cfg.eval.tolerance)
         ref_start = time.perf_counter()
-        expert_policy = make_expert(task, cfg.expert.kind, action_spec=expert.action_spec, action_key="action",
-                                    **expert_options(cfg.expert, seed=cfg.seed))
-        expert_eval = evaluate(expert_policy, **eval_kwargs)
-        random_eval = evaluate(UniformRandomPolicy(expert.action_spec, seed=cfg.seed), **eval_kwargs)
+        expert_eval, random_eval = _references(cfg, expert, eval_env)
         ref_s = time.perf_counter() - ref_start
 
         def evaluate_learner(policy, interaction: str = "deterministic") -> dict:
-            result = evaluate(policy, expert=expert, interaction=interaction, **eval_kwargs)
+            result = evaluate(policy, eval_env(), expert=expert, interaction=interaction, **eval_kwargs)
             return _eval_fields(result, expert_eval.return_mean, random_eval.return_mean)
 
         ctx = RunContext(cfg=cfg, env=env, expert=expert, logger=logger, output_dir=output_dir,
-                         evaluate=evaluate_learner)
+                         evaluate=evaluate_learner, envs=envs)
         outcome = ALGORITHMS[cfg.algo.name](ctx)
         final = outcome.eval
         final_sample = None

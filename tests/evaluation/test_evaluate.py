@@ -99,19 +99,25 @@ def test_evaluation_on_the_collection_path_equals_env_rollout(overrides, interac
         assert torch.equal(data.get(key), reference.get(key)), key
 
 
-def test_a_generator_policy_draws_as_in_env_rollout():
-    # The collector must not call the policy before the first step: a uniform random
-    # policy would draw from its generator, and the random reference would change.
+@pytest.mark.parametrize("with_expert", [False, True])
+def test_a_generator_policy_draws_as_in_env_rollout(with_expert):
+    # The collector must not run the policy before the first step: a uniform random
+    # policy (or a noisy expert) would draw from its generator, and the random
+    # reference would change.
     from tensordict.nn import TensorDictSequential
 
     from torchrl_il.evaluation import labelled_rollout, rollout
 
     task = "reacher_easy"
     spec = make_env(task).action_spec
-    expert = make_expert(task, "noisy", action_spec=spec, seed=3)
-    data, _ = labelled_rollout(UniformRandomPolicy(spec, seed=1), task, episodes=2, expert=expert, max_steps=40)
-    reference = rollout(make_env(task, num_envs=2), TensorDictSequential(UniformRandomPolicy(spec, seed=1),
-                                                                         make_expert(task, "noisy", action_spec=spec,
-                                                                                     seed=3)), max_steps=40)
-    for key in (keys.ACTION, keys.EXPERT_ACTION, (keys.NEXT, keys.OBSERVATION)):
+
+    def modules():
+        expert = make_expert(task, "noisy", action_spec=spec, seed=3) if with_expert else None
+        return UniformRandomPolicy(spec, seed=1), expert
+
+    policy, expert = modules()
+    data, _ = labelled_rollout(policy, task, episodes=2, expert=expert, max_steps=40)
+    reference = rollout(make_env(task, num_envs=2), TensorDictSequential(*[m for m in modules() if m is not None]),
+                        max_steps=40)
+    for key in (keys.ACTION, (keys.NEXT, keys.OBSERVATION)) + ((keys.EXPERT_ACTION,) if with_expert else ()):
         assert torch.equal(data.get(key), reference.get(key)), key

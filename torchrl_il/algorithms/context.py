@@ -3,12 +3,13 @@
 from __future__ import annotations
 
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 from omegaconf import DictConfig
 from torchrl.envs import EnvBase
 
+from torchrl_il.envs import EnvPool
 from torchrl_il.experts import Expert
 from torchrl_il.loggers import MetricLogger
 
@@ -27,6 +28,7 @@ class RunContext:
         output_dir: the run directory (checkpoints go here).
         evaluate: ``evaluate(policy) -> eval fields`` on the run's evaluation seeds,
             normalized against the expert and random returns on the same seeds.
+        envs: the run's batched environments, built once (:class:`~torchrl_il.envs.EnvPool`).
     """
 
     cfg: DictConfig
@@ -35,3 +37,4 @@ class RunContext:
     logger: MetricLogger
     output_dir: Path
     evaluate: Callable[..., dict]
+    envs: EnvPool = field(default_factory=EnvPool)

@@ -102,7 +102,7 @@ class InteractiveRun:
             index=round_index, seed=self.seed(round_index), task=self.task, expert=self.ctx.expert,
             learner=self.policy, action_spec=self.action_spec, labels=self.algo.labels_per_round,
             episode_steps=self.episode_steps, episodes=self.episodes_per_round,
-            num_envs=self.cfg.env.num_envs, workers=self.algo.workers,
+            num_envs=self.cfg.env.num_envs, workers=self.algo.workers, envs=self.ctx.envs,
         )
 
 

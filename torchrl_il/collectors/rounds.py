@@ -19,6 +19,7 @@ from torchrl.data import TensorSpec
 
 from torchrl_il.collectors.mixture import MixturePolicy
 from torchrl_il.collectors.rollouts import collect_rollouts
+from torchrl_il.envs import EnvPool
 
 __all__ = [
     "CORRECTIVE_STREAM",
@@ -88,6 +89,9 @@ class RoundContext:
         episodes: episodes per batch, ``labels // episode_steps`` (at least 1).
         num_envs: environments stepped together in each process.
         workers: collection processes (0: this one).
+        envs: the run's :class:`~torchrl_il.envs.EnvPool`; in one process the
+            round's environments come from it (the same episodes, without
+            rebuilding them every round). ``None`` builds them for the round.
 
     Example:
         >>> from torchrl_il.envs import make_env
@@ -114,6 +118,7 @@ class RoundContext:
     episodes: int
     num_envs: int = 16
     workers: int = 0
+    envs: EnvPool | None = None
 
     def batch_seed(self, batch: int = 0) -> int:
         """The task seed of the first episode of batch ``batch`` (batches do not overlap)."""
@@ -128,9 +133,14 @@ class RoundContext:
     def rollouts(self, policy: TensorDictModuleBase, batch: int = 0) -> TensorDictBase:
         """Batch ``batch`` of the round's episodes: :func:`collect_rollouts` of ``policy``."""
         seed = self.batch_seed(batch)
+        env = self.task
+        if self.envs is not None and self.workers == 0:
+            # What collect_rollouts would build for the task name.
+            env = self.envs.get(self.task, seed=seed, num_envs=min(self.num_envs, self.episodes),
+                                max_episode_steps=self.episode_steps)
         with torch.no_grad():
             return collect_rollouts(
-                self.task, policy, self.episodes, episode_steps=self.episode_steps, seed=seed,
+                env, policy, self.episodes, episode_steps=self.episode_steps, seed=seed,
                 num_envs=self.num_envs, workers=self.workers, generator_seed=seed + WORKER_STREAM,
             )
 

@@ -3,6 +3,7 @@
 from torchrl_il.envs.batched import BatchedDMControlEnv
 from torchrl_il.envs.make import EnvSource, as_env, make_env
 from torchrl_il.envs.point_mass_obstacle import obstacle_outcome
+from torchrl_il.envs.pool import EnvPool
 from torchrl_il.envs.registry import (
     TaskSpec,
     action_bounds,
@@ -12,6 +13,7 @@ from torchrl_il.envs.registry import (
     list_tasks,
     observation_layout,
     register_task,
+    seeds_task_only,
     suite_builder,
     velocity_dims,
 )
@@ -20,6 +22,7 @@ from torchrl_il.envs import tasks as _builtin_tasks  # noqa: F401  (registers th
 
 __all__ = [
     "BatchedDMControlEnv",
+    "EnvPool",
     "EnvSource",
     "PreviousAction",
     "TaskSpec",
@@ -33,6 +36,7 @@ __all__ = [
     "observation_layout",
     "obstacle_outcome",
     "register_task",
+    "seeds_task_only",
     "suite_builder",
     "velocity_dims",
 ]

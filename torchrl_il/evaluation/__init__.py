@@ -2,6 +2,7 @@
 
 from torchrl_il.evaluation.evaluate import (
     EvalResult,
+    LabelledPolicy,
     alive_mask,
     disagreement,
     episode_costs,
@@ -10,6 +11,7 @@ from torchrl_il.evaluation.evaluate import (
     normalized_return,
     rollout,
 )
+from torchrl_il.evaluation.reference import ReferenceCache
 
-__all__ = ["alive_mask", "disagreement", "episode_costs", "EvalResult", "evaluate", "labelled_rollout",
-           "normalized_return", "rollout"]
+__all__ = ["alive_mask", "disagreement", "episode_costs", "EvalResult", "evaluate", "LabelledPolicy",
+           "labelled_rollout", "normalized_return", "ReferenceCache", "rollout"]

@@ -8,6 +8,7 @@ expert being queried on exactly those states.
 
 from __future__ import annotations
 
+import contextlib
 from dataclasses import asdict, dataclass
 
 import torch
@@ -126,12 +127,14 @@ class LabelledPolicy(TensorDictModuleBase):
     the same action without the TensorDict round trip); any other policy, and any
     policy when sampling, acts through its TensorDict interface.
 
-    ``spec`` declares the two entries an evaluation reads, ``"action"`` and
-    ``"expert_action"``; with it, TorchRL's ``Collector`` does not call the policy
-    once more to find its outputs, a call that would draw from the policy's random
-    state (a sampling policy's, a uniform random policy's generator) before the
-    first step. What else the policy and the expert write (a recurrent state, the
-    expert's memory) travels through the environment's primers as usual.
+    ``spec`` declares the entries an evaluation reads, ``"action"`` and
+    ``"expert_action"``. TorchRL's ``Collector`` may call its policy once before the
+    first step to learn what it writes; under :meth:`probing` that call is answered
+    from the spec, without running the policy or the expert, whose random draws (a
+    sampling policy's, a uniform random policy's or a noisy expert's generator)
+    would otherwise be shifted by one step. What else the policy and the expert
+    write (a recurrent state, the expert's memory) travels through the
+    environment's primers as usual.
 
     Args:
         policy: writes ``"action"``.
@@ -152,8 +155,20 @@ class LabelledPolicy(TensorDictModuleBase):
         self.out_keys = [keys.ACTION] if expert is None else [keys.ACTION, keys.EXPERT_ACTION]
         self.spec = Composite({key: action_spec.clone() for key in self.out_keys},
                               shape=action_spec.shape[:-1])
+        self._probing = False
+
+    @contextlib.contextmanager
+    def probing(self):
+        """Within the block, a call writes zeros of :attr:`spec` and runs nothing."""
+        self._probing = True
+        try:
+            yield self
+        finally:
+            self._probing = False
 
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
+        if self._probing:
+            return tensordict.update(self.spec.zero())
         with set_interaction_type(self.interaction):
             if self._direct is not None:
                 in_key, mode = self._direct
@@ -174,9 +189,10 @@ def _side_by_side(env: EnvBase, policy: LabelledPolicy, max_steps: int) -> Tenso
     """
     num_envs = _episodes_of(env)
     frames = num_envs * max_steps
-    collector = Collector(env, policy, frames_per_batch=frames, total_frames=frames, split_trajs=False,
-                          trust_policy=True, track_traj_ids=False, return_same_td=True,
-                          exploration_type=policy.interaction)
+    with policy.probing():
+        collector = Collector(env, policy, frames_per_batch=frames, total_frames=frames, split_trajs=False,
+                              trust_policy=True, track_traj_ids=False, return_same_td=True,
+                              exploration_type=policy.interaction)
     try:
         with torch.no_grad():
             batch = next(iter(collector)).clone()
