@@ -26,6 +26,7 @@ The batched environment, the fast path of TorchRL's ``SerialEnv`` over
 from __future__ import annotations
 
 import contextlib
+import os
 import warnings
 from collections.abc import Callable, Iterator, Sequence
 from typing import Literal
@@ -35,6 +36,7 @@ from tensordict import TensorDict
 from tensordict.utils import NestedKey
 from torchrl.objectives import LossModule
 
+from torchrl_il.cache import cache_dir
 from torchrl_il.policies.gaussian import tanh_normal_parts
 from torchrl_il.objectives.bc import tanh_normal_log_prob
 from torchrl_il.policies.mode_function import deterministic_action_fn
@@ -46,6 +48,7 @@ __all__ = [
     "deterministic_action_fn",
     "is_plain_adam",
     "matmul_precision",
+    "persistent_compile_cache",
     "summed_loss",
     "tanh_normal_parts",
     "tanh_normal_log_prob",
@@ -146,6 +149,22 @@ def adam_update_(
         param.sub_(lr / bias_correction1 * exp_avg / denom)
 
 
+def persistent_compile_cache() -> None:
+    """Keeps torch's compile caches in the library's cache folder, across runs and reboots.
+
+    Inductor's FX graph cache and AOTAutograd's cache are on by default, in a folder
+    under the system's temporary directory; pointing ``TORCHINDUCTOR_CACHE_DIR`` at
+    ``<cache folder>/inductor`` (:mod:`torchrl_il.cache`) keeps them where the
+    library's other caches are. A folder the user chose is left alone, and with
+    ``TORCHRL_IL_CACHE=off`` torch keeps its default.
+    """
+    if "TORCHINDUCTOR_CACHE_DIR" in os.environ:
+        return
+    folder = cache_dir("inductor")
+    if folder is not None:
+        os.environ["TORCHINDUCTOR_CACHE_DIR"] = str(folder)
+
+
 class CompiledAdamStep:
     """One gradient step of ``loss_module`` under ``optimizer`` as a single compiled graph.
 
@@ -204,6 +223,7 @@ class CompiledAdamStep:
         self._adam_cache: tuple[list[torch.Tensor], ...] | None = None
         self._compiled: Callable | None = None
         if compile:
+            persistent_compile_cache()
             # Guards on the modules' attributes would cost more than the step; the step
             # runs only in training mode (the caller checks), and parameters and buffers
             # are read afresh on every call.

@@ -1,0 +1,184 @@
+"""Where the wall time of one default DAgger run goes, beside the same run of another checkout.
+
+Runs ``scripts/train.py env=cartpole_swingup algo=dagger seed=0 logger=none`` (the
+defaults otherwise, one torch thread) in a fresh process, and splits its wall time
+into start-up (interpreter, imports, Hydra, until the run starts), environment
+builds, collection, training, evaluation (the reference runs included), saving
+(checkpoints, rounds, results) and the rest. Each phase is the time spent inside the
+library functions that do it, less the time of other phases nested in them, so the
+phases add up to the wall time.
+
+With ``--baseline-src DIR`` (a checkout of another commit, e.g. made by
+``git worktree add /tmp/before <commit>``) the same run of that code is measured in
+the same invocation, on the same machine, and the two runs' metrics are compared
+(``results.json``: the final evaluation and every round's). Reference evaluations
+are cached on disk (:mod:`torchrl_il.evaluation.reference`): the current code runs
+with an empty cache (the first job of a sweep) and again with the cache it filled
+(every later job).
+
+Usage:
+    python benchmarks/bench_run.py --baseline-src /tmp/before
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+OVERRIDES = ["env=cartpole_swingup", "algo=dagger", "seed=0", "logger=none", "train.threads=1",
+             "train.progress=false"]
+PHASES = ("start-up", "env builds", "collection", "training", "evaluation", "saving", "other")
+
+# Which library functions make up each phase; a name missing from a checkout is skipped.
+INSTRUMENTED = {
+    "env builds": ["torchrl_il.envs.batched:BatchedDMControlEnv.__init__",
+                   "torchrl_il.envs.batched:BatchedDMControlEnv._set_seed",
+                   "torchrl_il.envs.batched:BatchedDMControlEnv.reseed",
+                   "torchrl_il.envs.make:make_env"],
+    "collection": ["torchrl_il.collectors.rollouts:collect_rollouts",
+                   "torchrl_il.collectors.demonstrations:collect_demonstrations",
+                   "torchrl_il.collectors.corrective:collect_corrective"],
+    "training": ["torchrl_il.trainers.bc:BCTrainer.train"],
+    "evaluation": ["torchrl_il.evaluation.evaluate:evaluate"],
+    "saving": ["torchrl_il.trainers.checkpoint:save_checkpoint", "torchrl_il.trainers.bc:BCTrainer.save",
+               "torchrl_il.data.aggregation:RoundStore.write_round", "torchrl_il.data.aggregation:RoundStore.commit",
+               "torchrl_il.io:atomic_write_json"],
+}
+
+# The child: instruments the library, then runs scripts/train.py as __main__.
+CHILD = r'''
+import functools, importlib, json, os, runpy, sys, time
+from collections import defaultdict
+started = time.time()
+src = os.environ["BENCH_SRC"]
+sys.path.insert(0, src)
+acc, stack, clock = defaultdict(float), ["start-up"], [time.perf_counter()]
+
+def switch(push=None):
+    now = time.perf_counter()
+    acc[stack[-1]] += now - clock[0]
+    clock[0] = now
+    if push is None:
+        stack.pop()
+    else:
+        stack.append(push)
+
+def timed(phase, fn):
+    @functools.wraps(fn)
+    def wrapper(*args, **kwargs):
+        switch(phase)
+        try:
+            return fn(*args, **kwargs)
+        finally:
+            switch()
+    return wrapper
+
+import torchrl_il.cli, torchrl_il.experiment  # noqa: E401  (the package, as the script loads it)
+replaced = {}
+for phase, names in json.loads(os.environ["BENCH_PHASES"]).items():
+    for name in names:
+        module_name, qualname = name.split(":")
+        try:
+            owner = importlib.import_module(module_name)
+        except ImportError:
+            continue
+        *path, attr = qualname.split(".")
+        for part in path:
+            owner = getattr(owner, part, None)
+        if owner is None or not hasattr(owner, attr):
+            continue
+        original = getattr(owner, attr)
+        wrapped = timed(phase, original)
+        setattr(owner, attr, wrapped)
+        replaced[id(original)] = wrapped
+for module in list(sys.modules.values()):  # names imported elsewhere, from torchrl_il.x import f
+    if getattr(module, "__name__", "").startswith("torchrl_il"):
+        for attr, value in list(vars(module).items()):
+            if id(value) in replaced and not isinstance(value, type):
+                setattr(module, attr, replaced[id(value)])
+run = torchrl_il.experiment.run
+
+def run_timed(*args, **kwargs):
+    switch("other")
+    try:
+        return run(*args, **kwargs)
+    finally:
+        switch()
+        with open(os.environ["BENCH_OUT"], "w") as f:
+            json.dump({"started": started, "phases": dict(acc)}, f)
+
+torchrl_il.experiment.run = run_timed
+torchrl_il.cli.run = run_timed
+sys.argv = [os.path.join(src, "scripts", "train.py"), *json.loads(os.environ["BENCH_ARGS"])]
+runpy.run_path(sys.argv[0], run_name="__main__")
+'''
+
+
+def measure(src: Path, work: Path, name: str, cache: Path) -> dict:
+    """One run of the checkout at ``src``: its phases, wall time and results."""
+    run_dir, out = work / name, work / f"{name}.json"
+    env = dict(os.environ, BENCH_SRC=str(src), BENCH_OUT=str(out), BENCH_PHASES=json.dumps(INSTRUMENTED),
+               BENCH_ARGS=json.dumps([*OVERRIDES, f"hydra.run.dir={run_dir}"]), TORCHRL_IL_CACHE=str(cache),
+               OMP_NUM_THREADS="1", PYTHONPATH=str(src))
+    start = time.time()
+    subprocess.run([sys.executable, "-c", CHILD], env=env, check=True, capture_output=True, text=True)
+    wall = time.time() - start
+    report = json.loads(out.read_text())
+    phases = dict(report["phases"])
+    # The interpreter's own start, before the child's first line, is start-up too;
+    # what follows the run (the process exiting) is the rest.
+    phases["start-up"] = phases.get("start-up", 0.0) + report["started"] - start
+    phases["other"] = phases.get("other", 0.0) + wall - sum(phases.values())
+    results = json.loads((run_dir / "results.json").read_text())
+    return {"wall": wall, "phases": phases, "results": results}
+
+
+def metrics(results: dict) -> dict:
+    """What must not change: the final evaluation and every round's, the references, the data counts."""
+    def evals(e: dict) -> dict:
+        return {k: e[k] for k in ("return_mean", "return_std", "normalized_return", "disagreement_rate")}
+    return {"eval": evals(results["eval"]), "rounds": [evals(r["eval"]) for r in results["rounds"]],
+            "expert": results["expert"], "random": results["random"], "data": results["data"],
+            "eval_sample": evals(results["eval_sample"])}
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--baseline-src", type=Path, help="a checkout of the code to compare against")
+    args = parser.parse_args()
+    columns = {}
+    with tempfile.TemporaryDirectory() as tmp:
+        work, cache = Path(tmp), Path(tmp) / "cache"
+        if args.baseline_src is not None:
+            columns["before"] = measure(args.baseline_src.resolve(), work, "before", cache / "before")
+        columns["now, cold cache"] = measure(ROOT, work, "cold", cache / "now")
+        columns["now, warm cache"] = measure(ROOT, work, "warm", cache / "now")
+    print(f"$ python scripts/train.py {' '.join(OVERRIDES)}: wall seconds by phase, one process per column")
+    print(f"{'phase':12s}" + "".join(f"{name:>18s}" for name in columns))
+    for phase in PHASES:
+        print(f"{phase:12s}" + "".join(f"{c['phases'].get(phase, 0.0):18.1f}" for c in columns.values()))
+    print(f"{'total':12s}" + "".join(f"{c['wall']:18.1f}" for c in columns.values()))
+    if "before" in columns:
+        before = columns["before"]["wall"]
+        print(f"{'x faster':12s}" + "".join(f"{before / c['wall']:18.2f}" for c in columns.values()))
+    for name, c in columns.items():
+        share = (c["phases"]["evaluation"] + c["phases"]["env builds"]) / c["wall"]
+        print(f"{name}: evaluation + env builds = {share:.0%} of the run")
+    reference = metrics(next(iter(columns.values()))["results"])
+    same = all(metrics(c["results"]) == reference for c in columns.values())
+    print(f"same results.json metrics in every column (final and per-round evaluations, references, data): "
+          f"{'yes' if same else 'NO'}")
+    print(f"nproc: {os.cpu_count()}, load average after: {' '.join(f'{x:.2f}' for x in os.getloadavg())}")
+    if not same:
+        sys.exit(1)
+
+
+if __name__ == "__main__":
+    main()
