@@ -42,7 +42,9 @@ class LossData:
 
     :func:`make_replay_buffer` and :class:`BCTrainer` read it through :meth:`of`, which
     gives a :class:`~torchrl_il.objectives.BackboneLoss` its backbone's needs, an
-    :class:`~torchrl_il.objectives.EnsembleBCLoss` its members' and any
+    :class:`~torchrl_il.objectives.EnsembleBCLoss` its members' (and, once fitted,
+    whether their losses run as one vmapped call:
+    :meth:`~torchrl_il.objectives.EnsembleBCLoss.check_vectorized`) and any
     other loss the plain ones (no preparation, independent transitions, the actor's
     input normalizers fitted on the observations). A loss of another shape passes its
     own ``LossData`` to both.
@@ -81,12 +83,15 @@ class LossData:
             # The members sit behind one backbone configuration (a window backbone has no
             # parameters), so the first member's preparation serves all; each fits its own inputs.
             members = [cls.of(member) for member in loss.member_losses]
+            first = members[0]
 
             def fit_members(data: TensorDictBase) -> None:
                 for member in members:
                     member.fit_normalizers(data)
+                if first.sequence_length is None:
+                    # Whether the members' losses vmap is found eagerly, before a compiled step relies on it.
+                    loss.check_vectorized(data[:2])
 
-            first = members[0]
             return cls(fit_normalizers=fit_members, prepare=first.prepare, sequence_length=first.sequence_length,
                        slice_from=first.slice_from)
 
