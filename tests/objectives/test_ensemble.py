@@ -55,8 +55,7 @@ def test_losses_that_draw_random_numbers_are_found_without_drawing():
                                     action_spec=ACT))
     batch = episodes(4).select(*loss.in_keys, strict=False)
     state = torch.get_rng_state()
-    with pytest.warns(UserWarning, match="torch.vmap"):
-        assert not loss.check_vectorized(batch)
+    assert not loss.check_vectorized(batch)
     assert torch.equal(torch.get_rng_state(), state)
     assert torch.isfinite(loss(batch)["loss_bc"])  # one after the other
 

@@ -110,7 +110,7 @@ def test_heads_that_draw_random_numbers_act_one_by_one_as_before():
     ensemble = EnsemblePolicy(members, action_spec=ACT)
     td = TensorDict({keys.OBSERVATION: torch.randn(4, 6)}, [4])
     torch.manual_seed(1)
-    with torch.no_grad(), pytest.warns(UserWarning, match="torch.vmap"):
+    with torch.no_grad():
         first = ensemble.member_actions(td)
     torch.manual_seed(1)
     with torch.no_grad():

@@ -22,7 +22,7 @@ module's state dict is the members' as before.
 
 from __future__ import annotations
 
-import warnings
+import logging
 from collections.abc import Callable, Sequence
 
 import torch
@@ -34,6 +34,8 @@ from torchrl.data import TensorSpec
 
 from torchrl_il import keys
 from torchrl_il.envs.registry import action_bounds
+
+log = logging.getLogger(__name__)
 
 __all__ = ["EnsemblePolicy", "VectorizedMembers"]
 
@@ -79,7 +81,7 @@ class VectorizedMembers:
     A module that draws random numbers (a latent head's latent, the common random
     numbers of a best-of-N rule) or branches on tensor values cannot run under
     ``torch.vmap``, and its draws could not be those of the modules run one by one: the
-    first such call warns and returns ``None``, as every call does from then on, and the
+    first such call logs why (at debug level) and returns ``None``, as every call does from then on, and the
     caller runs the modules one after the other.
 
     Args:
@@ -161,11 +163,9 @@ class VectorizedMembers:
             return self._vmapped(inputs, outputs)
         except RuntimeError as err:
             self.reason = f"{type(err).__name__}: {str(err).splitlines()[0] if str(err) else ''}"
-            warnings.warn(
-                f"the {len(self.modules)} {type(self.modules[0]).__name__} modules cannot run as one "
-                f"torch.vmap call ({self.reason}); they run one after the other",
-                stacklevel=3,
-            )
+            # Nothing for the user to act on: the modules run one by one, as they always did.
+            log.debug("the %d %s modules cannot run as one torch.vmap call (%s); they run one after the other",
+                      len(self.modules), type(self.modules[0]).__name__, self.reason)
             return None
 
 
