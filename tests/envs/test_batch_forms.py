@@ -1,8 +1,9 @@
 """The fast paths of the batched environment give the values of the plain one, bit for bit.
 
-Three shortcuts are checked on every registered task: the batch forms of the
-rewards and observations, a batch built by copying the first environment's compiled
-model, and a batch re-seeded in place rather than rebuilt.
+The shortcuts are checked on every registered task: the batch forms of the rewards
+and observations with the physics stepped by direct MuJoCo calls, a batch built by
+copying the first environment's compiled model, and a batch re-seeded in place
+rather than rebuilt.
 """
 
 import pytest
@@ -18,7 +19,7 @@ STEPS = 130  # two resets at the 60-step cut
 def _plain(task: str, seed: int, num_envs: int = 3) -> BatchedDMControlEnv:
     builder = get_task(task).builder
     # A plain function: not marked, so every environment is built by the builder.
-    return BatchedDMControlEnv(lambda s: builder(s), num_envs, seed=seed, max_episode_steps=60, batch_forms=False)
+    return BatchedDMControlEnv(lambda s: builder(s), num_envs, seed=seed, max_episode_steps=60, fast_paths=False)
 
 
 def _fast(task: str, seed: int, num_envs: int = 3) -> BatchedDMControlEnv:
@@ -81,3 +82,14 @@ def test_tasks_configured_apart_get_no_form():
 
     envs = [suite.load("cartpole", "balance"), suite.load("cartpole", "balance_sparse")]
     assert batch_form(envs, {"position": slice(0, 3), "velocity": slice(3, 5)}) is None
+
+
+@pytest.mark.parametrize("fast", [True, False])
+def test_a_diverging_simulation_raises_physics_error(fast):
+    import numpy as np
+
+    env = BatchedDMControlEnv(get_task("cartpole_swingup").builder, 3, fast_paths=fast)
+    td = env.reset()
+    env._envs[1].physics.data.qvel[:] = np.inf
+    with pytest.raises(control.PhysicsError, match="Physics state is invalid"):
+        env.step(td.set("action", torch.zeros(3, 1)))

@@ -13,8 +13,12 @@ step builds one TensorDict of a few tensors.
 import copy
 from collections.abc import Callable
 
+import logging
+
+import mujoco
 import numpy as np
 import torch
+from dm_control.mujoco import engine
 from dm_control.rl import control
 from dm_env import specs as dm_specs
 from tensordict import TensorDict, TensorDictBase
@@ -77,6 +81,48 @@ def _copy_environment(env: control.Environment, seed: int) -> control.Environmen
     return clone
 
 
+log = logging.getLogger(__name__)
+
+
+def _physics_step(physics: engine.Physics, nstep: int) -> Callable[[], None] | None:
+    """``physics.step(nstep)`` as direct MuJoCo calls, or ``None`` where it is overridden.
+
+    The body of ``dm_control.mujoco.Physics.step`` without its per-call check of
+    MuJoCo's warning counters, which :class:`BatchedDMControlEnv` makes once per
+    batch (:func:`_check_physics`); the same calls on the same state.
+    """
+    if type(physics).step is not engine.Physics.step:
+        return None
+    model, data = physics.model.ptr, physics.data.ptr
+    if not physics.legacy_step:
+        return lambda: mujoco.mj_step(model, data, nstep)
+    if physics.model.opt.integrator == mujoco.mjtIntegrator.mjINT_RK4.value:
+        def step() -> None:
+            mujoco.mj_step(model, data, nstep)
+            mujoco.mj_step1(model, data)
+    else:
+        def step() -> None:
+            mujoco.mj_step2(model, data)
+            if nstep > 1:
+                mujoco.mj_step(model, data, nstep - 1)
+            mujoco.mj_step1(model, data)
+    return step
+
+
+def _check_physics(physics: list[engine.Physics], before: np.ndarray) -> None:
+    """What ``Physics.check_invalid_state`` does after a step, for a batch: ``PhysicsError`` on a new warning."""
+    after = np.stack([p.data.warning.number for p in physics])
+    new = after > before
+    if not new.any():
+        return
+    i = int(np.flatnonzero(new.any(-1))[0])
+    names = ", ".join(np.compress(new[i], list(mujoco.mjtWarning.__members__)))
+    message = engine._INVALID_PHYSICS_STATE.format(warning_names=names)  # noqa: SLF001
+    if physics[i]._warnings_cause_exception:  # noqa: SLF001
+        raise control.PhysicsError(message)
+    log.warning(message)
+
+
 class BatchedDMControlEnv(EnvBase):
     """``num_envs`` dm-control environments stepped together in one process.
 
@@ -115,9 +161,11 @@ class BatchedDMControlEnv(EnvBase):
             truncation, as the task's own time limit is); ``None`` keeps the
             task's limit.
         device: Device of the returned tensors; stepping is on the CPU.
-        batch_forms: compute rewards and observations with the task's batch
-            form where it has one (:mod:`torchrl_il.envs.batch_forms`, the same
-            values), rather than environment by environment.
+        fast_paths: compute rewards and observations with the task's batch
+            form where it has one (:mod:`torchrl_il.envs.batch_forms`), and step
+            the physics by direct MuJoCo calls with one check of its warnings per
+            batch; the same values as stepping environment by environment with
+            dm-control's own methods, which ``False`` does.
 
     Examples:
         >>> from dm_control import suite
@@ -138,7 +186,7 @@ class BatchedDMControlEnv(EnvBase):
         seed: int = 0,
         max_episode_steps: int | None = None,
         device: torch.device | str | None = None,
-        batch_forms: bool = True,
+        fast_paths: bool = True,
     ) -> None:
         if max_episode_steps is not None and max_episode_steps < 1:
             raise ValueError(f"max_episode_steps must be at least 1, got {max_episode_steps}")
@@ -146,7 +194,7 @@ class BatchedDMControlEnv(EnvBase):
         self.max_episode_steps = max_episode_steps
         self.env_fn = env_fn
         self.num_envs = num_envs
-        self.use_batch_forms = batch_forms
+        self.fast_paths = fast_paths
         self._envs = self._build(seed)
         self._obs_layout = self._observation_layout(self._envs[0])
         obs_dim = self._obs_layout[-1][1].stop if self._obs_layout else 0
@@ -205,8 +253,11 @@ class BatchedDMControlEnv(EnvBase):
             (env.task, env.physics, env._n_sub_steps, self._obs[i])
             for i, env in enumerate(self._envs)
         ]
+        self._physics = [env.physics for env in self._envs]
+        steps = [_physics_step(env.physics, env._n_sub_steps) for env in self._envs]
+        self._physics_steps = None if not self.fast_paths or None in steps else steps
         layout = {key: columns for key, columns, _ in self._observation_layout(self._envs[0])}
-        self._batch_form = batch_form(self._envs, layout) if self.use_batch_forms else None
+        self._batch_form = batch_form(self._envs, layout) if self.fast_paths else None
 
     @staticmethod
     def _observation_layout(
@@ -328,13 +379,20 @@ class BatchedDMControlEnv(EnvBase):
         at_limit = (self._step_count >= self._step_limits).tolist()
         obs_layout = self._obs_layout
         form = self._batch_form
+        physics_steps = self._physics_steps
+        if physics_steps is not None:
+            warnings_before = np.stack([p.data.warning.number for p in self._physics])
         for i, (task, physics, n_sub_steps, obs_row) in enumerate(self._per_env):
-            # The body of control.Environment.step, in its order. physics.step
-            # keeps its check_invalid_state, so a diverging simulation raises
-            # PhysicsError as it does there. With a batch form, the reward and
-            # observation (functions of the physics alone) come after the loop.
+            # The body of control.Environment.step, in its order. A diverging
+            # simulation raises PhysicsError as physics.step does there: its check
+            # of MuJoCo's warnings is made once for the batch, right after the
+            # physics. With a batch form, the reward and observation (functions of
+            # the physics alone) come after the loop.
             task.before_step(actions[i], physics)
-            physics.step(n_sub_steps)
+            if physics_steps is None:
+                physics.step(n_sub_steps)
+            else:
+                physics_steps[i]()
             task.after_step(physics)
             if form is None:
                 reward[i] = task.get_reward(physics)
@@ -354,6 +412,8 @@ class BatchedDMControlEnv(EnvBase):
                         truncated[i] = True
                     else:
                         terminated[i] = True
+        if physics_steps is not None:
+            _check_physics(self._physics, warnings_before)
         if form is not None:
             reward[:] = form.reward()
             form.observe(self._obs)

@@ -8,14 +8,12 @@ expert being queried on exactly those states.
 
 from __future__ import annotations
 
-import contextlib
 from dataclasses import asdict, dataclass
 
 import torch
-from tensordict import TensorDictBase
+from tensordict import TensorDict, TensorDictBase
 from tensordict.nn import InteractionType, TensorDictModuleBase, set_interaction_type
-from torchrl.collectors import Collector
-from torchrl.data import Composite, TensorSpec
+from torchrl.data import TensorSpec
 from torchrl.envs import EnvBase
 
 from torchrl_il import keys
@@ -127,24 +125,14 @@ class LabelledPolicy(TensorDictModuleBase):
     the same action without the TensorDict round trip); any other policy, and any
     policy when sampling, acts through its TensorDict interface.
 
-    ``spec`` declares the entries an evaluation reads, ``"action"`` and
-    ``"expert_action"``. TorchRL's ``Collector`` may call its policy once before the
-    first step to learn what it writes; under :meth:`probing` that call is answered
-    from the spec, without running the policy or the expert, whose random draws (a
-    sampling policy's, a uniform random policy's or a noisy expert's generator)
-    would otherwise be shifted by one step. What else the policy and the expert
-    write (a recurrent state, the expert's memory) travels through the
-    environment's primers as usual.
-
     Args:
         policy: writes ``"action"``.
         expert: writes ``"expert_action"``, or ``None``.
-        action_spec: the environment's (batched) action spec.
         interaction: ``"deterministic"`` or ``"random"``.
     """
 
     def __init__(self, policy: TensorDictModuleBase, expert: TensorDictModuleBase | None = None, *,
-                 action_spec: TensorSpec, interaction: str = "deterministic") -> None:
+                 interaction: str = "deterministic") -> None:
         super().__init__()
         self.policy = policy
         self.expert = expert
@@ -153,22 +141,8 @@ class LabelledPolicy(TensorDictModuleBase):
         modules = [policy] if expert is None else [policy, expert]
         self.in_keys = list(dict.fromkeys(k for m in modules for k in m.in_keys))
         self.out_keys = [keys.ACTION] if expert is None else [keys.ACTION, keys.EXPERT_ACTION]
-        self.spec = Composite({key: action_spec.clone() for key in self.out_keys},
-                              shape=action_spec.shape[:-1])
-        self._probing = False
-
-    @contextlib.contextmanager
-    def probing(self):
-        """Within the block, a call writes zeros of :attr:`spec` and runs nothing."""
-        self._probing = True
-        try:
-            yield self
-        finally:
-            self._probing = False
 
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
-        if self._probing:
-            return tensordict.update(self.spec.zero())
         with set_interaction_type(self.interaction):
             if self._direct is not None:
                 in_key, mode = self._direct
@@ -180,25 +154,35 @@ class LabelledPolicy(TensorDictModuleBase):
         return tensordict
 
 
-def _side_by_side(env: EnvBase, policy: LabelledPolicy, max_steps: int) -> TensorDictBase:
-    """``max_steps`` steps of every environment of the batch, through TorchRL's ``Collector``.
+#: What an evaluation keeps of each step: the state, the actions, and what followed.
+EVALUATION_KEYS = (keys.OBSERVATION, keys.ACTION, keys.EXPERT_ACTION, keys.IS_INIT, keys.STEP_COUNT,
+                   (keys.NEXT, keys.OBSERVATION), (keys.NEXT, keys.REWARD), (keys.NEXT, keys.DONE),
+                   (keys.NEXT, keys.TERMINATED), (keys.NEXT, keys.TRUNCATED))
 
-    The collection path (:func:`~torchrl_il.collectors.collect_episodes`): one batch of
-    ``[num_envs, max_steps]`` frames, an environment that is done reset in place, as
-    ``env.rollout(max_steps, break_when_any_done=False)`` does; the same transitions.
+
+def _side_by_side(env: EnvBase, policy: LabelledPolicy, max_steps: int) -> TensorDictBase:
+    """``max_steps`` steps of every environment of the batch: ``[num_envs, max_steps]`` transitions.
+
+    The loop of TorchRL's ``Collector`` and of ``env.rollout(max_steps,
+    break_when_any_done=False)``: reset, then the policy and
+    ``env.step_and_maybe_reset`` at every step (an environment that is done starts
+    its next episode in place), so the same transitions. Only
+    :data:`EVALUATION_KEYS` are kept, as tensors stacked once at the end, rather than
+    a TensorDict per step written into a preallocated buffer of every entry.
     """
-    num_envs = _episodes_of(env)
-    frames = num_envs * max_steps
-    with policy.probing():
-        collector = Collector(env, policy, frames_per_batch=frames, total_frames=frames, split_trajs=False,
-                              trust_policy=True, track_traj_ids=False, return_same_td=True,
-                              exploration_type=policy.interaction)
-    try:
-        with torch.no_grad():
-            batch = next(iter(collector)).clone()
-    finally:
-        collector.shutdown(close_env=False)
-    return batch.reshape(num_envs, max_steps) if env.batch_size else batch.reshape(1, max_steps)
+    batch = env.batch_size
+    with torch.no_grad(), set_interaction_type(policy.interaction):
+        tensordict = env.reset()
+        steps: list[TensorDictBase] = []
+        for _ in range(max_steps):
+            tensordict = policy(tensordict)
+            tensordict, next_tensordict = env.step_and_maybe_reset(tensordict)
+            steps.append(tensordict)
+            tensordict = next_tensordict
+    wanted = [key for key in EVALUATION_KEYS if key in steps[0].keys(include_nested=True)]
+    data = TensorDict({key: torch.stack([step.get(key) for step in steps], len(batch)) for key in wanted},
+                      batch_size=(*batch, max_steps))
+    return data if batch else data.unsqueeze(0)
 
 
 def labelled_rollout(
@@ -240,8 +224,7 @@ def labelled_rollout(
             if transform is not None:
                 env = env.append_transform(transform)
     # The policy acts; the expert, after it, only labels the same states.
-    data = _side_by_side(env, LabelledPolicy(policy, expert, action_spec=env.action_spec, interaction=interaction),
-                         max_steps)
+    data = _side_by_side(env, LabelledPolicy(policy, expert, interaction=interaction), max_steps)
     if built:
         env.close()
     return data, env.action_spec
