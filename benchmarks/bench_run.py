@@ -8,16 +8,16 @@ builds, collection, training, evaluation (the reference runs included), saving
 library functions that do it, less the time of other phases nested in them, so the
 phases add up to the wall time.
 
-With ``--baseline-src DIR`` (a checkout of another commit, e.g. made by
-``git worktree add /tmp/before <commit>``) the same run of that code is measured in
-the same invocation, on the same machine, and the two runs' metrics are compared
+With ``--baseline COMMIT`` (checked out for the run in a temporary ``git worktree``)
+or ``--baseline-src DIR`` (a checkout of another commit) the same run of that code is
+measured in the same invocation, on the same machine, and the two runs' metrics are compared
 (``results.json``: the final evaluation and every round's). Reference evaluations
 are cached on disk (:mod:`torchrl_il.evaluation.reference`): the current code runs
 with an empty cache (the first job of a sweep) and again with the cache it filled
 (every later job).
 
 Usage:
-    python benchmarks/bench_run.py --baseline-src /tmp/before
+    python benchmarks/bench_run.py --baseline 55c1c27
 """
 
 from __future__ import annotations
@@ -151,15 +151,25 @@ def metrics(results: dict) -> dict:
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--baseline", help="a commit of this repository to compare against")
     parser.add_argument("--baseline-src", type=Path, help="a checkout of the code to compare against")
     args = parser.parse_args()
     columns = {}
     with tempfile.TemporaryDirectory() as tmp:
         work, cache = Path(tmp), Path(tmp) / "cache"
+        if args.baseline is not None:
+            args.baseline_src = work / "baseline"
+            subprocess.run(["git", "-C", str(ROOT), "worktree", "add", "--detach", str(args.baseline_src),
+                            args.baseline], check=True, capture_output=True)
         if args.baseline_src is not None:
             columns["before"] = measure(args.baseline_src.resolve(), work, "before", cache / "before")
         columns["now, cold cache"] = measure(ROOT, work, "cold", cache / "now")
         columns["now, warm cache"] = measure(ROOT, work, "warm", cache / "now")
+        if args.baseline is not None:
+            subprocess.run(["git", "-C", str(ROOT), "worktree", "remove", "--force", str(args.baseline_src)],
+                           check=True, capture_output=True)
+    if args.baseline is not None:
+        print(f"before: commit {args.baseline}")
     print(f"$ python scripts/train.py {' '.join(OVERRIDES)}: wall seconds by phase, one process per column")
     print(f"{'phase':12s}" + "".join(f"{name:>18s}" for name in columns))
     for phase in PHASES:

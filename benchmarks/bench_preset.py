@@ -1,0 +1,82 @@
+"""Wall time of the interactive preset on one task, this code beside another commit's.
+
+Runs ``scripts/train.py -m +experiment=interactive`` restricted to one task (six
+algorithms x five seeds, the preset's launcher: two jobs at a time, one thread
+each) once with a checkout of ``--baseline COMMIT`` (a temporary ``git worktree``)
+and once with this checkout, one after the other on the same machine, each with an
+empty cache folder. Prints both wall times and checks that every job's metrics
+(the final evaluation and every round's, the references, the data counts) are the
+same.
+
+Usage:
+    python benchmarks/bench_preset.py --baseline 55c1c27 --task cartpole_swingup
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def sweep(src: Path, out: Path, task: str, cache: Path) -> float:
+    """Runs the preset from the checkout ``src`` into ``out``; returns the wall seconds."""
+    env = dict(os.environ, PYTHONPATH=str(src), TORCHRL_IL_CACHE=str(cache))
+    command = [sys.executable, str(src / "scripts" / "train.py"), "-m", "+experiment=interactive",
+               f"hydra.sweeper.params.env={task}", f"hydra.sweep.dir={out}", "logger=none"]
+    start = time.time()
+    subprocess.run(command, env=env, cwd=src, check=True, capture_output=True, text=True)
+    return time.time() - start
+
+
+def job_metrics(out: Path) -> dict[str, dict]:
+    """Each job's metrics that must not change, by job folder."""
+    def evals(e: dict) -> dict:
+        return {k: e[k] for k in ("return_mean", "return_std", "normalized_return", "disagreement_rate")}
+    jobs = {}
+    for path in sorted(out.glob("*/results.json")):
+        r = json.loads(path.read_text())
+        jobs[path.parent.name] = {"eval": evals(r["eval"]), "rounds": [evals(x["eval"]) for x in r["rounds"]],
+                                  "expert": r["expert"], "random": r["random"], "data": r["data"]}
+    return jobs
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--baseline", required=True, help="a commit of this repository to compare against")
+    parser.add_argument("--task", default="cartpole_swingup")
+    args = parser.parse_args()
+    with tempfile.TemporaryDirectory() as tmp:
+        work = Path(tmp)
+        baseline = work / "baseline"
+        subprocess.run(["git", "-C", str(ROOT), "worktree", "add", "--detach", str(baseline), args.baseline],
+                       check=True, capture_output=True)
+        try:
+            before = sweep(baseline, work / "before", args.task, work / "cache-before")
+            now = sweep(ROOT, work / "now", args.task, work / "cache-now")
+        finally:
+            subprocess.run(["git", "-C", str(ROOT), "worktree", "remove", "--force", str(baseline)],
+                           check=True, capture_output=True)
+        old, new = job_metrics(work / "before"), job_metrics(work / "now")
+    same = old == new and len(new) > 0
+    print(f"$ python scripts/train.py -m +experiment=interactive hydra.sweeper.params.env={args.task} logger=none")
+    print(f"{len(new)} jobs (6 algorithms x 5 seeds), 2 at a time, 1 thread each")
+    print(f"  before (commit {args.baseline}): {before / 60:6.1f} min")
+    print(f"  now:                  {now / 60:6.1f} min   {before / now:.2f}x faster")
+    print(f"same metrics in every job (final and per-round evaluations, references, data): {'yes' if same else 'NO'}")
+    print(f"nproc: {os.cpu_count()}, load average after: {' '.join(f'{x:.2f}' for x in os.getloadavg())}")
+    if not same:
+        differing = sorted(k for k in set(old) | set(new) if old.get(k) != new.get(k))
+        print(f"jobs that differ: {', '.join(differing)}")
+        sys.exit(1)
+
+
+if __name__ == "__main__":
+    main()
