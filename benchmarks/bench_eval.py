@@ -21,6 +21,7 @@ Usage:
 from __future__ import annotations
 
 import argparse
+import os
 import time
 
 import torch
@@ -31,6 +32,7 @@ from torchrl_il.collectors import MixturePolicy, collect_rollouts
 from torchrl_il.envs import EnvPool, make_env
 from torchrl_il.evaluation import evaluate, rollout
 from torchrl_il.experts import make_expert
+from torchrl_il.io import write_doc_section
 from torchrl_il.policies import make_policy
 
 
@@ -40,6 +42,7 @@ def main() -> None:
     parser.add_argument("--num-envs", type=int, default=10)
     parser.add_argument("--steps", type=int, default=1000)
     parser.add_argument("--repeats", type=int, default=3)
+    parser.add_argument("--doc", default=None, help="also write the output as a section of this page")
     args = parser.parse_args()
     torch.set_num_threads(1)
     torch.manual_seed(0)
@@ -74,11 +77,18 @@ def main() -> None:
             start = time.perf_counter()
             side()
             best[name] = max(best[name], frames / (time.perf_counter() - start))
-    print(f"{task}, {n} envs x {steps} steps, 2x256 Gaussian learner, scripted expert labelling every step, "
-          f"1 torch thread, frames/s (wall), best of {args.repeats}")
+    lines = [f"{task}, {n} envs x {steps} steps, 2x256 Gaussian learner, scripted expert labelling every step, "
+             f"1 torch thread, frames/s (wall), best of {args.repeats}"]
     collect_rate = best[next(iter(sides))]
     for name, rate in best.items():
-        print(f"  {name:70s} {rate:8.0f} frames/s  {rate / collect_rate:5.2f} of (a)")
+        lines.append(f"  {name:70s} {rate:8.0f} frames/s  {rate / collect_rate:5.2f} of (a)")
+    lines.append(f"nproc: {os.cpu_count()}, load average after: {' '.join(f'{x:.2f}' for x in os.getloadavg())}")
+    print("\n".join(lines))
+    if args.doc:
+        command = (f"python benchmarks/bench_eval.py --task {task} --num-envs {n} --steps {steps} "
+                   f"--repeats {args.repeats}")
+        write_doc_section(args.doc, "evaluation-speed", "\n".join(
+            ["## Evaluation against collection, frames per second", "", "```", f"$ {command}", *lines, "```"]))
 
 
 if __name__ == "__main__":

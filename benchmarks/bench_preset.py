@@ -23,6 +23,8 @@ import tempfile
 import time
 from pathlib import Path
 
+from torchrl_il.io import write_doc_section
+
 ROOT = Path(__file__).resolve().parents[1]
 
 
@@ -52,6 +54,7 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--baseline", required=True, help="a commit of this repository to compare against")
     parser.add_argument("--task", default="cartpole_swingup")
+    parser.add_argument("--doc", default=None, help="also write the output as a section of this page")
     args = parser.parse_args()
     with tempfile.TemporaryDirectory() as tmp:
         work = Path(tmp)
@@ -66,15 +69,22 @@ def main() -> None:
                            check=True, capture_output=True)
         old, new = job_metrics(work / "before"), job_metrics(work / "now")
     same = old == new and len(new) > 0
-    print(f"$ python scripts/train.py -m +experiment=interactive hydra.sweeper.params.env={args.task} logger=none")
-    print(f"{len(new)} jobs (6 algorithms x 5 seeds), 2 at a time, 1 thread each")
-    print(f"  before (commit {args.baseline}): {before / 60:6.1f} min")
-    print(f"  now:                  {now / 60:6.1f} min   {before / now:.2f}x faster")
-    print(f"same metrics in every job (final and per-round evaluations, references, data): {'yes' if same else 'NO'}")
-    print(f"nproc: {os.cpu_count()}, load average after: {' '.join(f'{x:.2f}' for x in os.getloadavg())}")
+    lines = [f"$ python scripts/train.py -m +experiment=interactive hydra.sweeper.params.env={args.task} logger=none",
+             f"{len(new)} jobs (6 algorithms x 5 seeds), 2 at a time, 1 thread each",
+             f"  before (commit {args.baseline}): {before / 60:6.1f} min",
+             f"  now:                    {now / 60:6.1f} min   {before / now:.2f}x faster",
+             f"same metrics in every job (final and per-round evaluations, references, data): "
+             f"{'yes' if same else 'NO'}",
+             f"nproc: {os.cpu_count()}, load average after: {' '.join(f'{x:.2f}' for x in os.getloadavg())}"]
     if not same:
         differing = sorted(k for k in set(old) | set(new) if old.get(k) != new.get(k))
-        print(f"jobs that differ: {', '.join(differing)}")
+        lines.append(f"jobs that differ: {', '.join(differing)}")
+    print("\n".join(lines))
+    if args.doc:
+        command = f"python benchmarks/bench_preset.py --baseline {args.baseline} --task {args.task}"
+        write_doc_section(args.doc, "interactive-preset", "\n".join(
+            ["## The interactive preset on one task", "", "```", f"$ {command}", *lines, "```"]))
+    if not same:
         sys.exit(1)
 
 

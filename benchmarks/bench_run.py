@@ -31,6 +31,8 @@ import tempfile
 import time
 from pathlib import Path
 
+from torchrl_il.io import write_doc_section
+
 ROOT = Path(__file__).resolve().parents[1]
 OVERRIDES = ["env=cartpole_swingup", "algo=dagger", "seed=0", "logger=none", "train.threads=1",
              "train.progress=false"]
@@ -121,12 +123,13 @@ runpy.run_path(sys.argv[0], run_name="__main__")
 '''
 
 
-def measure(src: Path, work: Path, name: str, cache: Path) -> dict:
+def measure(src: Path, work: Path, name: str, cache: Path, extra: tuple[str, ...] = ()) -> dict:
     """One run of the checkout at ``src``: its phases, wall time and results."""
     run_dir, out = work / name, work / f"{name}.json"
     env = dict(os.environ, BENCH_SRC=str(src), BENCH_OUT=str(out), BENCH_PHASES=json.dumps(INSTRUMENTED),
-               BENCH_ARGS=json.dumps([*OVERRIDES, f"hydra.run.dir={run_dir}"]), TORCHRL_IL_CACHE=str(cache),
+               BENCH_ARGS=json.dumps([*OVERRIDES, *extra, f"hydra.run.dir={run_dir}"]), TORCHRL_IL_CACHE=str(cache),
                OMP_NUM_THREADS="1", PYTHONPATH=str(src))
+    env.pop("TORCHINDUCTOR_CACHE_DIR", None)
     start = time.time()
     subprocess.run([sys.executable, "-c", CHILD], env=env, check=True, capture_output=True, text=True)
     wall = time.time() - start
@@ -153,6 +156,7 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--baseline", help="a commit of this repository to compare against")
     parser.add_argument("--baseline-src", type=Path, help="a checkout of the code to compare against")
+    parser.add_argument("--doc", default=None, help="also write the output as a section of this page")
     args = parser.parse_args()
     columns = {}
     with tempfile.TemporaryDirectory() as tmp:
@@ -165,27 +169,35 @@ def main() -> None:
             columns["before"] = measure(args.baseline_src.resolve(), work, "before", cache / "before")
         columns["now, cold cache"] = measure(ROOT, work, "cold", cache / "now")
         columns["now, warm cache"] = measure(ROOT, work, "warm", cache / "now")
+        # train.compile=true, first with an empty compile cache, then with the one it filled.
+        columns["compiled, cold"] = measure(ROOT, work, "compiled-cold", cache / "now", ("train.compile=true",))
+        columns["compiled, warm"] = measure(ROOT, work, "compiled-warm", cache / "now", ("train.compile=true",))
         if args.baseline is not None:
             subprocess.run(["git", "-C", str(ROOT), "worktree", "remove", "--force", str(args.baseline_src)],
                            check=True, capture_output=True)
-    if args.baseline is not None:
-        print(f"before: commit {args.baseline}")
-    print(f"$ python scripts/train.py {' '.join(OVERRIDES)}: wall seconds by phase, one process per column")
-    print(f"{'phase':12s}" + "".join(f"{name:>18s}" for name in columns))
+    lines = [] if args.baseline is None else [f"before: commit {args.baseline}"]
+    lines.append(f"$ python scripts/train.py {' '.join(OVERRIDES)}: wall seconds by phase, one process per column")
+    lines.append(f"{'phase':12s}" + "".join(f"{name:>18s}" for name in columns))
     for phase in PHASES:
-        print(f"{phase:12s}" + "".join(f"{c['phases'].get(phase, 0.0):18.1f}" for c in columns.values()))
-    print(f"{'total':12s}" + "".join(f"{c['wall']:18.1f}" for c in columns.values()))
+        lines.append(f"{phase:12s}" + "".join(f"{c['phases'].get(phase, 0.0):18.1f}" for c in columns.values()))
+    lines.append(f"{'total':12s}" + "".join(f"{c['wall']:18.1f}" for c in columns.values()))
     if "before" in columns:
         before = columns["before"]["wall"]
-        print(f"{'x faster':12s}" + "".join(f"{before / c['wall']:18.2f}" for c in columns.values()))
+        lines.append(f"{'x faster':12s}" + "".join(f"{before / c['wall']:18.2f}" for c in columns.values()))
     for name, c in columns.items():
         share = (c["phases"]["evaluation"] + c["phases"]["env builds"]) / c["wall"]
-        print(f"{name}: evaluation + env builds = {share:.0%} of the run")
+        lines.append(f"{name}: evaluation + env builds = {share:.0%} of the run")
     reference = metrics(next(iter(columns.values()))["results"])
-    same = all(metrics(c["results"]) == reference for c in columns.values())
-    print(f"same results.json metrics in every column (final and per-round evaluations, references, data): "
-          f"{'yes' if same else 'NO'}")
-    print(f"nproc: {os.cpu_count()}, load average after: {' '.join(f'{x:.2f}' for x in os.getloadavg())}")
+    eager = [c for name, c in columns.items() if not name.startswith("compiled")]
+    same = all(metrics(c["results"]) == reference for c in eager)
+    lines.append(f"same results.json metrics in every eager column (final and per-round evaluations, references, "
+                 f"data): {'yes' if same else 'NO'}")
+    lines.append(f"nproc: {os.cpu_count()}, load average after: {' '.join(f'{x:.2f}' for x in os.getloadavg())}")
+    print("\n".join(lines))
+    if args.doc:
+        command = "python benchmarks/bench_run.py" + ("" if args.baseline is None else f" --baseline {args.baseline}")
+        write_doc_section(args.doc, "default-run", "\n".join(
+            ["## One default DAgger run, by phase", "", "```", f"$ {command}", *lines, "```"]))
     if not same:
         sys.exit(1)
 
