@@ -164,3 +164,38 @@ def test_stateful_expert_is_refused():
 def test_bad_arguments_are_refused(kwargs, match):
     with pytest.raises(ValueError, match=match):
         collect_corrective("cartpole_swingup", _expert("cartpole_swingup"), 1, seed=0, **kwargs)
+
+
+def test_a_corrective_round_reads_back_from_its_round_folder(tmp_path):
+    # Corrective labels carry the episode they perturb, drawn anywhere in the round:
+    # the round folder's episode check must accept them (it refused them once, so
+    # every bc_corrective run of the interactive preset failed at its first round).
+    import json
+
+    from hydra import compose, initialize
+
+    from torchrl_il.config import register_configs
+    from torchrl_il.experiment import run
+
+    register_configs()
+    with initialize(version_base=None, config_path="../../conf"):
+        cfg = compose("config", overrides=[
+            "env=cartpole_swingup", "algo=bc_corrective", "algo.rounds=2", "algo.labels_per_round=1000",
+            "algo.episode_steps=250", "algo.steps_per_round=5", "eval.episodes=1", "eval.sample=false",
+            "logger=none", "train.progress=false", "policy=deterministic", "policy.num_cells=[16]"])
+    run(cfg, tmp_path / "run")
+    results = json.loads((tmp_path / "run" / "results.json").read_text())
+    assert [r["data"]["sources"]["corrective"] for r in results["rounds"]] == [500, 500]
+
+
+def test_non_contiguous_episodes_without_corrective_labels_are_still_refused(tmp_path):
+    from torchrl_il.data import DatasetError, RoundStore
+    from torchrl_il.data.sources import tag_round
+
+    demos, _ = _collect("cartpole_swingup", 0.1, 0.5)
+    kept = (keys.OBSERVATION, keys.EXPERT_ACTION, keys.EPISODE, keys.SOURCE)
+    shuffled = demos.select(*kept)[torch.randperm(demos.shape[0], generator=torch.Generator().manual_seed(0))]
+    with RoundStore(tmp_path / "run") as store:
+        store.write_round(0, tag_round(shuffled, 0, 0))
+        with pytest.raises(DatasetError, match="not contiguous"):
+            store.aggregate(1)

@@ -32,6 +32,7 @@ from torchrl_il.data.tensor_files import (
     read_tensordict_storage,
     write_tensor_table,
 )
+from torchrl_il.data.sources import CORRECTIVE
 from torchrl_il.io import atomic_write_json
 
 __all__ = [
@@ -225,7 +226,13 @@ def read_transitions(path: str | Path, metadata: dict, *, first_episode: int | N
         if key not in data.keys(include_nested=True):
             raise DatasetError(f"{meta_file}: the dataset has no {_dotted(key)} tensor")
     _check_specs(data, metadata, meta_file, files)
-    _check_episodes(data.get(keys.EPISODE), metadata["episodes"], files[_key_tuple(keys.EPISODE)], first_episode)
+    # Corrective labels are single perturbed states tagged with the demonstration
+    # episode they perturb: they need not lie next to that episode's transitions.
+    trajectory = None
+    if keys.SOURCE in data.keys():
+        trajectory = data.get(keys.SOURCE).reshape(-1) != CORRECTIVE
+    _check_episodes(data.get(keys.EPISODE), metadata["episodes"], files[_key_tuple(keys.EPISODE)], first_episode,
+                    trajectory)
     for key in FINITE_KEYS:
         if key in data.keys(include_nested=True):
             bad = int((~torch.isfinite(data.get(key))).sum())
@@ -259,7 +266,13 @@ def _check_specs(data: TensorDictBase, metadata: dict, meta_file: Path, files: d
                 )
 
 
-def _check_episodes(episode: torch.Tensor, count: int, file: Path, first: int | None) -> None:
+def _check_episodes(episode: torch.Tensor, count: int, file: Path, first: int | None,
+                    trajectory: torch.Tensor | None = None) -> None:
+    """Refuses episode ids that are not ``count`` contiguous runs of consecutive ids.
+
+    ``trajectory`` marks the transitions of whole episodes; the others (corrective
+    labels) must carry ids of those episodes, wherever they lie.
+    """
     where = f"tensor file {file} (key {keys.EPISODE})"
     if episode.dim() != 1 or episode.dtype not in (torch.int64, torch.int32):
         raise DatasetError(f"{where} must hold one integer id per transition, "
@@ -269,7 +282,8 @@ def _check_episodes(episode: torch.Tensor, count: int, file: Path, first: int | 
         raise DatasetError(f"{where} holds {ids.numel()} episodes, the metadata says {count}")
     if not count:
         return
-    runs = int((episode[1:] != episode[:-1]).sum()) + 1
+    in_episodes = episode if trajectory is None else episode[trajectory]
+    runs = int((in_episodes[1:] != in_episodes[:-1]).sum()) + 1 if in_episodes.numel() else 0
     if runs != count:
         raise DatasetError(f"{where}: episode ids are not contiguous ({count} episodes in {runs} separate runs)")
     low, high = int(ids[0]), int(ids[-1])
