@@ -9,8 +9,10 @@ every visited state, for ``steps`` steps of each environment, one torch thread.
     :class:`~torchrl_il.envs.EnvPool`;
 (b) evaluation: :func:`~torchrl_il.evaluation.evaluate` with the expert, on the same
     pool (what a run does after every round);
-(c) the evaluation of the code before (for reference): TorchRL's ``env.rollout`` of
-    the learner followed by the expert, on a batch built for it.
+(c) the evaluation loop of the code before, for reference: TorchRL's ``env.rollout``
+    of the learner followed by the expert through their TensorDict interfaces, on a
+    batch built for it (with this code's batched environment, so the environment's own
+    speed-ups are in it too).
 
 Each side is repeated and its best rate kept (the machine may be shared).
 
@@ -68,7 +70,7 @@ def main() -> None:
 
     sides = {"(a) collection: collect_rollouts, learner driving, expert labelling": collection,
              "(b) evaluation: evaluate with the expert": evaluation,
-             "(c) evaluation before: env.rollout of learner + expert, batch built": before}
+             "(c) the loop before: env.rollout of learner + expert, batch built": before}
     for side in sides.values():  # warm-up: builds the pool's environments, first calls
         side()
     best = dict.fromkeys(sides, 0.0)

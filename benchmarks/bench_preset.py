@@ -9,7 +9,7 @@ empty cache folder. Prints both wall times and checks that every job's metrics
 same.
 
 Usage:
-    python benchmarks/bench_preset.py --baseline 55c1c27 --task cartpole_swingup
+    python benchmarks/bench_preset.py --baseline 7619d89 --task cartpole_swingup
 """
 
 from __future__ import annotations
@@ -34,8 +34,12 @@ def sweep(src: Path, out: Path, task: str, cache: Path) -> float:
     command = [sys.executable, str(src / "scripts" / "train.py"), "-m", "+experiment=interactive",
                f"hydra.sweeper.params.env={task}", f"hydra.sweep.dir={out}", "logger=none"]
     start = time.time()
-    subprocess.run(command, env=env, cwd=src, check=True, capture_output=True, text=True)
-    return time.time() - start
+    done = subprocess.run(command, env=env, cwd=src, capture_output=True, text=True)
+    wall = time.time() - start
+    if done.returncode != 0:
+        errors = [line for line in done.stderr.splitlines() if "error" in line.lower()] or done.stderr.splitlines()
+        raise SystemExit(f"the sweep of {src} failed (exit {done.returncode}):\n" + "\n".join(errors[-20:]))
+    return wall
 
 
 def job_metrics(out: Path) -> dict[str, dict]:
@@ -55,9 +59,11 @@ def main() -> None:
     parser.add_argument("--baseline", required=True, help="a commit of this repository to compare against")
     parser.add_argument("--task", default="cartpole_swingup")
     parser.add_argument("--doc", default=None, help="also write the output as a section of this page")
+    parser.add_argument("--work", type=Path, default=None, help="keep the sweeps in this folder (default: temporary)")
     args = parser.parse_args()
     with tempfile.TemporaryDirectory() as tmp:
-        work = Path(tmp)
+        work = Path(tmp) if args.work is None else args.work.resolve()
+        work.mkdir(parents=True, exist_ok=True)
         baseline = work / "baseline"
         subprocess.run(["git", "-C", str(ROOT), "worktree", "add", "--detach", str(baseline), args.baseline],
                        check=True, capture_output=True)

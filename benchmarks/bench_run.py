@@ -17,7 +17,7 @@ with an empty cache (the first job of a sweep) and again with the cache it fille
 (every later job).
 
 Usage:
-    python benchmarks/bench_run.py --baseline 55c1c27
+    python benchmarks/bench_run.py --baseline 7619d89
 """
 
 from __future__ import annotations
