@@ -123,17 +123,20 @@ def _results(cfg: DictConfig, resolved: dict, expert_eval, random_eval, outcome,
 def reference_key(cfg: DictConfig, policy: str) -> dict:
     """What the reference evaluation ``policy`` (``"expert"`` or ``"random"``) of a run depends on.
 
-    The task, the expert's kind and settings (with the run seed, which seeds a noisy
-    expert and the random policy), the evaluation seeds and episodes, and the
-    versions of the library and the simulator. A ``learned`` expert read from a file
-    is keyed by the file's content. Two runs with the same key get the same returns.
+    The task, the run seed (it seeds the random policy and a noisy expert), the
+    evaluation seeds and episodes, the versions of the library and the simulator,
+    and for the expert its kind and settings (a ``learned`` expert read from a file
+    by the file's content). Two runs with the same key get the same returns.
     """
-    options = expert_options(cfg.expert, seed=cfg.seed)
-    if options.get("path"):
-        options["path_sha256"] = hashlib.sha256(Path(options["path"]).read_bytes()).hexdigest()
-    return {"policy": policy, "task": cfg.env.name, "expert": cfg.expert.kind, "expert_options": options,
-            "eval_seed": int(cfg.eval.seed), "episodes": int(cfg.eval.episodes), "max_steps": 1000,
-            "versions": {"torchrl_il": __version__, "mujoco": mujoco.__version__, "torch": torch.__version__}}
+    key = {"policy": policy, "task": cfg.env.name, "seed": int(cfg.seed), "eval_seed": int(cfg.eval.seed),
+           "episodes": int(cfg.eval.episodes), "max_steps": 1000,
+           "versions": {"torchrl_il": __version__, "mujoco": mujoco.__version__, "torch": torch.__version__}}
+    if policy == "expert":
+        options = expert_options(cfg.expert, seed=cfg.seed)
+        if options.get("path"):
+            options["path_sha256"] = hashlib.sha256(Path(options["path"]).read_bytes()).hexdigest()
+        key.update(expert=cfg.expert.kind, expert_options=options)
+    return key
 
 
 def _references(cfg: DictConfig, expert, eval_env) -> tuple[EvalResult, EvalResult]:

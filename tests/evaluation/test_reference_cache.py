@@ -60,7 +60,8 @@ def test_a_second_run_reuses_the_references_with_identical_metrics(tmp_path, cac
 def test_a_changed_expert_setting_misses_the_cache(tmp_path, cache, random_policies):
     _run(tmp_path / "a", "expert=noisy", "expert.noise_std=0.1")
     _run(tmp_path / "b", "expert=noisy", "expert.noise_std=0.3")
-    assert len(random_policies) == 2 and len(list(cache.glob("*.json"))) == 4
+    # The expert's entry misses; the random policy's, which no expert setting changes, is reused.
+    assert len(random_policies) == 1 and len(list(cache.glob("*.json"))) == 3
     with initialize(version_base=None, config_path="../../conf"):
         a = compose("config", overrides=[*BC, "expert=noisy", "expert.noise_std=0.1"])
         b = compose("config", overrides=[*BC, "expert=noisy", "expert.noise_std=0.3"])
