@@ -176,7 +176,8 @@ def main() -> None:
             subprocess.run(["git", "-C", str(ROOT), "worktree", "remove", "--force", str(args.baseline_src)],
                            check=True, capture_output=True)
     lines = [] if args.baseline is None else [f"before: commit {args.baseline}"]
-    lines.append(f"$ python scripts/train.py {' '.join(OVERRIDES)}: wall seconds by phase, one process per column")
+    lines.append("wall seconds by phase of this run, one process per column:")
+    lines.append(f"  python scripts/train.py {' '.join(OVERRIDES)}")
     lines.append(f"{'phase':12s}" + "".join(f"{name:>18s}" for name in columns))
     for phase in PHASES:
         lines.append(f"{phase:12s}" + "".join(f"{c['phases'].get(phase, 0.0):18.1f}" for c in columns.values()))
