@@ -68,30 +68,38 @@ class BatchForm:
         self.num_envs = len(envs)
         self.layout = layout
         data = [env.physics.data for env in envs]
-        self._qpos = [d.qpos for d in data]
-        self._qvel = [d.qvel for d in data]
-        self._ctrl = [d.ctrl for d in data]
-        self._xmat = [d.xmat for d in data]
-        self._geom_xpos = [d.geom_xpos for d in data]
-        self._geom_size = [env.physics.model.geom_size for env in envs]
+        self._views = {name: [getattr(d, name) for d in data] for name in ("qpos", "qvel", "ctrl", "xmat", "geom_xpos")}
+        self._views["geom_size"] = [env.physics.model.geom_size for env in envs]
+        self._stacked: dict[str, np.ndarray] = {}
+
+    def refresh(self) -> None:
+        """Forgets the stacked arrays: the physics has moved (call once per step, before reading)."""
+        self._stacked.clear()
+
+    def _stack(self, name: str) -> np.ndarray:
+        # Stacked once per step, however many of reward and observe read it.
+        value = self._stacked.get(name)
+        if value is None:
+            value = self._stacked[name] = np.stack(self._views[name])
+        return value
 
     def qpos(self) -> np.ndarray:
-        return np.stack(self._qpos)
+        return self._stack("qpos")
 
     def qvel(self) -> np.ndarray:
-        return np.stack(self._qvel)
+        return self._stack("qvel")
 
     def ctrl(self) -> np.ndarray:
-        return np.stack(self._ctrl)
+        return self._stack("ctrl")
 
     def xmat(self) -> np.ndarray:
-        return np.stack(self._xmat)
+        return self._stack("xmat")
 
     def geom_xpos(self) -> np.ndarray:
-        return np.stack(self._geom_xpos)
+        return self._stack("geom_xpos")
 
     def geom_size(self) -> np.ndarray:
-        return np.stack(self._geom_size)
+        return self._stack("geom_size")
 
     def observe(self, out: np.ndarray) -> None:
         """Writes each environment's flat observation into its row of ``out`` (float64)."""

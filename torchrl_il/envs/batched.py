@@ -415,6 +415,7 @@ class BatchedDMControlEnv(EnvBase):
         if physics_steps is not None:
             _check_physics(self._physics, warnings_before)
         if form is not None:
+            form.refresh()
             reward[:] = form.reward()
             form.observe(self._obs)
         reward32 = reward.astype(np.float32)
