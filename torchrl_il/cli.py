@@ -90,7 +90,7 @@ def hydra_entry(cfg: DictConfig) -> dict:
         group = output_dir.name
     multirun = hc.mode == RunMode.MULTIRUN
     try:
-        return run(cfg, output_dir, group=group)
+        return run(cfg, output_dir, group=group, multirun=multirun)
     except EXPLAINED_ERRORS as err:
         if _full_error():
             raise

@@ -8,6 +8,7 @@ once everything succeeded.
 
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import logging
 import time
@@ -22,6 +23,12 @@ from torchrl_il.config import validate
 from torchrl_il import __version__
 from torchrl_il.envs import EnvPool, make_env
 from torchrl_il.evaluation import EvalResult, evaluate, normalized_return
+from torchrl_il.evaluation.background import (
+    BackgroundEvaluator,
+    Evaluation,
+    background_wanted,
+    can_evaluate_in_background,
+)
 from torchrl_il.evaluation.reference import ReferenceCache
 from torchrl_il.experts import expert_options, make_expert
 from torchrl_il.io import atomic_write_json
@@ -43,7 +50,7 @@ def _eval_fields(result, expert_mean: float, random_mean: float) -> dict:
     return fields
 
 
-def run(cfg: DictConfig, output_dir: str | Path, *, group: str | None = None) -> dict:
+def run(cfg: DictConfig, output_dir: str | Path, *, group: str | None = None, multirun: bool = False) -> dict:
     """Runs one experiment and writes ``output_dir/results.json``.
 
     The places the run writes are checked before any work starts, and the run
@@ -53,6 +60,8 @@ def run(cfg: DictConfig, output_dir: str | Path, *, group: str | None = None) ->
         cfg: the composed config (``conf/config.yaml`` and overrides).
         output_dir: the run directory (Hydra's).
         group: the wandb group, shared by the runs of one multirun.
+        multirun: the run is a job of a multirun (``eval.background=auto`` then
+            evaluates in the run's process: the launcher fills the cores).
 
     Returns:
         The results dictionary that was written, or the one found in ``output_dir`` when it
@@ -69,7 +78,7 @@ def run(cfg: DictConfig, output_dir: str | Path, *, group: str | None = None) ->
         finished = skip_if_finished(cfg, output_dir)  # a finished job of a restarted sweep
         if finished is not None:
             return finished
-        return _run(cfg, output_dir, group=group)
+        return _run(cfg, output_dir, group=group, multirun=multirun)
 
 
 def _run_logger(cfg: DictConfig, output_dir: Path, group: str | None, resolved: dict):
@@ -139,8 +148,29 @@ def reference_key(cfg: DictConfig, policy: str) -> dict:
     return key
 
 
-def _references(cfg: DictConfig, expert, eval_env) -> tuple[EvalResult, EvalResult]:
-    """The expert's and the random policy's evaluations on the run's evaluation seeds, from the cache where there."""
+class _Reference:
+    """A reference evaluation, kept in the cache the first time its result is read."""
+
+    def __init__(self, job: Evaluation, cache: ReferenceCache | None = None, key: dict | None = None) -> None:
+        self.job, self._cache, self._key = job, cache, key
+
+    def ready(self) -> bool:
+        return self.job.ready()
+
+    def result(self) -> EvalResult:
+        result = self.job.result()
+        if self._key is not None:
+            self._cache.store(self._key, result)
+            self._key = None
+        return result
+
+
+def _references(cfg: DictConfig, expert, eval_env, background: BackgroundEvaluator | None
+                ) -> tuple[_Reference, _Reference]:
+    """The expert's and the random policy's evaluations on the run's evaluation seeds, from the cache where there.
+
+    Those not cached are evaluated in the worker where the run has one, else here.
+    """
     task, cache = cfg.env.name, ReferenceCache.default()
 
     def expert_eval() -> EvalResult:
@@ -151,11 +181,39 @@ def _references(cfg: DictConfig, expert, eval_env) -> tuple[EvalResult, EvalResu
     def random_eval() -> EvalResult:
         return evaluate(UniformRandomPolicy(expert.action_spec, seed=cfg.seed), eval_env(), task=task)
 
-    return (cache.evaluate(reference_key(cfg, "expert"), expert_eval),
-            cache.evaluate(reference_key(cfg, "random"), random_eval))
+    references = []
+    for which, compute in (("expert", expert_eval), ("random", random_eval)):
+        key = reference_key(cfg, which)
+        found = cache.lookup(key)
+        if found is not None:
+            references.append(_Reference(Evaluation.done(found)))
+        elif background is not None:
+            references.append(_Reference(background.submit_reference(which, compute), cache, key))
+        else:
+            references.append(_Reference(Evaluation(compute), cache, key))
+    return references[0], references[1]
 
 
-def _run(cfg: DictConfig, output_dir: Path, *, group: str | None) -> dict:
+class _Fields:
+    """A learner's evaluation, as the fields a run records (normalized by the references)."""
+
+    def __init__(self, job: Evaluation, expert_ref: _Reference, random_ref: _Reference) -> None:
+        self.job, self._refs, self._fields = job, (expert_ref, random_ref), None
+
+    def ready(self) -> bool:
+        """Whether :meth:`result` returns at once."""
+        return self._fields is not None or (self.job.ready() and all(r.ready() for r in self._refs))
+
+    def result(self) -> dict:
+        """The evaluation's fields (waiting for, or taking over, the worker's job)."""
+        if self._fields is None:
+            result = self.job.result()
+            expert_ref, random_ref = (r.result() for r in self._refs)
+            self._fields = _eval_fields(result, expert_ref.return_mean, random_ref.return_mean)
+        return self._fields
+
+
+def _run(cfg: DictConfig, output_dir: Path, *, group: str | None, multirun: bool = False) -> dict:
     """:func:`run` in its locked run folder."""
     start_job(cfg, output_dir)
     if cfg.train.threads:
@@ -169,21 +227,35 @@ def _run(cfg: DictConfig, output_dir: Path, *, group: str | None) -> dict:
     resolved = OmegaConf.to_container(cfg, resolve=True)
     # The run's batched environments, built once: every evaluation re-seeds the same batch.
     envs = EnvPool()
-    with _run_logger(cfg, output_dir, group, resolved) as logger, envs:
-        def eval_env():
-            return envs.get(task, seed=cfg.eval.seed, num_envs=cfg.eval.episodes)
+    eval_kwargs = dict(task=task, tolerance=cfg.eval.tolerance)
 
-        eval_kwargs = dict(task=task, tolerance=cfg.eval.tolerance)
+    def eval_env():
+        return envs.get(task, seed=cfg.eval.seed, num_envs=cfg.eval.episodes)
+
+    def evaluate_here(policy, interaction: str = "deterministic") -> EvalResult:
+        return evaluate(policy, eval_env(), expert=expert, interaction=interaction, **eval_kwargs)
+
+    with contextlib.ExitStack() as stack:
+        background = None
+        # Started before anything else (the logger's threads): the worker is a copy of this process.
+        if background_wanted(cfg.eval.background, multirun=multirun) and can_evaluate_in_background(None, expert):
+            background = stack.enter_context(BackgroundEvaluator(cfg, evaluate_here=evaluate_here))
+        logger = stack.enter_context(_run_logger(cfg, output_dir, group, resolved))
+        stack.enter_context(envs)
         ref_start = time.perf_counter()
-        expert_eval, random_eval = _references(cfg, expert, eval_env)
+        expert_ref, random_ref = _references(cfg, expert, eval_env, background)
         ref_s = time.perf_counter() - ref_start
 
         def evaluate_learner(policy, interaction: str = "deterministic") -> dict:
-            result = evaluate(policy, eval_env(), expert=expert, interaction=interaction, **eval_kwargs)
-            return _eval_fields(result, expert_eval.return_mean, random_eval.return_mean)
+            return _Fields(Evaluation(lambda: evaluate_here(policy, interaction)), expert_ref, random_ref).result()
+
+        def evaluate_later(policy) -> _Fields:
+            if background is not None and background.alive and can_evaluate_in_background(policy, expert):
+                return _Fields(background.submit_learner(policy), expert_ref, random_ref)
+            return _Fields(Evaluation(lambda: evaluate_here(policy)), expert_ref, random_ref)
 
         ctx = RunContext(cfg=cfg, env=env, expert=expert, logger=logger, output_dir=output_dir,
-                         evaluate=evaluate_learner, envs=envs)
+                         evaluate=evaluate_learner, envs=envs, evaluate_later=evaluate_later)
         outcome = ALGORITHMS[cfg.algo.name](ctx)
         final = outcome.eval
         final_sample = None
@@ -196,8 +268,9 @@ def _run(cfg: DictConfig, output_dir: Path, *, group: str | None) -> dict:
         if outcome.rounds is None:  # algorithms in rounds logged each round's evaluation
             logger.log({f"eval/{k}": v for k, v in final.items() if isinstance(v, (int, float))},
                        step=outcome.step)
+        expert_eval, random_eval = expert_ref.result(), random_ref.result()
         times = {"total_s": time.perf_counter() - t0, "train_s": outcome.train_s, "collect_s": outcome.collect_s,
-                 "reference_eval_s": ref_s}
+                 "reference_eval_s": ref_s, "background_evaluation": background is not None}
         results = _results(cfg, resolved, expert_eval, random_eval, outcome, final_sample, times)
         atomic_write_json(results, output_dir / RESULTS_FILE)
         finish_job(output_dir, results["config_hash"])

@@ -33,6 +33,7 @@ from torchrl_il.io import atomic_write_json, json_safe
 
 __all__ = [
     "IDENTITY_FILE",
+    "held_lock_fds",
     "LOCK_FILE",
     "UNCHECKED_ON_RESUME",
     "DivergenceError",
@@ -56,6 +57,19 @@ UNCHECKED_ON_RESUME = ("algo.rounds", "algo.env_steps", "algo.workers", "train.t
 
 class OutputPathError(ValueError):
     """A place the run will write cannot be written (a regular file in the way, no permission)."""
+
+
+#: The file descriptors of the run-folder locks this process holds.
+_HELD_LOCKS: set[int] = set()
+
+
+def held_lock_fds() -> list[int]:
+    """The file descriptors of the run-folder locks this process holds.
+
+    A forked child process (an evaluation worker) closes them, without unlocking:
+    the lock is the parent's, and must go when the parent stops, whatever the child does.
+    """
+    return sorted(_HELD_LOCKS)
 
 
 class RunFolderBusy(ValueError):
@@ -155,11 +169,13 @@ class RunFolder:
                 f"another run is writing {self.path}; stop it or use another run directory"
             ) from None
         self._file = lock
+        _HELD_LOCKS.add(lock.fileno())
         return self
 
     def release(self) -> None:
         """Releases the lock for another run."""
         if self._file is not None:
+            _HELD_LOCKS.discard(self._file.fileno())
             fcntl.flock(self._file, fcntl.LOCK_UN)
             self._file.close()
             self._file = None

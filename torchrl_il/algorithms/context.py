@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from dataclasses import dataclass, field
+from typing import Any
 from pathlib import Path
 
 from omegaconf import DictConfig
@@ -29,6 +30,12 @@ class RunContext:
         evaluate: ``evaluate(policy) -> eval fields`` on the run's evaluation seeds,
             normalized against the expert and random returns on the same seeds.
         envs: the run's batched environments, built once (:class:`~torchrl_il.envs.EnvPool`).
+        evaluate_later: ``evaluate_later(policy)`` hands over the evaluation of the
+            policy as it is now and returns at once: an object whose ``ready()`` says
+            whether ``result()`` (the fields :attr:`evaluate` returns) is known, and
+            whose ``result()`` waits for it. The run may evaluate it in a worker process
+            beside what follows (:mod:`torchrl_il.evaluation.background`); ``None``
+            evaluates at once (see :meth:`evaluate_soon`).
     """
 
     cfg: DictConfig
@@ -38,3 +45,23 @@ class RunContext:
     output_dir: Path
     evaluate: Callable[..., dict]
     envs: EnvPool = field(default_factory=EnvPool)
+    evaluate_later: Callable[..., Any] | None = None
+
+    def evaluate_soon(self, policy) -> Any:
+        """:attr:`evaluate_later` where the run has one; else the evaluation done now, in the same form."""
+        if self.evaluate_later is not None:
+            return self.evaluate_later(policy)
+        return _Done(self.evaluate(policy))
+
+
+class _Done:
+    """An evaluation already made."""
+
+    def __init__(self, fields: dict) -> None:
+        self._fields = fields
+
+    def ready(self) -> bool:
+        return True
+
+    def result(self) -> dict:
+        return self._fields

@@ -15,9 +15,16 @@ round and the same evaluation:
    to the one replay buffer the trainer samples from, ``D <- D u D_i``;
 3. ``algo.steps_per_round`` gradient steps, from the previous weights
    (``algo.warm_start``) or from scratch;
-4. the round's policy is saved (``interactive/policies/round_XXX.pt``), it is
-   evaluated, then the run state is committed: a run killed at any moment resumes
-   from its last finished round and ends with the same dataset.
+4. the round's policy is saved (``interactive/policies/round_XXX.pt``) and handed
+   over for evaluation, then the run state is committed: a run killed at any moment
+   resumes from its last finished round and ends with the same dataset.
+
+The evaluation of a round does not hold up the next one: where the run has a
+worker process (:mod:`torchrl_il.evaluation.background`) it evaluates round ``i``
+while round ``i + 1`` collects and trains, and each round's evaluation is logged
+and recorded once it is known, in round order. A round committed before its
+evaluation was known is evaluated again, from its saved policy, when the run
+resumes.
 
 The run folder records the run's identity (``identity.json``: task, expert,
 algorithm, policy, seed, budget, ...); a resume under another identity, or with
@@ -26,6 +33,7 @@ fewer rounds than the folder holds, is refused.
 
 from __future__ import annotations
 
+import copy
 import logging
 import time
 from dataclasses import replace
@@ -44,7 +52,7 @@ from torchrl_il.data.sources import DEMONSTRATION, SOURCE_NAMES, tag_round
 from torchrl_il.envs import episode_length
 from torchrl_il.objectives import build_learner
 from torchrl_il.runs import check_identity, run_identity
-from torchrl_il.trainers import BCTrainer, make_replay_buffer, save_checkpoint
+from torchrl_il.trainers import BCTrainer, load_checkpoint, make_replay_buffer, save_checkpoint
 
 __all__ = ["InteractiveRun", "run_interactive"]
 
@@ -131,13 +139,51 @@ def _add_counts(totals: dict, data, transitions: TensorDictBase) -> dict:
     return {SOURCE_NAMES[int(s)]: int((sources == s).sum()) for s in sources.unique()}
 
 
-def _log_round(ctx: RunContext, r: int, data, totals: dict, evaluation: dict) -> None:
-    algo = ctx.cfg.algo
-    ctx.logger.log({f"eval/{k}": v for k, v in evaluation.items() if isinstance(v, (int, float))},
-                   step=totals["expert_labels"])
+def _log_data(ctx: RunContext, r: int, totals: dict) -> None:
     ctx.logger.log({f"data/{k}": v for k, v in totals.items()} | {"data/round": r}, step=r)
-    log.info("%s round %d/%d: %d labels (%d total), normalized return %.3f", algo.name, r + 1,
-             algo.rounds, data.labels, totals["expert_labels"], evaluation["normalized_return"])
+
+
+def _log_eval(ctx: RunContext, record: dict) -> None:
+    """Logs a round's evaluation, at the labels the run had gathered by then."""
+    algo, evaluation, data = ctx.cfg.algo, record["eval"], record["data"]
+    ctx.logger.log({f"eval/{k}": v for k, v in evaluation.items() if isinstance(v, (int, float))},
+                   step=data["expert_labels"])
+    log.info("%s round %d/%d: %d labels (%d total), normalized return %.3f", algo.name, record["round"] + 1,
+             algo.rounds, data["round_labels"], data["expert_labels"], evaluation["normalized_return"])
+
+
+class _Evaluations:
+    """The rounds' evaluations handed over and not yet recorded, settled in round order."""
+
+    def __init__(self, ctx: RunContext) -> None:
+        self.ctx = ctx
+        self.pending: list[tuple[dict, object]] = []
+
+    def add(self, record: dict, later) -> None:
+        self.pending.append((record, later))
+
+    def settle(self, *, wait: bool = False) -> None:
+        """Records (and logs) every evaluation known, in round order; with ``wait``, all of them.
+
+        Waiting takes the last rounds first, so that this process evaluates what the
+        worker has not started while the worker finishes the others.
+        """
+        if wait:
+            for _, later in reversed(self.pending):
+                later.result()
+        while self.pending and self.pending[0][1].ready():
+            record, later = self.pending.pop(0)
+            record["eval"] = later.result()
+            _log_eval(self.ctx, record)
+
+
+def _round_policy(run: InteractiveRun, r: int):
+    """Round ``r``'s learner, from the policy file it saved (a copy: the run's learner is not touched)."""
+    policy = copy.deepcopy(run.policy)
+    state, _ = load_checkpoint(run.ctx.output_dir / "interactive" / "policies" / f"round_{r:03d}.pt",
+                               what="round policy", with_metadata=False)
+    policy.load_state_dict(state)
+    return policy
 
 
 def _resume(run: InteractiveRun, store: RoundStore, state: dict, new_trainer) -> BCTrainer:
@@ -184,6 +230,11 @@ def run_interactive(ctx: RunContext, collector: LabellingStrategy) -> AlgorithmR
         totals = dict(state["totals"]) if state is not None else dict.fromkeys(_TOTALS, 0)
         collect_s, train_s = (float(state["collect_s"]), float(state["train_s"])) if state is not None else (0.0, 0.0)
         start, trainer = (0, None) if state is None else (int(state["round"]), _resume(run, store, state, new_trainer))
+        evaluations = _Evaluations(ctx)
+        for record in records:  # rounds committed before their evaluation was known
+            if record["eval"] is None:
+                evaluations.add(record, ctx.evaluate_soon(_round_policy(run, record["round"])))
+        committed: dict = {}
         for r in range(start, algo.rounds):
             t0 = time.perf_counter()
             context = run.round_context(r)
@@ -191,6 +242,7 @@ def run_interactive(ctx: RunContext, collector: LabellingStrategy) -> AlgorithmR
             transitions = tag_round(data.transitions, r, totals["episodes"])
             store.write_round(r, transitions)
             collect_s += time.perf_counter() - t0
+            evaluations.settle()
             t1 = time.perf_counter()
             if trainer is not None and algo.warm_start:
                 if transitions.shape[0]:
@@ -205,15 +257,21 @@ def run_interactive(ctx: RunContext, collector: LabellingStrategy) -> AlgorithmR
             train_s += time.perf_counter() - t1
             # Each round's learner, for analyses across rounds (a plain state dict).
             save_checkpoint(root / "policies" / f"round_{r:03d}.pt", run.policy.state_dict())
-            evaluation = ctx.evaluate(run.policy)
+            later = ctx.evaluate_soon(run.policy)
             sources = _add_counts(totals, data, transitions)
-            records.append({"round": r, "eval": evaluation,
-                            "data": {**totals, "round_labels": data.labels, "sources": sources},
-                            **{k: float(v) for k, v in data.info.items()}, "gradient_steps": trainer.step})
-            _log_round(ctx, r, data, totals, evaluation)
-            store.commit({"round": r + 1, "records": records, "totals": totals, "trainer": trainer.state_dict(),
-                          "collector": collector.state_dict(), "collect_s": collect_s, "train_s": train_s})
+            record = {"round": r, "eval": None, "data": {**totals, "round_labels": data.labels, "sources": sources},
+                      **{k: float(v) for k, v in data.info.items()}, "gradient_steps": trainer.step}
+            records.append(record)
+            evaluations.add(record, later)
+            _log_data(ctx, r, totals)
+            evaluations.settle()
+            committed = {"round": r + 1, "records": records, "totals": totals, "trainer": trainer.state_dict(),
+                         "collector": collector.state_dict(), "collect_s": collect_s, "train_s": train_s}
+            store.commit(committed)
         trainer.save(ctx.output_dir / "checkpoint.pt")
+        if evaluations.pending:
+            evaluations.settle(wait=True)
+            store.commit(committed or {**state, "records": records})
         data = {key: totals[key] for key in ("demo_episodes", "expert_labels", "expert_queries", "env_steps",
                                             "takeovers")} | {"transitions": len(trainer.buffer)}
         return AlgorithmResult(eval=dict(records[-1]["eval"]), data=data, policy=run.policy, train_s=train_s,

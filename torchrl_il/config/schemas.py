@@ -16,6 +16,7 @@ from omegaconf import MISSING
 from torchrl_il.algorithms import ALGORITHMS
 from torchrl_il.trainers.sac import SACSettings
 from torchrl_il.envs import list_tasks
+from torchrl_il.evaluation.background import BACKGROUND_CHOICES
 from torchrl_il.experts import EXPERT_KINDS
 from torchrl_il.instantiate import ConfigError
 from torchrl_il.loggers import LOGGER_KINDS
@@ -538,9 +539,11 @@ class TrainConfig:
     #: the most global gradient norm of a step (larger gradients are rescaled); 0: no clipping.
     grad_clip: float = 0.0
     progress: bool = True
-    #: torch's intra-op threads for the run; 0 keeps torch's default. Parallel
-    #: sweeps want 1 per job, or the jobs' threads spin against each other.
-    threads: int = 0
+    #: torch's intra-op threads for the run; 0 keeps torch's default (one per core).
+    #: The networks here are small: a second thread costs more than it gives (a default
+    #: DAgger run on 2 cores: 30.6 s with one, 40.3 s with two), parallel sweeps want one
+    #: per job, and a single run's spare core evaluates beside it (``eval.background``).
+    threads: int = 1
 
     @staticmethod
     def check(node: Any) -> None:
@@ -558,16 +561,26 @@ class EvalConfig:
 
     ``sample``: the final evaluation is also run with the learner sampling its
     actions (``results.json``'s ``eval_sample``), beside its deterministic rule.
+
+    ``background``: where a run in rounds evaluates its learners: ``auto`` in a
+    worker process on a spare core, beside the next round, for a single run (not
+    the jobs of a multirun) and the evaluations that draw no random numbers, with
+    the same results; ``always`` whenever possible; ``never`` in the run's process
+    (:mod:`torchrl_il.evaluation.background`).
     """
 
     episodes: int = 10
     seed: int = 0
     tolerance: float = 0.1
     sample: bool = True
+    background: str = "auto"
 
     @staticmethod
     def check(node: Any) -> None:
         _at_least(node, "eval", {"episodes": 1})
+        if node.background not in BACKGROUND_CHOICES:
+            raise ConfigError(f"eval.background must be one of {', '.join(BACKGROUND_CHOICES)}, "
+                              f"got {node.background!r}")
         if not 0 <= node.tolerance <= 1:
             raise ConfigError(f"eval.tolerance must be in [0, 1], got {node.tolerance}")
 

@@ -75,20 +75,31 @@ class ReferenceCache:
 
     def evaluate(self, key: dict[str, Any], compute: Callable[[], EvalResult]) -> EvalResult:
         """The cached result of ``key``, or ``compute()`` stored under it."""
+        result = self.lookup(key)
+        if result is None:
+            result = compute()
+            self.store(key, result)
+        return result
+
+    def lookup(self, key: dict[str, Any]) -> EvalResult | None:
+        """The cached result of ``key``; ``None`` where there is none (or it was refused)."""
         path = self.path(key)
         if path is not None and path.exists():
             result = self._read(path, key)
             if result is not None:
                 self.hits += 1
                 return result
-        result = compute()
+        return None
+
+    def store(self, key: dict[str, Any], result: EvalResult) -> None:
+        """Keeps ``result`` under ``key`` (a computed result: counted as a miss)."""
         self.misses += 1
+        path = self.path(key)
         if path is not None:
             try:
                 atomic_write_json({"key": key, "result": asdict(result)}, path)
             except OSError as err:  # a cache that cannot be written only costs time
                 log.warning("reference cache %s not written (%s); caching skipped", path, err.strerror or err)
-        return result
 
     @staticmethod
     def _read(path: Path, key: dict[str, Any]) -> EvalResult | None:
