@@ -6,7 +6,10 @@ into start-up (interpreter, imports, Hydra, until the run starts), environment
 builds, collection, training, evaluation (the reference runs included), saving
 (checkpoints, rounds, results) and the rest. Each phase is the time spent inside the
 library functions that do it, less the time of other phases nested in them, so the
-phases add up to the wall time.
+phases add up to the wall time. A single run evaluates in a worker process on the
+spare core (``eval.background``); its evaluation phase is the time the run's own
+process spends evaluating or waiting for the worker, and the column ``no worker``
+runs every evaluation in the run's process.
 
 With ``--baseline COMMIT`` (checked out for the run in a temporary ``git worktree``)
 or ``--baseline-src DIR`` (a checkout of another commit) the same run of that code is
@@ -48,7 +51,8 @@ INSTRUMENTED = {
                    "torchrl_il.collectors.demonstrations:collect_demonstrations",
                    "torchrl_il.collectors.corrective:collect_corrective"],
     "training": ["torchrl_il.trainers.bc:BCTrainer.train"],
-    "evaluation": ["torchrl_il.evaluation.evaluate:evaluate"],
+    # In the run's process: evaluating, and waiting for the evaluation worker.
+    "evaluation": ["torchrl_il.evaluation.evaluate:evaluate", "torchrl_il.evaluation.background:Evaluation.result"],
     "saving": ["torchrl_il.trainers.checkpoint:save_checkpoint", "torchrl_il.trainers.bc:BCTrainer.save",
                "torchrl_il.data.aggregation:RoundStore.write_round", "torchrl_il.data.aggregation:RoundStore.commit",
                "torchrl_il.io:atomic_write_json"],
@@ -169,6 +173,8 @@ def main() -> None:
             columns["before"] = measure(args.baseline_src.resolve(), work, "before", cache / "before")
         columns["now, cold cache"] = measure(ROOT, work, "cold", cache / "now")
         columns["now, warm cache"] = measure(ROOT, work, "warm", cache / "now")
+        # Every evaluation in the run's process, as before: what the worker on the spare core gives.
+        columns["no worker, warm"] = measure(ROOT, work, "no-worker", cache / "now", ("eval.background=never",))
         # train.compile=true, first with an empty compile cache, then with the one it filled.
         columns["compiled, cold"] = measure(ROOT, work, "compiled-cold", cache / "now", ("train.compile=true",))
         columns["compiled, warm"] = measure(ROOT, work, "compiled-warm", cache / "now", ("train.compile=true",))

@@ -270,7 +270,8 @@ def _run(cfg: DictConfig, output_dir: Path, *, group: str | None, multirun: bool
                        step=outcome.step)
         expert_eval, random_eval = expert_ref.result(), random_ref.result()
         times = {"total_s": time.perf_counter() - t0, "train_s": outcome.train_s, "collect_s": outcome.collect_s,
-                 "reference_eval_s": ref_s, "background_evaluation": background is not None}
+                 "reference_eval_s": ref_s, "background_evaluation": background is not None,
+                 "evaluations_in_worker": 0 if background is None else background.done_in_worker}
         results = _results(cfg, resolved, expert_eval, random_eval, outcome, final_sample, times)
         atomic_write_json(results, output_dir / RESULTS_FILE)
         finish_job(output_dir, results["config_hash"])

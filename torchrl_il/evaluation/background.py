@@ -241,6 +241,8 @@ class BackgroundEvaluator:
         self._closing = False
         self._busy = False
         self.alive = True
+        #: evaluations the worker returned.
+        self.done_in_worker = 0
         self._next_id = 0
         self._pump = threading.Thread(target=self._feed, name="torchrl_il-evaluation-feed", daemon=True)
         self._pump.start()
@@ -305,6 +307,7 @@ class BackgroundEvaluator:
                 self._died(job, "the evaluation worker answered out of order")
                 return
             if status == "ok":
+                self.done_in_worker += 1
                 job._finish(EvalResult(**payload), None)
             else:
                 job._finish(None, payload)
