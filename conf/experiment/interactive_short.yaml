@@ -19,5 +19,6 @@ hydra:
   sweeper:
     params:
       env: reacher_hard
-      algo: bc,bc_corrective,dart,dagger,hg_dagger,hg_dagger_ensemble
+      # The longest jobs first, so that the last ones to finish are short (the tables sort their rows).
+      algo: hg_dagger_ensemble,hg_dagger,bc_corrective,bc,dart,dagger
       seed: 0,1,2,3,4
