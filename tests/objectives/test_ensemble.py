@@ -7,6 +7,7 @@ import copy
 import pytest
 import torch
 from omegaconf import OmegaConf
+from tensordict import TensorDict
 
 from torchrl_il import keys
 from torchrl_il.objectives import EnsembleBCLoss, build_learner, make_loss
@@ -31,7 +32,7 @@ def test_vmapped_loss_and_gradients_are_the_members_one_by_one(head, angles):
     expected = torch.stack([o["loss_bc"] for o in one_by_one]).sum()
     expected_grads = torch.autograd.grad(expected, params, retain_graph=True)
 
-    assert loss.vectorized
+    assert loss.vectorized and not loss._together.fused  # losses are vmapped, with or without gradients
     torch.testing.assert_close(out["loss_bc"], expected)
     torch.testing.assert_close(out["action_error"], torch.stack([o["action_error"] for o in one_by_one]).mean())
     for grad, reference in zip(grads, expected_grads):
@@ -111,3 +112,25 @@ def test_the_compiled_step_trains_the_vmapped_ensemble():
     eager.train(5)
     for p, q in zip(loss.parameters(), eager_loss.parameters()):
         torch.testing.assert_close(p, q, rtol=1e-4, atol=1e-5)
+
+
+@pytest.mark.slow
+def test_the_fused_acting_sees_the_compiled_steps():
+    # The compiled step writes the parameters inside its graph, without optimizer.step().
+    cfg = OmegaConf.create({"env": {"name": "reacher_easy"}, "backbone": {"name": "mlp", "angles": "raw"},
+                            "policy": {"_target_": HEADS["deterministic"], "name": "deterministic", "num_cells": [32]},
+                            "loss": {"label_margin": 1e-3, "action_dropout": 0.0}})
+    torch.manual_seed(0)
+    policy, loss = build_learner(cfg, OBS, ACT, ensemble_size=3)
+    trainer = BCTrainer(loss, make_replay_buffer(_imitation_data(256, 0), loss, batch_size=64), progress=False,
+                        generator=torch.Generator().manual_seed(3), compile=True)
+    td = TensorDict({keys.OBSERVATION: torch.randn(10, 6)}, [10])
+    with torch.no_grad():
+        before = policy.member_actions(td)
+    trainer.train(3)
+    assert trainer._step._compiled_once and policy._together.fused
+    with torch.no_grad():
+        after = policy.member_actions(td)
+        vmapped = policy._together._vmapped(td, lambda out: (out.get(keys.ACTION),))[0]
+    assert not torch.equal(after, before)
+    assert torch.equal(after, vmapped)

@@ -1,17 +1,22 @@
-"""The ensemble policy's one vmapped call against its members called one after the other."""
+"""The ensemble policy's one vmapped call against its members called one after the other, and its
+fused acting against the vmapped call."""
 
 from __future__ import annotations
 
 import pytest
 import torch
 from tensordict import TensorDict
-from tensordict.nn import InteractionType, set_interaction_type
+from tensordict.nn import InteractionType, TensorDictModule, set_interaction_type
+from torch import nn
 from torchrl.data import Bounded, Unbounded
+from torchrl.modules import MLP
 
 from torchrl_il import keys
 from torchrl_il.policies import EnsemblePolicy, make_policy
 from torchrl_il.policies.backbones import FEATURES, BackbonePolicy, build_policy
-from torchrl_il.policies.networks import fit_input_normalizers
+from torchrl_il.policies.deterministic import BoundedTanh
+from torchrl_il.policies.ensemble import VectorizedMembers
+from torchrl_il.policies.networks import ACTIVATIONS, InputNormalizer, fit_input_normalizers
 
 TASK = "reacher_easy"  # two raw hinge angles among its 6 observation dims
 OBS = Unbounded(shape=(6,))
@@ -29,14 +34,14 @@ def episodes(n: int, seed: int = 0) -> TensorDict:
                        keys.IS_INIT: (torch.arange(n) == 0)[:, None]}, [n])
 
 
-def fitted_members(head: str, angles: str, n: int = 3) -> list:
+def fitted_members(head: str, angles: str, n: int = 3, num_cells: tuple[int, ...] = (16, 16)) -> list:
     """``n`` members as a run builds them (one after the other), each with its own input statistics.
 
     ``angles="sincos"`` puts each head behind a backbone; each member's normalizer is
     fitted on differently scaled data, so that a member run with another's buffers shows.
     """
     torch.manual_seed(0)
-    policy = {"_target_": HEADS[head], "name": head, "num_cells": [16, 16]}
+    policy = {"_target_": HEADS[head], "name": head, "num_cells": list(num_cells)}
     members = [build_policy(policy, OBS, ACT, backbone={"name": "mlp", "angles": angles}, task=TASK)
                for _ in range(n)]
     for i, member in enumerate(members):
@@ -117,3 +122,127 @@ def test_heads_that_draw_random_numbers_act_one_by_one_as_before():
         expected = loop_actions(members, td)
     torch.testing.assert_close(first, expected)
     assert not ensemble.vectorized and "random" in ensemble._together.reason
+
+
+def _pick(out: TensorDict) -> tuple[torch.Tensor, torch.Tensor]:
+    return out.get(keys.ACTION), out.get(keys.OBSERVATION)
+
+
+def plain_members(activation_class: type[nn.Module], n: int = 5) -> list[TensorDictModule]:
+    """``n`` deterministic heads as :func:`make_deterministic_policy` builds them, over any
+    activation, each with its own random input statistics."""
+    torch.manual_seed(0)
+    low, high = ACT.space.low, ACT.space.high
+    members = []
+    for _ in range(n):
+        # The default width: narrower layers happen to round alike whether the bias is added apart or not.
+        mlp = MLP(in_features=6, out_features=2, num_cells=[256, 256], activation_class=activation_class)
+        net = nn.Sequential(nn.Sequential(InputNormalizer(6), mlp), BoundedTanh(low, high))
+        net[0][0].loc.copy_(3 * torch.randn(6))
+        net[0][0].scale.copy_(5 * torch.rand(6) + 1e-2)
+        members.append(TensorDictModule(net, in_keys=[keys.OBSERVATION], out_keys=[keys.ACTION]))
+    return members
+
+
+def fused_and_vmapped(together: VectorizedMembers, td: TensorDict, monkeypatch) -> tuple[tuple, tuple]:
+    """The call without gradients (which must not reach the vmap) and the vmapped call."""
+    with torch.no_grad():
+        vmapped = together._vmapped(td, _pick)
+        with monkeypatch.context() as patch:
+            patch.setattr(together, "_vmapped", lambda *args: pytest.fail("the vmap was called"))
+            fused = together(td, _pick)
+    return fused, vmapped
+
+
+@pytest.mark.parametrize("activation_class", [*ACTIVATIONS.values(), nn.SiLU, nn.LeakyReLU, nn.Identity])
+def test_acting_without_gradients_skips_the_vmap_and_is_bitwise_its_result(activation_class, monkeypatch):
+    together = VectorizedMembers(plain_members(activation_class))
+    assert together.fused
+    for batch in [(1,), (10,), (16,), (256,), (4, 3), ()]:
+        td = TensorDict({keys.OBSERVATION: 4 * torch.randn(*batch, 6)}, batch)
+        fused, vmapped = fused_and_vmapped(together, td, monkeypatch)
+        assert fused[0].shape == (5, *batch, 2) and fused[1].shape == (5, *batch, 6)
+        for got, expected in zip(fused, vmapped):
+            assert torch.equal(got, expected), (activation_class, batch)
+
+
+def test_the_members_a_run_builds_are_fused():
+    members = fitted_members("deterministic", "raw", num_cells=(256, 256))
+    assert VectorizedMembers(members).fused
+    td = TensorDict({keys.OBSERVATION: 2 * torch.randn(10, 6)}, [10])
+    with torch.no_grad():
+        assert torch.equal(VectorizedMembers(members)(td, _pick)[0], VectorizedMembers(members)._vmapped(td, _pick)[0])
+
+
+def test_the_kept_stacks_follow_every_change_of_the_members(monkeypatch):
+    members = fitted_members("deterministic", "raw", num_cells=(256, 256))
+    together = VectorizedMembers(members)
+    td = TensorDict({keys.OBSERVATION: 2 * torch.randn(10, 6)}, [10])
+    before, _ = fused_and_vmapped(together, td, monkeypatch)
+    assert together._step_arguments()[0][0] is together._step_arguments()[0][0]  # unchanged members: stacked once
+
+    def train_step(optimizer: torch.optim.Optimizer) -> None:
+        (actions,) = together(td, lambda out: (out.get(keys.ACTION),))  # with gradients: the vmap
+        assert actions.requires_grad
+        actions.square().sum().backward()
+        optimizer.step()
+
+    others = fitted_members("deterministic", "raw", num_cells=(256, 256))[::-1]
+    params = [p for m in members for p in m.parameters()]
+    changes = {
+        "a fused Adam step (no _version bump)": lambda: train_step(torch.optim.Adam(params, lr=1e-2, fused=True)),
+        "a foreach Adam step": lambda: train_step(torch.optim.Adam(params, lr=1e-2, foreach=True)),
+        "a buffer replaced (of the same _version)": lambda: setattr(members[0].module[1], "center",
+                                                                     torch.full((2,), 0.1)),
+        "load_state_dict": lambda: [m.load_state_dict(o.state_dict()) for m, o in zip(members, others)],
+        "a normalizer fit": lambda: fit_input_normalizers(members[1], 3 * torch.randn(64, 6)),
+        "an in-place write of a buffer": lambda: members[2].module[1].half_width.mul_(0.5),
+    }
+    for change, apply in changes.items():
+        apply()
+        fused, vmapped = fused_and_vmapped(together, td, monkeypatch)
+        assert not torch.equal(fused[0], before[0]), change
+        assert torch.equal(fused[0], vmapped[0]), change
+        with torch.no_grad():  # the vmap, which stacks afresh, against the members themselves
+            torch.testing.assert_close(vmapped[0], loop_actions(members, td))
+        before = fused
+
+
+def test_members_that_are_not_plain_pieces_are_vmapped():
+    dropout = plain_members(nn.ReLU, n=2)
+    for member in dropout:
+        member.module[0][1].append(nn.Dropout(0.0))
+    inplace = plain_members(nn.ReLU, n=2)
+    for member in inplace:
+        member.module[0][1][1] = nn.ReLU(inplace=True)
+    hooked = plain_members(nn.ReLU, n=2)
+    hooked[0].module[0][1][0].register_forward_hook(lambda *args: None)
+    cases = {"gaussian": fitted_members("gaussian", "raw"), "sincos": fitted_members("deterministic", "sincos"),
+             "dropout": dropout, "inplace": inplace, "hooked": hooked}
+    for case, members in cases.items():
+        together = VectorizedMembers(members)
+        assert together.vectorized and not together.fused, case
+    plain = VectorizedMembers(plain_members(nn.ReLU, n=2))
+    td = TensorDict({keys.OBSERVATION: torch.randn(4, 6)}, [4])
+    assert plain(td, _pick)[0].requires_grad  # with gradients (training): the vmap
+    with torch.no_grad():  # an input of another dtype than the members': the vmap, which refuses it
+        assert plain(td.apply(lambda x: x.double()), _pick) is None
+    assert not plain.vectorized
+
+
+def test_the_ensemble_acts_bitwise_as_its_vmapped_call():
+    members = fitted_members("deterministic", "raw", n=5, num_cells=(256, 256))
+    ensemble = EnsemblePolicy(members, action_spec=ACT)
+    assert ensemble._together.fused
+    for batch in [1, 10, 16, 256]:
+        td = TensorDict({keys.OBSERVATION: 2 * torch.randn(batch, 6)}, [batch])
+        with torch.no_grad():
+            fused = ensemble(td.clone())
+        vmapped = ensemble(td.clone())  # with gradients: the vmap
+        assert vmapped.get(keys.ACTION).requires_grad
+        for key in (keys.ACTION, keys.ACTION_SPREAD):
+            assert torch.equal(fused.get(key), vmapped.get(key).detach()), (key, batch)
+    one_by_one = EnsemblePolicy(members, action_spec=ACT, vectorize=False)
+    assert not one_by_one._together.fused
+    with torch.no_grad():
+        torch.testing.assert_close(one_by_one.member_actions(td), loop_actions(members, td))
