@@ -166,14 +166,6 @@ def test_acting_without_gradients_skips_the_vmap_and_is_bitwise_its_result(activ
             assert torch.equal(got, expected), (activation_class, batch)
 
 
-def test_the_members_a_run_builds_are_fused():
-    members = fitted_members("deterministic", "raw", num_cells=(256, 256))
-    assert VectorizedMembers(members).fused
-    td = TensorDict({keys.OBSERVATION: 2 * torch.randn(10, 6)}, [10])
-    with torch.no_grad():
-        assert torch.equal(VectorizedMembers(members)(td, _pick)[0], VectorizedMembers(members)._vmapped(td, _pick)[0])
-
-
 def test_the_kept_stacks_follow_every_change_of_the_members(monkeypatch):
     members = fitted_members("deterministic", "raw", num_cells=(256, 256))
     together = VectorizedMembers(members)
@@ -231,7 +223,7 @@ def test_members_that_are_not_plain_pieces_are_vmapped():
 
 
 def test_the_ensemble_acts_bitwise_as_its_vmapped_call():
-    members = fitted_members("deterministic", "raw", n=5, num_cells=(256, 256))
+    members = fitted_members("deterministic", "raw", n=5, num_cells=(256, 256))  # as a run builds them
     ensemble = EnsemblePolicy(members, action_spec=ACT)
     assert ensemble._together.fused
     for batch in [1, 10, 16, 256]:
