@@ -254,17 +254,29 @@ def _run(cfg: DictConfig, output_dir: Path, *, group: str | None, multirun: bool
                 return _Fields(background.submit_learner(policy), expert_ref, random_ref)
             return _Fields(Evaluation(lambda: evaluate_here(policy)), expert_ref, random_ref)
 
+        samples: list[dict] = []
+
+        def sample_eval(policy) -> None:
+            """The final evaluation with the learner sampling: in this process (it draws from torch's generator)."""
+            eval_start = time.perf_counter()
+            samples.append(evaluate_learner(policy, interaction="random"))
+            samples[-1]["eval_s"] = time.perf_counter() - eval_start
+
+        # With a worker, the sampled evaluation runs as soon as the last round's learner is
+        # handed over, beside the worker's last evaluations; it draws nothing in between.
+        on_last_round = sample_eval if background is not None and cfg.eval.sample else None
         ctx = RunContext(cfg=cfg, env=env, expert=expert, logger=logger, output_dir=output_dir,
-                         evaluate=evaluate_learner, envs=envs, evaluate_later=evaluate_later)
+                         evaluate=evaluate_learner, envs=envs, evaluate_later=evaluate_later,
+                         on_last_round=on_last_round)
         outcome = ALGORITHMS[cfg.algo.name](ctx)
         final = outcome.eval
         final_sample = None
         if cfg.eval.sample and outcome.policy is not None:
-            eval_start = time.perf_counter()
-            final_sample = evaluate_learner(outcome.policy, interaction="random")
-            logger.log({f"eval/sample_{k}": v for k, v in final_sample.items() if isinstance(v, (int, float))},
-                       step=outcome.step)
-            final_sample["eval_s"] = time.perf_counter() - eval_start
+            if not samples:
+                sample_eval(outcome.policy)
+            final_sample = samples[-1]
+            logger.log({f"eval/sample_{k}": v for k, v in final_sample.items()
+                        if isinstance(v, (int, float)) and k != "eval_s"}, step=outcome.step)
         if outcome.rounds is None:  # algorithms in rounds logged each round's evaluation
             logger.log({f"eval/{k}": v for k, v in final.items() if isinstance(v, (int, float))},
                        step=outcome.step)

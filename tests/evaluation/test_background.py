@@ -39,14 +39,18 @@ def _cfg(*overrides):
 
 
 def _metrics(results: dict) -> dict:
-    return {"eval": results["eval"], "rounds": [r["eval"] for r in results["rounds"]],
+    sample = {k: v for k, v in results.get("eval_sample", {}).items() if k != "eval_s"}
+    return {"eval": results["eval"], "rounds": [r["eval"] for r in results["rounds"]], "sample": sample,
             "expert": results["expert"], "random": results["random"], "data": results["data"]}
 
 
 def test_a_run_evaluated_in_a_worker_has_the_same_results(tmp_path):
-    here = run(_cfg("eval.background=never"), tmp_path / "here")
-    worker = run(_cfg("eval.background=always"), tmp_path / "worker")
+    """The Gaussian head: its mode in the worker, its sampled final evaluation here, beside the worker."""
+    gaussian = ("policy=gaussian", "policy.num_cells=[32,32]")
+    here = run(_cfg("eval.background=never", *gaussian), tmp_path / "here")
+    worker = run(_cfg("eval.background=always", *gaussian), tmp_path / "worker")
     assert not here["time"]["background_evaluation"] and worker["time"]["background_evaluation"]
+    assert worker["eval_sample"]  # (a spawned worker may start after this short run took every job itself)
     assert _metrics(worker) == _metrics(here)
 
 

@@ -36,6 +36,9 @@ class RunContext:
             whose ``result()`` waits for it. The run may evaluate it in a worker process
             beside what follows (:mod:`torchrl_il.evaluation.background`); ``None``
             evaluates at once (see :meth:`evaluate_soon`).
+        on_last_round: called with the learner once the last round's evaluation is
+            handed over: the run makes its final sampled evaluation then, while the
+            worker evaluates the last rounds; ``None``: nothing.
     """
 
     cfg: DictConfig
@@ -46,6 +49,7 @@ class RunContext:
     evaluate: Callable[..., dict]
     envs: EnvPool = field(default_factory=EnvPool)
     evaluate_later: Callable[..., Any] | None = None
+    on_last_round: Callable[..., None] | None = None
 
     def evaluate_soon(self, policy) -> Any:
         """:attr:`evaluate_later` where the run has one; else the evaluation done now, in the same form."""

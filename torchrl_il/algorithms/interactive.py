@@ -268,6 +268,8 @@ def run_interactive(ctx: RunContext, collector: LabellingStrategy) -> AlgorithmR
             committed = {"round": r + 1, "records": records, "totals": totals, "trainer": trainer.state_dict(),
                          "collector": collector.state_dict(), "collect_s": collect_s, "train_s": train_s}
             store.commit(committed)
+        if ctx.on_last_round is not None and start < algo.rounds:
+            ctx.on_last_round(run.policy)
         trainer.save(ctx.output_dir / "checkpoint.pt")
         if evaluations.pending:
             evaluations.settle(wait=True)

@@ -39,6 +39,7 @@ import os
 import signal
 import sys
 import threading
+import time
 from collections import deque
 from collections.abc import Callable
 from dataclasses import asdict
@@ -56,6 +57,7 @@ from torchrl_il.evaluation.evaluate import EvalResult, evaluate
 from torchrl_il.experts import Expert, ScriptedExpert, expert_options, make_expert
 from torchrl_il.experts.learned import LearnedExpert
 from torchrl_il.objectives import build_learner
+from torchrl_il.objectives.learner import ensemble_size_of
 from torchrl_il.policies import EnsemblePolicy, UniformRandomPolicy
 from torchrl_il.policies.mode_function import deterministic_action_fn
 from torchrl_il.runs import held_lock_fds
@@ -187,9 +189,15 @@ class Evaluation:
 
     def result(self) -> EvalResult:
         """The result: the worker's, or evaluated here if the worker has not started it or failed it."""
+        start = time.perf_counter()
         if self._owner is not None and self._owner.take(self):
             self._finish_here()
-        self._done.wait()
+            log.debug("job %d (%s) taken and evaluated here in %.2f s", self.request["id"], self.request["what"],
+                      time.perf_counter() - start)
+        if not self._done.is_set():
+            self._done.wait()
+            log.debug("waited %.2f s for job %d (%s)", time.perf_counter() - start, self.request["id"],
+                      self.request["what"])
         if self._error is not None:
             log.debug("background evaluation failed (%s); evaluating in the run's process", self._error)
             self._finish_here()
@@ -295,6 +303,7 @@ class BackgroundEvaluator:
                     return
                 job = self._queue.popleft()
                 self._busy = True
+            sent = time.perf_counter()
             try:
                 self._conn.send(job.request)
                 reply_id, status, payload = self._conn.recv()
@@ -306,6 +315,8 @@ class BackgroundEvaluator:
             if reply_id != job.request["id"]:
                 self._died(job, "the evaluation worker answered out of order")
                 return
+            log.debug("job %d (%s) took %.2f s in the worker: %s", reply_id, job.request["what"],
+                      time.perf_counter() - sent, status)
             if status == "ok":
                 self.done_in_worker += 1
                 job._finish(EvalResult(**payload), None)
@@ -402,8 +413,6 @@ def _serve(conn, settings: dict[str, Any], parent_end=None, locks: list[int] = (
         return policy
 
     def answer(request: dict) -> EvalResult:
-        if "specs" not in pieces:
-            setup()
         torch.set_float32_matmul_precision(request["matmul_precision"])
         expert, action_spec = pieces["expert"], pieces["specs"][1]
         if request["what"] == "expert":
@@ -416,6 +425,12 @@ def _serve(conn, settings: dict[str, Any], parent_end=None, locks: list[int] = (
                         interaction=request["interaction"])
 
     try:
+        # Ready before the first request (the run is still collecting its first round):
+        # the task, the expert, the evaluation batch and the learner the config names.
+        setup()
+        eval_env()
+        members = ensemble_size_of(cfg)
+        pieces[members] = build_learner(cfg, *pieces["specs"], ensemble_size=members)[0]
         while True:
             try:
                 request = conn.recv()
