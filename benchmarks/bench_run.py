@@ -28,6 +28,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import shutil
 import subprocess
 import sys
 import tempfile
@@ -161,27 +162,42 @@ def main() -> None:
     parser.add_argument("--baseline", help="a commit of this repository to compare against")
     parser.add_argument("--baseline-src", type=Path, help="a checkout of the code to compare against")
     parser.add_argument("--doc", default=None, help="also write the output as a section of this page")
+    parser.add_argument("--repeats", type=int, default=1,
+                        help="measure every column this many times, in turn, and report the median run")
     args = parser.parse_args()
-    columns = {}
+    runs: dict[str, list[dict]] = {}
     with tempfile.TemporaryDirectory() as tmp:
         work, cache = Path(tmp), Path(tmp) / "cache"
         if args.baseline is not None:
             args.baseline_src = work / "baseline"
             subprocess.run(["git", "-C", str(ROOT), "worktree", "add", "--detach", str(args.baseline_src),
                             args.baseline], check=True, capture_output=True)
-        if args.baseline_src is not None:
-            columns["before"] = measure(args.baseline_src.resolve(), work, "before", cache / "before")
-        columns["now, cold cache"] = measure(ROOT, work, "cold", cache / "now")
-        columns["now, warm cache"] = measure(ROOT, work, "warm", cache / "now")
-        # Every evaluation in the run's process, as before: what the worker on the spare core gives.
-        columns["no worker, warm"] = measure(ROOT, work, "no-worker", cache / "now", ("eval.background=never",))
-        # train.compile=true, first with an empty compile cache, then with the one it filled.
-        columns["compiled, cold"] = measure(ROOT, work, "compiled-cold", cache / "now", ("train.compile=true",))
-        columns["compiled, warm"] = measure(ROOT, work, "compiled-warm", cache / "now", ("train.compile=true",))
+        for r in range(args.repeats):  # the columns in turn, so that a slow spell of the machine hits them all
+            def add(name: str, src: Path, tag: str, folder: Path, extra: tuple[str, ...] = ()) -> None:
+                if r > 0 and "cold" in name:  # a cold column starts from an empty cache every time
+                    shutil.rmtree(folder / ("inductor" if "compiled" in name else "references"), ignore_errors=True)
+                runs.setdefault(name, []).append(measure(src, work, f"{tag}-{r}", folder, extra))
+
+            if args.baseline_src is not None:
+                shutil.rmtree(cache / "before", ignore_errors=True)
+                add("before", args.baseline_src.resolve(), "before", cache / "before")
+            add("now, cold cache", ROOT, "cold", cache / "now")
+            add("now, warm cache", ROOT, "warm", cache / "now")
+            # Every evaluation in the run's process, as before: what the worker on the spare core gives.
+            add("no worker, warm", ROOT, "no-worker", cache / "now", ("eval.background=never",))
+            # train.compile=true, first with an empty compile cache, then with the one it filled.
+            add("compiled, cold", ROOT, "compiled-cold", cache / "now", ("train.compile=true",))
+            add("compiled, warm", ROOT, "compiled-warm", cache / "now", ("train.compile=true",))
         if args.baseline is not None:
             subprocess.run(["git", "-C", str(ROOT), "worktree", "remove", "--force", str(args.baseline_src)],
                            check=True, capture_output=True)
+    # Each column: its run of median wall time.
+    columns = {name: sorted(measured, key=lambda c: c["wall"])[len(measured) // 2] for name, measured in runs.items()}
     lines = [] if args.baseline is None else [f"before: commit {args.baseline}"]
+    if args.repeats > 1:
+        lines.append(f"{args.repeats} runs of each column, in turn; the run of median wall time is shown "
+                     "(all walls: " + "; ".join(f"{name} " + " ".join(f"{c['wall']:.1f}" for c in measured)
+                                                 for name, measured in runs.items()) + ")")
     lines.append("wall seconds by phase of this run, one process per column:")
     lines.append(f"  python scripts/train.py {' '.join(OVERRIDES)}")
     lines.append(f"{'phase':12s}" + "".join(f"{name:>18s}" for name in columns))
@@ -195,7 +211,7 @@ def main() -> None:
         share = (c["phases"]["evaluation"] + c["phases"]["env builds"]) / c["wall"]
         lines.append(f"{name}: evaluation + env builds = {share:.0%} of the run")
     reference = metrics(next(iter(columns.values()))["results"])
-    eager = [c for name, c in columns.items() if not name.startswith("compiled")]
+    eager = [c for name, measured in runs.items() if not name.startswith("compiled") for c in measured]
     same = all(metrics(c["results"]) == reference for c in eager)
     lines.append(f"same results.json metrics in every eager column (final and per-round evaluations, references, "
                  f"data): {'yes' if same else 'NO'}")
@@ -203,6 +219,7 @@ def main() -> None:
     print("\n".join(lines))
     if args.doc:
         command = "python benchmarks/bench_run.py" + ("" if args.baseline is None else f" --baseline {args.baseline}")
+        command += "" if args.repeats == 1 else f" --repeats {args.repeats}"
         write_doc_section(args.doc, "default-run", "\n".join(
             ["## One default DAgger run, by phase", "", "```", f"$ {command}", *lines, "```"]))
     if not same:
