@@ -56,7 +56,7 @@ bench-docs: setup
 	} > docs/benchmarks.md.tmp && mv docs/benchmarks.md.tmp docs/benchmarks.md
 	$(PY) benchmarks/bench_interactive.py --frames 64000 --workers 2 --num-envs 16 --repeats 3 --doc docs/benchmarks.md 2>/dev/null
 	$(PY) benchmarks/bench_eval.py --repeats 3 --doc docs/benchmarks.md 2>/dev/null
-	$(PY) benchmarks/bench_run.py --baseline $(BASELINE) --doc docs/benchmarks.md
+	$(PY) benchmarks/bench_run.py --baseline $(BASELINE) --repeats 3 --doc docs/benchmarks.md
 	$(PY) benchmarks/bench_preset.py --baseline $(BASELINE) --doc docs/benchmarks.md
 
 # docs/results.md: BC against the number of demonstrations, six tasks, three seeds.

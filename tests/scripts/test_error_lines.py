@@ -35,7 +35,7 @@ def test_error_line_names_the_path_and_the_cause(err, line):
 _DRIVER = """
 import sys, runpy
 import torchrl_il.experiment as experiment
-def run(cfg, output_dir, group=None):
+def run(cfg, output_dir, group=None, multirun=False):
     raise {error}
 experiment.run = run
 sys.argv = [{script!r}, "logger=none", "hydra.run.dir=" + {run_dir!r}]
