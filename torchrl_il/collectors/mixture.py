@@ -154,6 +154,12 @@ class MixturePolicy(TensorDictModuleBase):
             )
         )
 
+    @property
+    def draws_random(self) -> bool:
+        """Whether a step draws random numbers (the coin, DART's noise or a sampling learner)."""
+        return (self.gate is None or bool((self.expert_noise > 0).any())
+                or self._interaction != InteractionType.DETERMINISTIC)
+
     def _state_keys(self) -> list[tuple[str, str]]:
         if self.gate is not None:
             return [_HOLD]

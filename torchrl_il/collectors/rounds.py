@@ -16,8 +16,10 @@ import torch
 from tensordict import TensorDictBase
 from tensordict.nn import TensorDictModuleBase
 from torchrl.data import TensorSpec
+from torchrl.envs import EnvBase
 
-from torchrl_il.collectors.mixture import MixturePolicy
+from torchrl_il import keys
+from torchrl_il.collectors.mixture import MixturePolicy, add_primers
 from torchrl_il.collectors.rollouts import collect_rollouts
 from torchrl_il.envs import EnvPool
 
@@ -143,6 +145,101 @@ class RoundContext:
                 env, policy, self.episodes, episode_steps=self.episode_steps, seed=seed,
                 num_envs=self.num_envs, workers=self.workers, generator_seed=seed + WORKER_STREAM,
             )
+
+    def side_by_side(self, policy: MixturePolicy) -> int:
+        """How many consecutive batches :meth:`rollout_batches` may step at once (1: one at a time).
+
+        Batches run side by side give exactly what they give one at a time when each
+        batch fits in one environment per episode, the policy draws no random numbers
+        (whose order would depend on the batch width) and the collection is in this
+        process: then every episode sees only its own task seed, its own physics and
+        its own row of the policy.
+        """
+        if self.workers != 0 or policy.draws_random or self.episodes * 2 > self.num_envs:
+            return 1
+        return self.num_envs // self.episodes
+
+    def rollout_batches(self, policy: MixturePolicy, first: int, count: int) -> list[TensorDictBase]:
+        """Batches ``first .. first + count - 1``, each as :meth:`rollouts` gives it.
+
+        With ``count`` up to :meth:`side_by_side`, the batches' episodes are stepped
+        together in one environment of ``count * episodes`` (fewer steps of the policy
+        and of the environment's bookkeeping for the same work); otherwise they are
+        collected one after another.
+        """
+        if count < 1:
+            raise ValueError(f"count must be at least 1, got {count}")
+        if count == 1 or count > self.side_by_side(policy):
+            return [self.rollouts(policy, batch) for batch in range(first, first + count)]
+        episodes = count * self.episodes
+        seed = self.batch_seed(first)
+        env, acting = self.task, _Chunked(policy, self.episodes)
+        with torch.no_grad():
+            if self.envs is not None:
+                env = self.envs.get(self.task, seed=seed, num_envs=episodes, max_episode_steps=self.episode_steps)
+                if acts_block_by_block(policy, env, self.episodes):
+                    acting = policy
+            data = collect_rollouts(env, acting, episodes, episode_steps=self.episode_steps, seed=seed,
+                                    num_envs=episodes)
+        # One episode per environment, environment j on task seed seed + j: batch
+        # first + b holds environments b * episodes .. (b + 1) * episodes - 1.
+        episode = data.get(keys.EPISODE)
+        batches = []
+        for b in range(count):
+            part = data[(episode >= b * self.episodes) & (episode < (b + 1) * self.episodes)]
+            part.set(keys.EPISODE, part.get(keys.EPISODE) - b * self.episodes)
+            batches.append(part)
+        return batches
+
+
+class _Chunked(TensorDictModuleBase):
+    """Calls ``policy`` on each block of ``rows`` environments apart and writes the results back.
+
+    Matrix products are not always bitwise the same row by row for a different number
+    of rows (BLAS picks its kernels by shape), so batches stepped side by side act on
+    blocks of exactly the rows each would have alone.
+    """
+
+    def __init__(self, policy: TensorDictModuleBase, rows: int) -> None:
+        super().__init__()
+        self.policy = policy
+        self.rows = rows
+        self.in_keys = list(policy.in_keys)
+        self.out_keys = list(policy.out_keys)
+
+    def make_primer(self):
+        return self.policy.make_primer()
+
+    def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
+        n = tensordict.shape[0]
+        blocks = [self.policy(tensordict[i:i + self.rows].clone()) for i in range(0, n, self.rows)]
+        for key in self.out_keys:
+            tensordict.set(key, torch.cat([block.get(key) for block in blocks]))
+        return tensordict
+
+
+def acts_block_by_block(policy: TensorDictModuleBase, env: EnvBase, rows: int) -> bool:
+    """Whether ``policy`` gives each block of ``rows`` of ``env``'s environments what it gives them alone.
+
+    BLAS picks its matrix-product kernels by shape, and with them the rounding: on
+    some machines and sizes a row's result changes with the number of rows beside
+    it. Kernels are chosen by shape, not by value, so the policy is tried once on
+    random observations of ``env``'s shape, every output compared bitwise. The policy
+    must draw no random numbers, and ``env`` is not stepped or reset.
+    """
+    primed = add_primers(env, policy)
+    td = primed.full_observation_spec.zero()
+    observation = td.get(keys.OBSERVATION)
+    generator = torch.Generator().manual_seed(0)
+    td.set(keys.OBSERVATION, torch.randn(observation.shape, generator=generator, dtype=observation.dtype))
+    td.set(keys.IS_INIT, torch.ones(*td.shape, 1, dtype=torch.bool))
+    whole = policy(td.clone())
+    for start in range(0, td.shape[0], rows):
+        alone = policy(td[start:start + rows].clone())
+        for key in policy.out_keys:
+            if not torch.equal(alone.get(key), whole.get(key)[start:start + rows]):
+                return False
+    return True
 
 
 class LabellingStrategy:

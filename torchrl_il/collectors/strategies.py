@@ -183,6 +183,25 @@ class GatedTakeovers(LabellingStrategy):
         self.hold = hold
         self.ensemble_size = ensemble_size
         self.max_steps_factor = max_steps_factor
+        self._labels_per_batch: float | None = None  # the last batches' yield: a guess, not state
+
+    def _batches_ahead(self, context: RoundContext, policy, missing: int, steps: int, batch: int) -> int:
+        # How many batches to step side by side: as many as the labels still missing
+        # would take at the last yield (all it may if the gate has been quiet), within
+        # the round's step limit. The round keeps what it would keep one batch at a
+        # time, so this guess changes only the speed.
+        most = context.side_by_side(policy)
+        if most == 1:
+            return 1
+        batch_steps = context.episodes * context.episode_steps
+        left = -(-(self.max_steps_factor * context.labels - steps) // batch_steps)
+        if self._labels_per_batch is None:
+            guess = 1
+        elif self._labels_per_batch == 0:
+            guess = most
+        else:
+            guess = -(-missing // self._labels_per_batch)
+        return int(max(1, min(most, left, guess)))
 
     def collect(self, context: RoundContext) -> RoundData:
         if context.index == 0:
@@ -190,8 +209,12 @@ class GatedTakeovers(LabellingStrategy):
         wanted = context.labels
         policy = context.mixture(gate=self.gate, hold=self.hold)
         kept, labels, steps, takeovers, episodes, batch = [], 0, 0, 0, 0, 0
+        ahead: list = []  # batches collected side by side, not yet looked at
         while labels < wanted and steps < self.max_steps_factor * wanted:
-            data = context.rollouts(policy, batch)
+            if not ahead:
+                count = self._batches_ahead(context, policy, wanted - labels, steps, batch)
+                ahead = context.rollout_batches(policy, batch, count)
+            data = ahead.pop(0)
             acted = data.get(keys.EXPERT_ACTED).reshape(-1)
             episode = data.get(keys.EPISODE) + episodes
             data.set(keys.EPISODE, episode)
@@ -201,6 +224,7 @@ class GatedTakeovers(LabellingStrategy):
             kept.append(data[acted])
             labels += int(acted.sum())
             batch += 1
+            self._labels_per_batch = labels / batch
         data = set_source(torch.cat(kept), TAKEOVER)  # possibly empty: the gate never fired
         queries = steps if self.gate.needs_expert else labels
         return RoundData(data, expert_queries=queries, env_steps=steps, episodes=episodes,

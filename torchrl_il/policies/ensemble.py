@@ -332,6 +332,14 @@ class VectorizedMembers:
             return None
 
 
+def _sum_of(stacked: torch.Tensor) -> torch.Tensor:
+    """``stacked.sum(0)`` added up in order, elementwise: the same for a row whatever the other rows."""
+    total = stacked[0]
+    for part in stacked[1:]:
+        total = total + part
+    return total
+
+
 class EnsemblePolicy(TensorDictModuleBase):
     """Runs every member on the observation; ``"action"`` is the mean of their modes.
 
@@ -398,7 +406,13 @@ class EnsemblePolicy(TensorDictModuleBase):
 
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
         actions = self.member_actions(tensordict)
-        tensordict.set(keys.ACTION, actions.mean(0))
-        spread = (actions.std(0, unbiased=False) / self.range).amax(-1, keepdim=True)
-        tensordict.set(keys.ACTION_SPREAD, spread)
+        # The mean and the (population) standard deviation over the members, summed one
+        # member at a time: a reduction over the leading dimension picks its kernel, and
+        # so its rounding, by the number of rows, and a row's action must not depend on
+        # how many environments act beside it.
+        n = actions.shape[0]
+        mean = _sum_of(actions) / n
+        std = torch.sqrt(_sum_of((actions - mean) ** 2) / n)
+        tensordict.set(keys.ACTION, mean)
+        tensordict.set(keys.ACTION_SPREAD, (std / self.range).amax(-1, keepdim=True))
         return tensordict

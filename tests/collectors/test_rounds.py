@@ -1,0 +1,106 @@
+"""Batches of a round stepped side by side give what they give one at a time."""
+
+import pytest
+import torch
+from tensordict import TensorDict
+from torchrl.data import Unbounded
+
+from torchrl_il import keys
+from torchrl_il.collectors import EnsembleGate, ExpertGate, GatedTakeovers, RoundContext
+from torchrl_il.envs import EnvPool, make_env
+from torchrl_il.experts import make_expert
+from torchrl_il.policies import EnsemblePolicy, make_policy
+
+TASK = "cartpole_swingup"
+
+
+@pytest.fixture(scope="module")
+def parts():
+    spec = make_env(TASK).action_spec
+    expert = make_expert(TASK, action_spec=spec)
+    torch.manual_seed(0)
+    members = [make_policy("deterministic", Unbounded(shape=(5,)), spec, num_cells=[16]) for _ in range(3)]
+    return spec, expert, EnsemblePolicy(members, action_spec=spec)
+
+
+def _context(parts, *, num_envs, envs=None, index=1, labels=60, **kwargs):
+    spec, expert, learner = parts
+    return RoundContext(index=index, seed=20, task=TASK, expert=expert, learner=learner, action_spec=spec,
+                        labels=labels, episode_steps=30, episodes=2, num_envs=num_envs, envs=envs, **kwargs)
+
+
+def _same(a, b):
+    assert sorted(a.keys(True, True), key=str) == sorted(b.keys(True, True), key=str)
+    for key in a.keys(True, True):
+        assert torch.equal(a.get(key), b.get(key)), key
+
+
+@pytest.mark.parametrize("gate", [EnsembleGate(0.137), ExpertGate(0.3)], ids=["ensemble", "expert"])
+@pytest.mark.parametrize("pooled", [False, True])
+def test_side_by_side_batches_equal_one_at_a_time(parts, gate, pooled):
+    with EnvPool() as pool:
+        context = _context(parts, num_envs=8, envs=pool if pooled else None)
+        policy = context.mixture(gate=gate, hold=3)
+        assert context.side_by_side(policy) == 4
+        together = context.rollout_batches(policy, 1, 3)
+        apart = [context.rollouts(policy, batch) for batch in (1, 2, 3)]
+    assert len(together) == 3
+    for a, b in zip(together, apart):
+        _same(a, b)
+    acted = torch.cat([d.get(keys.EXPERT_ACTED) for d in apart])
+    assert 0 < int(acted.sum()) < acted.numel()  # the gate fired on some steps only
+
+
+def test_side_by_side_only_where_it_changes_nothing(parts):
+    context = _context(parts, num_envs=8)
+    assert context.side_by_side(context.mixture(beta=0.5)) == 1  # the coin's draws
+    assert context.side_by_side(context.mixture(gate=ExpertGate(0.3), expert_noise=0.1)) == 1
+    assert _context(parts, num_envs=3).side_by_side(context.mixture(gate=ExpertGate(0.3))) == 1
+    assert _context(parts, num_envs=8, workers=2).side_by_side(context.mixture(gate=ExpertGate(0.3))) == 1
+    with pytest.raises(ValueError, match="count must be at least 1"):
+        context.rollout_batches(context.mixture(gate=ExpertGate(0.3)), 0, 0)
+
+
+@pytest.mark.parametrize(("threshold", "labels"), [(0.0, 10), (0.137, 200), (10.0, 40)])
+def test_gated_round_is_the_same_whatever_the_width(parts, threshold, labels):
+    # The first batch is enough; several batches; the gate never fires and the step
+    # limit ends the round.
+    wide, narrow = (GatedTakeovers(EnsembleGate(threshold), hold=3) for _ in range(2))
+    with EnvPool() as pool:
+        for index in (1, 2):  # the second round starts from the first round's yield
+            a = wide.collect(_context(parts, num_envs=8, envs=pool, index=index, labels=labels))
+            b = narrow.collect(_context(parts, num_envs=2, index=index, labels=labels))
+            _same(a.transitions, b.transitions)
+            assert (a.expert_queries, a.env_steps, a.episodes, a.takeovers, a.info) == (
+                b.expert_queries, b.env_steps, b.episodes, b.takeovers, b.info)
+            if threshold == 0.0:
+                assert a.episodes == 2
+            elif threshold == 10.0:
+                assert a.labels == 0 and a.env_steps >= 10 * labels
+            else:
+                assert 2 < a.episodes and a.labels >= labels
+
+
+class _RowsTogether(torch.nn.Module):
+    # A learner whose action for a row depends on the other rows: what a kernel
+    # chosen by shape can do to the last bits, made large.
+    def forward(self, observation):
+        return torch.tanh(observation[..., :1] + 1e-3 * observation[..., :1].sum(0))
+
+
+def test_the_probe_tells_rows_apart(parts):
+    from tensordict.nn import TensorDictModule
+
+    from torchrl_il.collectors.rounds import acts_block_by_block
+
+    spec, expert, ensemble = parts
+    env = make_env(TASK, num_envs=8, max_episode_steps=30)
+    mixing = TensorDictModule(_RowsTogether(), in_keys=[keys.OBSERVATION], out_keys=[keys.ACTION])
+    context = _context(parts, num_envs=8)
+    assert not acts_block_by_block(
+        RoundContext(**{**context.__dict__, "learner": mixing}).mixture(gate=ExpertGate(0.3)), env, 2)
+    # The scripted expert as the learner: elementwise arithmetic, the same row by row.
+    alone = TensorDictModule(lambda obs: expert(TensorDict({keys.OBSERVATION: obs}, obs.shape[:-1]))[
+        keys.EXPERT_ACTION], in_keys=[keys.OBSERVATION], out_keys=[keys.ACTION])
+    assert acts_block_by_block(RoundContext(**{**context.__dict__, "learner": alone}).mixture(
+        gate=ExpertGate(0.3)), env, 2)
