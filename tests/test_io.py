@@ -2,6 +2,7 @@ import json
 import os
 import random
 import stat
+import warnings
 from fractions import Fraction
 
 import pytest
@@ -76,3 +77,11 @@ def test_load_torch_file_refuses_anything_but_plain_tensors_in_one_line(tmp_path
         with pytest.raises(CheckpointError) as err:
             load_torch_file(path, what="expert")
         assert "\n" not in str(err.value) and str(err.value).startswith(f"expert {path} cannot be read safely")
+    # Bytes that open like a pickle of another protocol: refused without torch's warning about it.
+    path = tmp_path / "protocol.pt"
+    path.write_bytes(b"\x80\xa8" + bytes(rng.randrange(256) for _ in range(400)))
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        with pytest.raises(CheckpointError, match="cannot be read safely"):
+            load_torch_file(path)
+    assert not caught, [str(w.message) for w in caught]

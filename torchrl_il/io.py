@@ -12,6 +12,7 @@ import json
 import math
 import os
 import tempfile
+import warnings
 from pathlib import Path
 from typing import Any
 
@@ -109,7 +110,11 @@ def load_torch_file(path: str | Path, *, what: str = "checkpoint") -> Any:
     if not path.is_file():
         raise CheckpointError(f"{what} {path} does not exist or is not a file")
     try:
-        return torch.load(path, weights_only=True, map_location="cpu")
+        with warnings.catch_warnings():
+            # Bytes that open like a pickle of another protocol make the weights-only reader
+            # warn before it refuses them; the refusal below is what the user can act on.
+            warnings.filterwarnings("ignore", message="Detected pickle protocol", category=UserWarning)
+            return torch.load(path, weights_only=True, map_location="cpu")
     except Exception as err:  # noqa: BLE001 - any parse failure of a received file is one refusal
         if "Weights only load failed" in str(err) or "Unsupported global" in str(err):
             reason = "it holds objects other than tensors and numbers (refused unread)"
