@@ -2,7 +2,7 @@
 defaults:
   - base_collect
   - env: cartpole_swingup
-  - expert: scripted
+  - expert: task
   - _self_
 
 hydra:

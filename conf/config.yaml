@@ -2,7 +2,7 @@
 defaults:
   - base_config
   - env: cartpole_swingup
-  - expert: scripted
+  - expert: task
   - policy: gaussian
   - backbone: mlp
   - algo: bc

@@ -129,16 +129,23 @@ def _results(cfg: DictConfig, resolved: dict, expert_eval, random_eval, outcome,
     return results
 
 
-def reference_key(cfg: DictConfig, policy: str) -> dict:
+def round_episodes(cfg: DictConfig) -> int:
+    """The episodes of the evaluations along a run: ``min(eval.round_episodes, eval.episodes)``."""
+    return min(int(cfg.eval.round_episodes), int(cfg.eval.episodes))
+
+
+def reference_key(cfg: DictConfig, policy: str, episodes: int | None = None) -> dict:
     """What the reference evaluation ``policy`` (``"expert"`` or ``"random"``) of a run depends on.
 
     The task, the run seed (it seeds the random policy and a noisy expert), the
-    evaluation seeds and episodes, the versions of the library and the simulator,
-    and for the expert its kind and settings (a ``learned`` expert read from a file
-    by the file's content). Two runs with the same key get the same returns.
+    evaluation seeds and episodes (``episodes``, by default the final evaluation's),
+    the versions of the library and the simulator, and for the expert its kind and
+    settings (a ``learned`` expert read from a file by the file's content). Two runs
+    with the same key get the same returns.
     """
+    episodes = int(cfg.eval.episodes) if episodes is None else int(episodes)
     key = {"policy": policy, "task": cfg.env.name, "seed": int(cfg.seed), "eval_seed": int(cfg.eval.seed),
-           "episodes": int(cfg.eval.episodes), "max_steps": 1000,
+           "episodes": episodes, "max_steps": 1000,
            "versions": {"torchrl_il": __version__, "mujoco": mujoco.__version__, "torch": torch.__version__}}
     if policy == "expert":
         options = expert_options(cfg.expert, seed=cfg.seed)
@@ -165,9 +172,10 @@ class _Reference:
         return result
 
 
-def _references(cfg: DictConfig, expert, eval_env, background: BackgroundEvaluator | None
+def _references(cfg: DictConfig, expert, eval_env, background: BackgroundEvaluator | None, episodes: int
                 ) -> tuple[_Reference, _Reference]:
-    """The expert's and the random policy's evaluations on the run's evaluation seeds, from the cache where there.
+    """The expert's and the random policy's evaluations on the first ``episodes`` evaluation seeds,
+    from the cache where there.
 
     Those not cached are evaluated in the worker where the run has one, else here.
     """
@@ -176,19 +184,19 @@ def _references(cfg: DictConfig, expert, eval_env, background: BackgroundEvaluat
     def expert_eval() -> EvalResult:
         policy = make_expert(task, cfg.expert.kind, action_spec=expert.action_spec, action_key="action",
                              **expert_options(cfg.expert, seed=cfg.seed))
-        return evaluate(policy, eval_env(), task=task)
+        return evaluate(policy, eval_env(episodes), task=task)
 
     def random_eval() -> EvalResult:
-        return evaluate(UniformRandomPolicy(expert.action_spec, seed=cfg.seed), eval_env(), task=task)
+        return evaluate(UniformRandomPolicy(expert.action_spec, seed=cfg.seed), eval_env(episodes), task=task)
 
     references = []
     for which, compute in (("expert", expert_eval), ("random", random_eval)):
-        key = reference_key(cfg, which)
+        key = reference_key(cfg, which, episodes)
         found = cache.lookup(key)
         if found is not None:
             references.append(_Reference(Evaluation.done(found)))
         elif background is not None:
-            references.append(_Reference(background.submit_reference(which, compute), cache, key))
+            references.append(_Reference(background.submit_reference(which, compute, episodes=episodes), cache, key))
         else:
             references.append(_Reference(Evaluation(compute), cache, key))
     return references[0], references[1]
@@ -228,12 +236,14 @@ def _run(cfg: DictConfig, output_dir: Path, *, group: str | None, multirun: bool
     # The run's batched environments, built once: every evaluation re-seeds the same batch.
     envs = EnvPool()
     eval_kwargs = dict(task=task, tolerance=cfg.eval.tolerance)
+    # The final evaluation's episodes, and the fewer of the evaluations along the run.
+    final_n, round_n = int(cfg.eval.episodes), round_episodes(cfg)
 
-    def eval_env():
-        return envs.get(task, seed=cfg.eval.seed, num_envs=cfg.eval.episodes)
+    def eval_env(episodes: int = final_n):
+        return envs.get(task, seed=cfg.eval.seed, num_envs=episodes)
 
-    def evaluate_here(policy, interaction: str = "deterministic") -> EvalResult:
-        return evaluate(policy, eval_env(), expert=expert, interaction=interaction, **eval_kwargs)
+    def evaluate_here(policy, interaction: str = "deterministic", episodes: int = final_n) -> EvalResult:
+        return evaluate(policy, eval_env(episodes), expert=expert, interaction=interaction, **eval_kwargs)
 
     with contextlib.ExitStack() as stack:
         background = None
@@ -243,23 +253,26 @@ def _run(cfg: DictConfig, output_dir: Path, *, group: str | None, multirun: bool
         logger = stack.enter_context(_run_logger(cfg, output_dir, group, resolved))
         stack.enter_context(envs)
         ref_start = time.perf_counter()
-        expert_ref, random_ref = _references(cfg, expert, eval_env, background)
+        # Each evaluation is normalized by the references on its own seeds.
+        refs = {n: _references(cfg, expert, eval_env, background, n) for n in dict.fromkeys((round_n, final_n))}
         ref_s = time.perf_counter() - ref_start
 
-        def evaluate_learner(policy, interaction: str = "deterministic") -> dict:
-            return _Fields(Evaluation(lambda: evaluate_here(policy, interaction)), expert_ref, random_ref).result()
+        def evaluate_learner(policy, interaction: str = "deterministic", *, final: bool = False) -> dict:
+            n = final_n if final else round_n
+            return _Fields(Evaluation(lambda: evaluate_here(policy, interaction, n)), *refs[n]).result()
 
-        def evaluate_later(policy) -> _Fields:
+        def evaluate_later(policy, *, final: bool = False) -> _Fields:
+            n = final_n if final else round_n
             if background is not None and background.alive and can_evaluate_in_background(policy, expert):
-                return _Fields(background.submit_learner(policy), expert_ref, random_ref)
-            return _Fields(Evaluation(lambda: evaluate_here(policy)), expert_ref, random_ref)
+                return _Fields(background.submit_learner(policy, episodes=n), *refs[n])
+            return _Fields(Evaluation(lambda: evaluate_here(policy, episodes=n)), *refs[n])
 
         samples: list[dict] = []
 
         def sample_eval(policy) -> None:
             """The final evaluation with the learner sampling: in this process (it draws from torch's generator)."""
             eval_start = time.perf_counter()
-            samples.append(evaluate_learner(policy, interaction="random"))
+            samples.append(evaluate_learner(policy, interaction="random", final=True))
             samples[-1]["eval_s"] = time.perf_counter() - eval_start
 
         # With a worker, the sampled evaluation runs as soon as the last round's learner is
@@ -280,7 +293,7 @@ def _run(cfg: DictConfig, output_dir: Path, *, group: str | None, multirun: bool
         if outcome.rounds is None:  # algorithms in rounds logged each round's evaluation
             logger.log({f"eval/{k}": v for k, v in final.items() if isinstance(v, (int, float))},
                        step=outcome.step)
-        expert_eval, random_eval = expert_ref.result(), random_ref.result()
+        expert_eval, random_eval = (ref.result() for ref in refs[final_n])
         times = {"total_s": time.perf_counter() - t0, "train_s": outcome.train_s, "collect_s": outcome.collect_s,
                  "reference_eval_s": ref_s, "background_evaluation": background is not None,
                  "evaluations_in_worker": 0 if background is None else background.done_in_worker}

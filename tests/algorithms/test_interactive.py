@@ -86,9 +86,37 @@ def test_dart_fits_noise_to_the_learner_error(tmp_path):
     noise = [r["noise_std"] for r in res["rounds"]]
     assert noise[0] == pytest.approx(0.3)  # the half range of reacher's actions is 1
     assert noise[1] != pytest.approx(0.3) and noise[1] > 0
+    # The error is measured on one held-out episode (50 steps) after rounds 0 and 1, queried
+    # but never stored; the last round measures nothing.
+    totals = res["data"]
+    assert totals["expert_labels"] == _dataset(tmp_path, 3).shape[0] == 300
+    assert totals["expert_queries"] == totals["env_steps"] == 300 + 2 * 50
     fixed = run(_cfg("env=reacher_easy", "algo=dart", "algo.noise_std=0.3", "algo.noise_fit=fixed"),
                 tmp_path / "fixed")
     assert [r["noise_std"] for r in fixed["rounds"]] == pytest.approx([0.3] * 3)
+    assert fixed["data"]["expert_queries"] == 300
+
+
+def test_dart_noise_comes_from_episodes_the_learner_was_not_trained_on(tmp_path):
+    from torchrl_il.collectors import NoisyExpertRollouts, RoundContext
+    from torchrl_il.collectors.rounds import HELD_OUT_SEED
+
+    env = make_env("reacher_easy")
+    expert = make_expert("reacher_easy", action_spec=env.action_spec)
+    perfect = make_expert("reacher_easy", action_spec=env.action_spec, action_key=keys.ACTION)
+    context = RoundContext(index=0, seed=100, task="reacher_easy", expert=expert, learner=perfect,
+                           action_spec=env.action_spec, labels=100, episode_steps=50, episodes=2, num_envs=2)
+    strategy = NoisyExpertRollouts(torch.tensor([0.3, 0.3]), held_out=2)
+    data = strategy.collect(context)
+    before = (data.expert_queries, data.env_steps)
+    strategy.after_training(context, data)
+    # A learner that is the expert makes no error: the next noise is zero; two held-out
+    # episodes of 50 steps were queried.
+    assert torch.equal(strategy.noise_std, torch.zeros(2))
+    assert (data.expert_queries, data.env_steps) == (before[0] + 100, before[1] + 100)
+    held = context.held_out(context.mixture(beta=1.0), 2)
+    assert not bool((held.get(keys.OBSERVATION)[:1] == data.transitions.get(keys.OBSERVATION)[:1]).all())
+    assert HELD_OUT_SEED > 2 * context.episodes
 
 
 @pytest.mark.parametrize("algo", ["hg_dagger", "hg_dagger_ensemble"])
@@ -113,6 +141,25 @@ def test_gated_dagger_labels_only_takeovers(tmp_path, algo):
         assert totals["expert_queries"] == totals["expert_labels"]
     assert labels_after_round0 <= steps_after_round0
     assert 0 < totals["takeovers"] <= labels_after_round0
+
+
+def test_ensemble_dagger_labels_every_step_and_gates_on_spread_or_discrepancy(tmp_path):
+    res = run(_cfg("env=reacher_easy", "algo=ensemble_dagger", "algo.ensemble_size=2"), tmp_path)
+    data = _dataset(tmp_path, 3)
+    later = data[data.get(keys.ROUND) > 0]
+    assert bool((later.get(keys.SOURCE) == ROLLOUT).all())
+    totals = res["data"]
+    # Every visited state labelled, the expert asked at every step (the gate reads its action).
+    assert totals["expert_labels"] == totals["expert_queries"] == totals["env_steps"] == data.shape[0] == 300
+    fractions = [r["expert_acted_fraction"] for r in res["rounds"][1:]]
+    assert all(0 <= f <= 1 for f in fractions)
+    # Who acted is the gate's rule on the stored learner and expert actions, where the
+    # learner would otherwise have acted (the spread is not stored: check the discrepancy).
+    spec = make_env("reacher_easy").action_spec
+    low, high = spec.space.low, spec.space.high
+    gap = ((later.get(keys.LEARNER_ACTION) - later.get(keys.EXPERT_ACTION)).abs() / (high - low)).amax(-1)
+    acted = later.get(keys.EXPERT_ACTED).squeeze(-1)
+    assert bool(acted[gap > 0.1].all())
 
 
 @pytest.mark.parametrize("policy", sorted(POLICIES))
@@ -219,7 +266,8 @@ def test_a_resume_under_another_identity_or_with_fewer_rounds_is_refused(tmp_pat
         run(_cfg("env=reacher_easy", "algo=dagger", "algo.rounds=3", "seed=3"), tmp_path)
     assert str(err.value) == (
         f"run folder {tmp_path} holds the saved rounds of another run: "
-        "task ('point_mass_easy' saved, 'reacher_easy' now); seed (0 saved, 3 now)")
+        "task ('point_mass_easy' saved, 'reacher_easy' now); backbone.angles ('raw' saved, 'sincos' now); "
+        "seed (0 saved, 3 now)")
     with pytest.raises(RunIdentityError, match=r"algo.labels_per_round \(100 saved, 50 now\)$"):
         run(_cfg("env=point_mass_easy", "algo=dagger", "algo.rounds=3", "algo.labels_per_round=50"), tmp_path)
     assert (tmp_path / "interactive" / "state.pt").read_bytes() == state

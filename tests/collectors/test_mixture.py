@@ -231,3 +231,15 @@ def test_direct_learner_action_is_the_policy_mode(parts, name):
     with torch.no_grad(), set_interaction_type(InteractionType.DETERMINISTIC):
         mode = learner(td.select(keys.OBSERVATION).clone()).get(keys.ACTION)
     assert torch.allclose(td.get(keys.LEARNER_ACTION), mode, atol=1e-6)
+
+
+def test_ensemble_dagger_gate_fires_on_spread_or_discrepancy():
+    from torchrl_il.collectors import EnsembleDAggerGate
+
+    low, high = torch.tensor([-1.0]), torch.tensor([1.0])
+    td = TensorDict({keys.LEARNER_ACTION: torch.tensor([[0.0], [0.0], [0.5], [0.5]]),
+                     keys.EXPERT_ACTION: torch.tensor([[0.1], [0.1], [0.0], [0.0]]),
+                     keys.ACTION_SPREAD: torch.tensor([[0.01], [0.2], [0.01], [0.2]])}, [4])
+    # gaps 0.05, 0.05, 0.25, 0.25 of the range; spreads under and over 0.05
+    fires = EnsembleDAggerGate(threshold=0.1, spread_threshold=0.05)(td, low, high).squeeze(-1)
+    assert fires.tolist() == [False, True, True, True]

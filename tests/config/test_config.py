@@ -98,7 +98,8 @@ def test_experiment_presets_compose_and_validate(experiment):
     assert cfg.hydra.launcher._target_.endswith("JoblibLauncher")
 
 
-@pytest.mark.parametrize("algo", ["bc", "bc_corrective", "dart", "dagger", "hg_dagger", "hg_dagger_ensemble"])
+@pytest.mark.parametrize("algo", ["bc", "bc_corrective", "dart", "dagger", "ensemble_dagger", "hg_dagger",
+                                  "hg_dagger_ensemble"])
 def test_every_algo_composes_and_validates(algo):
     cfg = _compose(f"algo={algo}")
     validate(cfg)

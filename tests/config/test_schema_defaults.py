@@ -79,4 +79,6 @@ def test_expert_schema_defaults_are_make_experts():
     from torchrl_il.experts import make_expert
 
     defaults = _defaults(schemas.ExpertConfig)
+    # Both default to the task's own expert: the schema through env.expert, make_expert by None.
+    assert defaults.pop("kind") == "${env.expert}" and _signature_defaults(make_expert)["kind"] is None
     assert defaults == {k: _signature_defaults(make_expert)[k] for k in defaults}

@@ -101,8 +101,8 @@ def worker_setup():
     torch.manual_seed(0)
     policy, _ = build_learner(cfg, env.observation_spec["observation"], env.action_spec)  # as the run builds it
 
-    def here(p, interaction="deterministic"):
-        return evaluate(p, "point_mass_easy", episodes=2, expert=expert, interaction=interaction)
+    def here(p, interaction="deterministic", episodes=2):
+        return evaluate(p, "point_mass_easy", episodes=episodes, expert=expert, interaction=interaction)
 
     return cfg, policy, here
 

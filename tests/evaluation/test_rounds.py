@@ -9,6 +9,8 @@ from pathlib import Path
 import pytest
 
 from torchrl_il.evaluation.rounds import (
+    HoldPoint,
+    area_under_curve,
     budget_table,
     compute_line,
     curves,
@@ -40,18 +42,29 @@ RESULTS = [
 ]
 
 
-def test_labels_to_reach_is_the_first_round_at_the_target():
-    assert labels_to_reach(RESULTS[0], 0.95) == 3000
-    assert labels_to_reach(RESULTS[1], 0.95) == 4000
-    assert math.isinf(labels_to_reach(RESULTS[3], 0.95))
+def test_labels_to_reach_is_reach_and_hold_confirmed_by_twice_the_labels():
+    assert labels_to_reach(RESULTS[0], 0.95) == HoldPoint(math.inf, False)  # crossed, then fell back
+    assert labels_to_reach(RESULTS[1], 0.95) == HoldPoint(4000, False)  # held, but the run ends there
+    assert labels_to_reach(RESULTS[2], 0.95) == HoldPoint(2000, True)  # held to 4000 = 2 x 2000
+    assert labels_to_reach(RESULTS[2], 0.95, confirm=2.5) == HoldPoint(2000, False)
+    assert labels_to_reach(RESULTS[3], 0.95) == HoldPoint(math.inf, False)
+    assert [str(labels_to_reach(r, 0.95)) for r in RESULTS] == ["-", "(4000)", "2000", "-"]
 
 
-def test_labels_to_target_table_marks_unreached_seeds():
+def test_area_under_curve_is_the_mean_return_over_the_labels():
+    # Trapezoids over 1000..4000 labels of 0.2, 0.99, 0.99, 0.99.
+    assert area_under_curve(RESULTS[2]) == pytest.approx((0.595 + 0.99 + 0.99) / 3)
+    assert area_under_curve(_run("t", "bc", 0, [0.4])) == 0.4
+
+
+def test_labels_to_target_table_marks_unheld_seeds():
     table, values = labels_to_target_table(RESULTS, 0.95)
-    assert values[("t", "bc")].reached == 2 and values[("t", "bc")].mean == 3500
-    assert values[("t", "dagger")].reached == 1
-    assert "(1/2 seeds; others > 4000)" in table
-    assert "| t | dagger | 2000 (1/2 seeds; others > 4000) | 2000, - |" in table
+    assert values[("t", "bc")].reached == 0 and values[("t", "dagger")].reached == 1
+    assert values[("t", "dagger")].mean == 2000
+    assert values[("t", "bc")].final.mean == pytest.approx((0.9 + 0.97) / 2)
+    assert "| t | bc | not held (> 4000) | -, (4000) | 0.935 ± " in table
+    assert "| t | dagger | 2000 (1/2 seeds) | 2000, - | 0.845 ± " in table
+    assert table.splitlines()[2].endswith("| 4000 | 4000 |")  # labels, queries
 
 
 def test_budget_table_takes_the_last_round_within_the_budget():
@@ -77,17 +90,17 @@ def test_aggregate_script_writes_a_section(tmp_path):
         d.mkdir(parents=True)
         (d / "results.json").write_text(json.dumps(r))
     doc = tmp_path / "results.md"
-    doc.write_text("# Results\n\nkept\n\n<!-- interactive -->\nold\n<!-- /interactive -->\n\ntail\n")
+    doc.write_text("# Results\n\nkept\n\n<!-- interactive -->\nstale section\n<!-- /interactive -->\n\ntail\n")
     proc = subprocess.run([sys.executable, str(ROOT / "scripts" / "aggregate.py"), str(tmp_path / "runs"),
                            "--interactive", "--doc", str(doc), "--png", str(tmp_path / "r.png")],
                           capture_output=True, text=True, timeout=120)
     assert proc.returncode == 0, proc.stderr
     text = doc.read_text()
-    assert "kept" in text and "tail" in text and "old" not in text
-    assert "- t: dagger reaches it with" not in text  # not every dagger seed reaches it
-    assert "- t: neither reaches the target on every seed within the budget" not in text
-    assert "- t: bc reaches it with 3500 labels, dagger does not on every seed; "\
-           "dagger needs no more labels than bc: no." in text
+    assert "kept" in text and "tail" in text and "stale section" not in text
+    assert "- t: dagger reaches it with" not in text  # not every dagger seed holds it
+    # bc's seed 1 holds 0.95 only in its last round: not confirmed, so not counted.
+    assert "- t: neither reaches the target on every seed within the budget; "\
+           "dagger needs no more labels than bc: yes." in text
     assert (tmp_path / "r.png").is_file()
 
 
@@ -102,7 +115,7 @@ def _write(root, results):
 def test_labels_comparison_and_compute_line():
     _, values = labels_to_target_table(RESULTS, 0.95)
     assert labels_comparison(values) == [
-        "- t: bc reaches it with 3500 labels, dagger does not on every seed; dagger needs no more labels than bc: no."]
+        "- t: neither reaches the target on every seed within the budget; dagger needs no more labels than bc: yes."]
     stamped = [dict(r, results_mtime=1000.0 + 60 * i) for i, r in enumerate(RESULTS)]
     assert compute_line(stamped) == ("Compute: 4 runs, 0.01 CPU-thread-hours of run time in all (sum of "
                                      "`time.total_s`, one thread per job), 3.2 minutes of wall-clock time from "

@@ -5,6 +5,7 @@ from torchrl_il.algorithms.context import RunContext
 from torchrl_il.algorithms.corrective import run_bc_corrective
 from torchrl_il.algorithms.dagger import run_dagger
 from torchrl_il.algorithms.dart import run_dart
+from torchrl_il.algorithms.ensemble_dagger import run_ensemble_dagger
 from torchrl_il.algorithms.gail import run_gail
 from torchrl_il.algorithms.hg_dagger import run_hg_dagger
 from torchrl_il.algorithms.interactive import InteractiveRun, run_interactive
@@ -16,6 +17,7 @@ ALGORITHMS = {
     "bc_corrective": run_bc_corrective,
     "dagger": run_dagger,
     "dart": run_dart,
+    "ensemble_dagger": run_ensemble_dagger,
     "gail": run_gail,
     "hg_dagger": run_hg_dagger,
     "hg_dagger_ensemble": run_hg_dagger,
@@ -31,6 +33,7 @@ __all__ = [
     "run_bc_corrective",
     "run_dagger",
     "run_dart",
+    "run_ensemble_dagger",
     "run_gail",
     "run_hg_dagger",
     "run_interactive",

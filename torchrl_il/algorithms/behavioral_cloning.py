@@ -87,7 +87,7 @@ def run_bc(ctx: RunContext) -> AlgorithmResult:
     train_start = time.perf_counter()
     metrics = trainer.train(cfg.train.steps)
     train_s = time.perf_counter() - train_start
-    final = ctx.evaluate(policy)
+    final = ctx.evaluate(policy, final=True)
     final["val_loss"] = metrics["train/val_loss"]
     final["val_action_error"] = metrics["train/val_action_error"]
     return AlgorithmResult(

@@ -27,10 +27,12 @@ class RunContext:
         expert: the task's expert, writing ``"expert_action"``.
         logger: the run's metric logger.
         output_dir: the run directory (checkpoints go here).
-        evaluate: ``evaluate(policy) -> eval fields`` on the run's evaluation seeds,
+        evaluate: ``evaluate(policy, final=False) -> eval fields`` on the first
+            ``min(eval.round_episodes, eval.episodes)`` evaluation seeds, or with
+            ``final=True`` (the run's final evaluation) on all ``eval.episodes``,
             normalized against the expert and random returns on the same seeds.
         envs: the run's batched environments, built once (:class:`~torchrl_il.envs.EnvPool`).
-        evaluate_later: ``evaluate_later(policy)`` hands over the evaluation of the
+        evaluate_later: ``evaluate_later(policy, final=False)`` hands over the evaluation of the
             policy as it is now and returns at once: an object whose ``ready()`` says
             whether ``result()`` (the fields :attr:`evaluate` returns) is known, and
             whose ``result()`` waits for it. The run may evaluate it in a worker process
@@ -51,11 +53,14 @@ class RunContext:
     evaluate_later: Callable[..., Any] | None = None
     on_last_round: Callable[..., None] | None = None
 
-    def evaluate_soon(self, policy) -> Any:
-        """:attr:`evaluate_later` where the run has one; else the evaluation done now, in the same form."""
+    def evaluate_soon(self, policy, *, final: bool = False) -> Any:
+        """:attr:`evaluate_later` where the run has one; else the evaluation done now, in the same form.
+
+        ``final``: the run's final evaluation (``eval.episodes`` episodes), not one along the run.
+        """
         if self.evaluate_later is not None:
-            return self.evaluate_later(policy)
-        return _Done(self.evaluate(policy))
+            return self.evaluate_later(policy, final=final)
+        return _Done(self.evaluate(policy, final=final))
 
 
 class _Done:

@@ -4,7 +4,7 @@ The expert drives with Gaussian noise on its executed action, and its clean acti
 is the label, so the demonstrations show it recovering from the kind of mistakes
 the learner will make (:class:`~torchrl_il.collectors.NoisyExpertRollouts`). The
 noise covariance is either fixed or, as in the paper, refitted after each round to
-the learner's error on the expert's data,
+the learner's error on held-out episodes of the noisy expert,
 ``Sigma_{k+1} = gain * E[(pi_k(s) - pi*(s))^2]`` (diagonal).
 """
 
@@ -23,4 +23,4 @@ def run_dart(ctx: RunContext) -> dict:
     spec = ctx.env.action_spec
     half_range = (spec.space.high - spec.space.low).reshape(-1)[-spec.shape[-1]:].float() / 2
     return run_interactive(ctx, NoisyExpertRollouts(algo.noise_std * half_range, fit=algo.noise_fit,
-                                                    gain=algo.noise_gain))
+                                                    gain=algo.noise_gain, held_out=algo.held_out_episodes))

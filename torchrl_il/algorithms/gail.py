@@ -289,7 +289,8 @@ def run_gail(ctx: RunContext) -> AlgorithmResult:
         trainer.evaluate()
     trainer.save()
     train_s = time.perf_counter() - train_start
-    final = dict(trainer.last_evaluation)
+    # The final evaluation on all the evaluation episodes (the ones along the run take fewer).
+    final = dict(ctx.evaluate(actor, final=True))
     final["disc_accuracy"] = trainer.last_disc["accuracy"]
     evaluations = [
         {"env_steps": h["step"], "expert_labels": labels, "normalized_return": h.get("normalized_return"),

@@ -4,10 +4,12 @@ The learner drives; a gate hands control to the expert while the learner goes
 wrong, and only those takeover segments are labelled, so the labels are the
 expert's own coherent corrections rather than its opinion on states it would not
 have reached (:class:`~torchrl_il.collectors.GatedTakeovers`). ``gate: expert`` is
-the expert's judgement (it watches every step); ``gate: ensemble`` is the
-learner's own uncertainty, the spread of an ensemble of heads (EnsembleDAgger,
-Menda et al., 2019), which needs the expert only once it fires. Round 0 is plain
-demonstrations: there is no learner to gate yet.
+the expert's judgement (it watches every step); ``gate: ensemble``
+(``algo=hg_dagger_ensemble``) is the learner's own uncertainty alone, the spread of
+an ensemble of heads, which needs the expert only once it fires (EnsembleDAgger's
+full rule, which also checks the expert's discrepancy and labels every step, is
+``algo=ensemble_dagger``). Round 0 is plain demonstrations: there is no learner to
+gate yet.
 """
 
 from __future__ import annotations

@@ -111,6 +111,7 @@ class InteractiveRun:
             learner=self.policy, action_spec=self.action_spec, labels=self.algo.labels_per_round,
             episode_steps=self.episode_steps, episodes=self.episodes_per_round,
             num_envs=self.cfg.env.num_envs, workers=self.algo.workers, envs=self.ctx.envs,
+            last=round_index == self.algo.rounds - 1,
         )
 
 
@@ -233,7 +234,8 @@ def run_interactive(ctx: RunContext, collector: LabellingStrategy) -> AlgorithmR
         evaluations = _Evaluations(ctx)
         for record in records:  # rounds committed before their evaluation was known
             if record["eval"] is None:
-                evaluations.add(record, ctx.evaluate_soon(_round_policy(run, record["round"])))
+                evaluations.add(record, ctx.evaluate_soon(_round_policy(run, record["round"]),
+                                                          final=record["round"] == algo.rounds - 1))
         committed: dict = {}
         for r in range(start, algo.rounds):
             t0 = time.perf_counter()
@@ -257,7 +259,8 @@ def run_interactive(ctx: RunContext, collector: LabellingStrategy) -> AlgorithmR
             train_s += time.perf_counter() - t1
             # Each round's learner, for analyses across rounds (a plain state dict).
             save_checkpoint(root / "policies" / f"round_{r:03d}.pt", run.policy.state_dict())
-            later = ctx.evaluate_soon(run.policy)
+            # The last round's evaluation is the run's final one, on all the evaluation episodes.
+            later = ctx.evaluate_soon(run.policy, final=r == algo.rounds - 1)
             sources = _add_counts(totals, data, transitions)
             record = {"round": r, "eval": None, "data": {**totals, "round_labels": data.labels, "sources": sources},
                       **{k: float(v) for k, v in data.info.items()}, "gradient_steps": trainer.step}

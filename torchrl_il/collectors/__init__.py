@@ -3,7 +3,15 @@ mixture and its gates, beta schedules, and the labelling strategies of interacti
 
 from torchrl_il.collectors.corrective import collect_corrective
 from torchrl_il.collectors.demonstrations import collect_demonstrations, collect_episodes, episodes_from_batch
-from torchrl_il.collectors.gates import ACTION_SPREAD, GATES, EnsembleGate, ExpertGate, Gate
+from torchrl_il.collectors.gates import (
+    ACTION_SPREAD,
+    ENSEMBLE_GATES,
+    GATES,
+    EnsembleDAggerGate,
+    EnsembleGate,
+    ExpertGate,
+    Gate,
+)
 from torchrl_il.collectors.mixture import MIXTURE_STATE, MixturePolicy, add_primers
 from torchrl_il.collectors.rollouts import TRANSITION_KEYS, collect_rollouts, make_multiprocess_collector
 from torchrl_il.collectors.rounds import LabellingStrategy, RoundContext, RoundData
@@ -20,6 +28,7 @@ from torchrl_il.collectors.strategies import (
     BetaMixtureRollouts,
     CorrectiveLabels,
     ExpertDemonstrations,
+    GatedRollouts,
     GatedTakeovers,
     NoisyExpertRollouts,
 )
@@ -31,6 +40,8 @@ __all__ = [
     "BetaSchedule",
     "ConstantBeta",
     "CorrectiveLabels",
+    "ENSEMBLE_GATES",
+    "EnsembleDAggerGate",
     "EnsembleGate",
     "ExpertDemonstrations",
     "ExpertGate",
@@ -38,6 +49,7 @@ __all__ = [
     "FirstRoundBeta",
     "GATES",
     "Gate",
+    "GatedRollouts",
     "GatedTakeovers",
     "LabellingStrategy",
     "LinearBeta",

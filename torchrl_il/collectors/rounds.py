@@ -25,6 +25,8 @@ from torchrl_il.envs import EnvPool
 
 __all__ = [
     "CORRECTIVE_STREAM",
+    "HELD_OUT_SEED",
+    "HELD_OUT_STREAM",
     "LabellingStrategy",
     "MIXTURE_STREAM",
     "RoundContext",
@@ -45,6 +47,11 @@ WORKER_STREAM = 2
 TRAINER_STREAM = 3
 #: Corrective labels: the draws of demonstration steps and of their perturbations.
 CORRECTIVE_STREAM = 4
+#: The noise of held-out episodes (DART's error estimate).
+HELD_OUT_STREAM = 5
+#: Held-out episodes of a round run on task seeds from the round's seed plus this, far
+#: from its batches (a round's seeds span 10000).
+HELD_OUT_SEED = 5000
 
 
 @dataclass
@@ -94,6 +101,8 @@ class RoundContext:
         envs: the run's :class:`~torchrl_il.envs.EnvPool`; in one process the
             round's environments come from it (the same episodes, without
             rebuilding them every round). ``None`` builds them for the round.
+        last: whether this is the run's last round (nothing after it needs what
+            ``after_training`` learns).
 
     Example:
         >>> from torchrl_il.envs import make_env
@@ -121,6 +130,7 @@ class RoundContext:
     num_envs: int = 16
     workers: int = 0
     envs: EnvPool | None = None
+    last: bool = False
 
     def batch_seed(self, batch: int = 0) -> int:
         """The task seed of the first episode of batch ``batch`` (batches do not overlap)."""
@@ -145,6 +155,21 @@ class RoundContext:
                 env, policy, self.episodes, episode_steps=self.episode_steps, seed=seed,
                 num_envs=self.num_envs, workers=self.workers, generator_seed=seed + WORKER_STREAM,
             )
+
+    def held_out(self, policy: TensorDictModuleBase, episodes: int) -> TensorDictBase:
+        """``episodes`` episodes of ``policy`` on the round's held-out task seeds, in this process.
+
+        They run on task seeds ``seed + HELD_OUT_SEED`` and up, which no batch of any
+        round uses, so they can measure a learner on states it was not trained on.
+        """
+        seed = self.seed + HELD_OUT_SEED
+        env = self.task
+        if self.envs is not None:
+            env = self.envs.get(self.task, seed=seed, num_envs=min(self.num_envs, episodes),
+                                max_episode_steps=self.episode_steps)
+        with torch.no_grad():
+            return collect_rollouts(env, policy, episodes, episode_steps=self.episode_steps, seed=seed,
+                                    num_envs=self.num_envs)
 
     def side_by_side(self, policy: MixturePolicy) -> int:
         """How many consecutive batches :meth:`rollout_batches` may step at once (1: one at a time).
@@ -260,7 +285,10 @@ class LabellingStrategy:
         raise NotImplementedError
 
     def after_training(self, context: RoundContext, data: RoundData) -> None:
-        """Called once the round's training is done; ``context.learner`` is the trained learner."""
+        """Called once the round's training is done; ``context.learner`` is the trained learner.
+
+        Environment steps and expert queries made here are added to ``data``'s counts.
+        """
 
     def state_dict(self) -> dict:
         return {}

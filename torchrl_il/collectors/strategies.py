@@ -10,7 +10,9 @@ around it.
 * :class:`NoisyExpertRollouts`: the expert drives with noise on its executed action
   (DART, Laskey et al., 2017).
 * :class:`GatedTakeovers`: the learner drives, a gate hands over to the expert, only
-  takeovers are labelled (HG-DAgger, Kelly et al., 2019; EnsembleDAgger, Menda et al., 2019).
+  takeovers are labelled (HG-DAgger, Kelly et al., 2019).
+* :class:`GatedRollouts`: the learner drives, a gate hands over to the expert, every
+  visited state is labelled (EnsembleDAgger, Menda et al., 2019).
 * :class:`CorrectiveLabels`: demonstrations plus labels on perturbed physics states
   near them (the side cameras of Bojarski et al., 2016, in simulation).
 """
@@ -26,7 +28,14 @@ from torchrl_il import keys
 from torchrl_il.collectors.corrective import collect_corrective
 from torchrl_il.collectors.gates import Gate
 from torchrl_il.collectors.mixture import MixturePolicy
-from torchrl_il.collectors.rounds import CORRECTIVE_STREAM, MIXTURE_STREAM, LabellingStrategy, RoundContext, RoundData
+from torchrl_il.collectors.rounds import (
+    CORRECTIVE_STREAM,
+    HELD_OUT_STREAM,
+    MIXTURE_STREAM,
+    LabellingStrategy,
+    RoundContext,
+    RoundData,
+)
 from torchrl_il.collectors.schedules import BetaSchedule, ConstantBeta
 from torchrl_il.data.sources import DEMONSTRATION, ROLLOUT, TAKEOVER, set_source
 
@@ -34,6 +43,7 @@ __all__ = [
     "BetaMixtureRollouts",
     "CorrectiveLabels",
     "ExpertDemonstrations",
+    "GatedRollouts",
     "GatedTakeovers",
     "NoisyExpertRollouts",
     "count_segments",
@@ -101,14 +111,19 @@ class NoisyExpertRollouts(LabellingStrategy):
     """The noisy expert drives; the stored ``"expert_action"`` is its clean action (DART).
 
     With ``fit="learner_error"`` the noise is refitted after each round's training to
-    the learner's error on that round's expert data, ``Sigma = gain * E[(pi(s) -
-    pi*(s))^2]`` (diagonal), as in Laskey et al. (2017).
+    the trained learner's error on the noisy expert's distribution, ``Sigma = gain *
+    E[(pi(s) - pi*(s))^2]`` (diagonal), as in Laskey et al. (2017), measured on
+    ``held_out`` episodes the learner was not trained on: the noisy expert's, on the
+    round's held-out seeds (:meth:`RoundContext.held_out`). They are labelled by the
+    expert but never stored, so they count as queries and steps, not labels. The
+    last round skips them: no round follows to use the noise.
 
     Args:
         noise_std: the first round's standard deviation per action dimension, in
             action units.
         fit: ``"learner_error"`` refits the noise after every round; ``"fixed"`` keeps it.
         gain: scales the fitted variance.
+        held_out: episodes the error is measured on (at least 1).
 
     Example:
         >>> NoisyExpertRollouts(torch.tensor([0.1]), fit="fixed").state_dict()
@@ -116,12 +131,15 @@ class NoisyExpertRollouts(LabellingStrategy):
     """
 
     def __init__(self, noise_std: torch.Tensor, *, fit: Literal["learner_error", "fixed"] = "learner_error",
-                 gain: float = 1.0) -> None:
+                 gain: float = 1.0, held_out: int = 1) -> None:
         if fit not in ("learner_error", "fixed"):
             raise ValueError(f"noise fit must be 'learner_error' or 'fixed', got {fit!r}")
+        if held_out < 1:
+            raise ValueError(f"held_out must be at least 1 episode, got {held_out}")
         self.noise_std = noise_std.float()
         self.fit = fit
         self.gain = gain
+        self.held_out = held_out
 
     def collect(self, context: RoundContext) -> RoundData:
         data = context.rollouts(context.mixture(beta=1.0, expert_noise=self.noise_std))
@@ -129,12 +147,16 @@ class NoisyExpertRollouts(LabellingStrategy):
 
     @torch.no_grad()
     def after_training(self, context: RoundContext, data: RoundData) -> None:
-        if self.fit == "fixed":
+        if self.fit == "fixed" or context.last:
             return
-        states = data.transitions.select(keys.OBSERVATION).clone()
+        policy = context.mixture(beta=1.0, expert_noise=self.noise_std)
+        policy.generator = torch.Generator().manual_seed(context.seed + HELD_OUT_STREAM)
+        held = context.held_out(policy, self.held_out)
+        data.expert_queries += held.shape[0]
+        data.env_steps += held.shape[0]
         with set_interaction_type(InteractionType.DETERMINISTIC):
-            predicted = context.learner(states).get(keys.ACTION)
-        error = predicted - data.transitions.get(keys.EXPERT_ACTION)
+            predicted = context.learner(held.select(keys.OBSERVATION).clone()).get(keys.ACTION)
+        error = predicted - held.get(keys.EXPERT_ACTION)
         self.noise_std = (self.gain * error.pow(2).mean(0)).sqrt()
 
     def state_dict(self) -> dict:
@@ -229,6 +251,41 @@ class GatedTakeovers(LabellingStrategy):
         queries = steps if self.gate.needs_expert else labels
         return RoundData(data, expert_queries=queries, env_steps=steps, episodes=episodes,
                          takeovers=takeovers, info={"takeover_fraction": labels / max(steps, 1)})
+
+
+class GatedRollouts(LabellingStrategy):
+    """The learner drives, the gate decides when the expert takes over; every visited state is labelled.
+
+    EnsembleDAgger's collection (Menda et al., 2019): who acts is the gate's call, as in
+    :class:`GatedTakeovers`, and the data are aggregated as DAgger's are, each round's
+    ``labels_per_round`` steps all labelled by the expert. Round 0 is plain
+    demonstrations: there is no learner to gate yet.
+
+    Args:
+        gate: the takeover rule (:class:`~torchrl_il.collectors.EnsembleDAggerGate`).
+        hold: steps the expert keeps control after the gate last fired.
+        ensemble_size: learner heads (a gate that reads the spread needs more than one).
+
+    Example:
+        >>> from torchrl_il.collectors import EnsembleDAggerGate
+        >>> GatedRollouts(EnsembleDAggerGate(), ensemble_size=5).ensemble_size
+        5
+    """
+
+    def __init__(self, gate: Gate, *, hold: int = 0, ensemble_size: int = 1) -> None:
+        self.gate = gate
+        self.hold = hold
+        self.ensemble_size = ensemble_size
+
+    def collect(self, context: RoundContext) -> RoundData:
+        if context.index == 0:
+            return _all_labelled(context, context.rollouts(context.mixture(beta=1.0)), DEMONSTRATION)
+        data = context.rollouts(context.mixture(gate=self.gate, hold=self.hold))
+        acted = data.get(keys.EXPERT_ACTED).reshape(-1)
+        steps = data.shape[0]
+        return RoundData(set_source(data, ROLLOUT), expert_queries=steps, env_steps=steps,
+                         episodes=context.episodes, takeovers=count_segments(acted, data.get(keys.EPISODE)),
+                         info={"expert_acted_fraction": acted.float().mean().item()})
 
 
 class CorrectiveLabels(LabellingStrategy):

@@ -11,7 +11,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from typing import Any
 from hydra.core.config_store import ConfigStore
-from omegaconf import MISSING
+from omegaconf import II, MISSING
 
 from torchrl_il.algorithms import ALGORITHMS
 from torchrl_il.trainers.sac import SACSettings
@@ -81,22 +81,33 @@ def _in_unit_interval(node: Any, group: str, names: tuple[str, ...]) -> None:
 
 @dataclass
 class EnvConfig:
-    """The task: a registered task name, and how many environments collect at once."""
+    """The task: a registered task name, how many environments collect at once, and its defaults.
+
+    ``expert``, ``angles`` and ``episode_steps`` are the task's defaults
+    (:meth:`~torchrl_il.envs.TaskSpec.defaults`, stated in ``conf/env/<task>.yaml``):
+    the default of ``expert.kind`` (the task's own expert), of ``backbone.angles`` and of
+    ``algo.episode_steps``. Setting those options directly overrides them.
+    """
 
     name: str = MISSING
     num_envs: int = 16
+    expert: str = "scripted"
+    angles: str = "raw"
+    episode_steps: int = 250
 
     @staticmethod
     def check(node: Any) -> None:
-        """Refuses an unregistered task and fewer than one environment."""
+        """Refuses an unregistered task, fewer than one environment and unknown defaults."""
         if node.name not in list_tasks():
             raise ConfigError(f"unknown env.name {node.name!r}; valid choices: {', '.join(list_tasks())}")
-        _at_least(node, "env", {"num_envs": 1})
+        _at_least(node, "env", {"num_envs": 1, "episode_steps": 1})
+        _one_of(node, "env", {"expert": ("scripted", "learned"), "angles": ("raw", "sincos")})
 
 
 @dataclass
 class ExpertConfig:
-    """The expert: ``scripted`` is a hand-designed controller of the task.
+    """The expert: by default the task's own (``env.expert``); ``scripted`` is a
+    hand-designed controller of the task, ``learned`` a shipped SAC actor.
 
     The other kinds make the scripted expert imperfect, to study label quality, and
     each reads one option: ``delayed`` acts ``delay`` steps late, ``noisy`` adds
@@ -105,7 +116,7 @@ class ExpertConfig:
     the previous one. The defaults are those of :func:`torchrl_il.experts.make_expert`.
     """
 
-    kind: str = "scripted"
+    kind: str = II("env.expert")
     delay: int = 4
     noise_std: float = 0.2
     smoothing: float = 0.8
@@ -261,7 +272,7 @@ class BackboneConfig:
     name: str = "mlp"
     observation: str = "full"
     previous_action: bool = False
-    angles: str = "raw"
+    angles: str = II("env.angles")
     length: int = 1
     hidden_size: int = 128
     num_layers: int = 1
@@ -293,7 +304,7 @@ class AlgoConfig:
     name: str = "bc"
     rounds: int = 0
     labels_per_round: int = 1000
-    episode_steps: int = 250
+    episode_steps: int = II("env.episode_steps")
     steps_per_round: int = 300
     warm_start: bool = True
     workers: int = 0
@@ -408,9 +419,10 @@ class DARTConfig(AlgoConfig):
 
     ``noise_std`` is the first round's standard deviation, a fraction of the half
     action range. ``noise_fit: learner_error`` then sets each round's covariance
-    (diagonal) to ``noise_gain`` times the trained learner's squared error on the
-    newest expert data before training on it (Laskey et al., 2017); ``fixed``
-    keeps ``noise_std``.
+    (diagonal) to ``noise_gain`` times the trained learner's squared error on
+    ``held_out_episodes`` episodes of the noisy expert it was not trained on (Laskey
+    et al., 2017), labelled but not stored (queries, not labels); ``fixed`` keeps
+    ``noise_std``.
     """
 
     name: str = "dart"
@@ -418,13 +430,14 @@ class DARTConfig(AlgoConfig):
     noise_std: float = 0.2
     noise_fit: str = "learner_error"
     noise_gain: float = 1.0
+    held_out_episodes: int = 1
 
     interactive = True
 
     @classmethod
     def check(cls, node: Any) -> None:
         super().check(node)
-        _at_least(node, "algo", {"noise_std": 0, "noise_gain": 0})
+        _at_least(node, "algo", {"noise_std": 0, "noise_gain": 0, "held_out_episodes": 1})
         _one_of(node, "algo", {"noise_fit": ("learner_error", "fixed")})
 
 
@@ -434,7 +447,8 @@ class HGDAggerConfig(AlgoConfig):
 
     ``gate: expert`` fires where the learner's action is more than ``threshold``
     (fraction of the action range, max-norm) from the expert's; ``gate: ensemble``
-    where the spread of ``ensemble_size`` learner heads exceeds ``threshold``. The
+    (``hg_dagger_ensemble``) where the spread of ``ensemble_size`` learner heads
+    exceeds ``threshold``, the spread alone (``ensemble_dagger`` is the full rule). The
     expert keeps control ``hold`` steps after the gate last fired. A round drives
     until ``labels_per_round`` takeover labels are in or ``max_steps_factor`` times
     that many environment steps have run.
@@ -459,6 +473,35 @@ class HGDAggerConfig(AlgoConfig):
             raise ConfigError("algo=hg_dagger_ensemble needs algo.gate=ensemble")
         if node.gate == "ensemble" and node.ensemble_size < 2:
             raise ConfigError(f"algo.gate=ensemble needs algo.ensemble_size of at least 2, got {node.ensemble_size}")
+
+
+@dataclass
+class EnsembleDAggerConfig(AlgoConfig):
+    """``ensemble_dagger``: EnsembleDAgger (Menda et al., 2019).
+
+    An ensemble of ``ensemble_size`` learner heads drives while the spread of their
+    actions is at most ``spread_threshold`` and their mean action is within
+    ``threshold`` of the expert's (both fractions of the action range, max over
+    action dimensions); otherwise the expert acts, for at least ``hold`` steps after
+    the gate last fired. The expert labels every visited state, and the rounds are
+    aggregated as DAgger's are.
+    """
+
+    name: str = "ensemble_dagger"
+    rounds: int = 10
+    gate: str = "ensemble_dagger"
+    threshold: float = 0.1
+    spread_threshold: float = 0.05
+    hold: int = 0
+    ensemble_size: int = 5
+
+    interactive = True
+
+    @classmethod
+    def check(cls, node: Any) -> None:
+        super().check(node)
+        _at_least(node, "algo", {"hold": 0, "ensemble_size": 2, "threshold": 0, "spread_threshold": 0})
+        _one_of(node, "algo", {"gate": ("ensemble_dagger",)})
 
 
 @dataclass
@@ -559,6 +602,11 @@ class TrainConfig:
 class EvalConfig:
     """Evaluation seeds ``seed .. seed + episodes - 1``; disagreement tolerance.
 
+    ``episodes`` is the final evaluation's; the evaluations along a run (each round of
+    an interactive run, BC's and GAIL's periodic ones) take the first
+    ``min(round_episodes, episodes)`` of those seeds, to keep runs cheap. Each is
+    normalized by the expert's and the random policy's returns on its own seeds.
+
     ``sample``: the final evaluation is also run with the learner sampling its
     actions (``results.json``'s ``eval_sample``), beside its deterministic rule.
 
@@ -569,7 +617,8 @@ class EvalConfig:
     (:mod:`torchrl_il.evaluation.background`).
     """
 
-    episodes: int = 10
+    episodes: int = 30
+    round_episodes: int = 10
     seed: int = 0
     tolerance: float = 0.1
     sample: bool = True
@@ -577,7 +626,7 @@ class EvalConfig:
 
     @staticmethod
     def check(node: Any) -> None:
-        _at_least(node, "eval", {"episodes": 1})
+        _at_least(node, "eval", {"episodes": 1, "round_episodes": 1})
         if node.background not in BACKGROUND_CHOICES:
             raise ConfigError(f"eval.background must be one of {', '.join(BACKGROUND_CHOICES)}, "
                               f"got {node.background!r}")
@@ -634,6 +683,7 @@ def register_configs() -> None:
         ("schema_beta_schedule_exponential", ExponentialBetaConfig),
         ("schema_algo_dart", DARTConfig),
         ("schema_algo_hg_dagger", HGDAggerConfig),
+        ("schema_algo_ensemble_dagger", EnsembleDAggerConfig),
         ("schema_algo_gail", GAILConfig),
         ("schema_logger", LoggerConfig),
     ):

@@ -184,8 +184,9 @@ def _check_across_groups(cfg: DictConfig) -> None:
     backbone = OmegaConf.select(cfg, "backbone.name")
     if OmegaConf.select(cfg, "loss.action_dropout") and not OmegaConf.select(cfg, "backbone.previous_action"):
         raise ConfigError("loss.action_dropout needs backbone.previous_action=true")
-    if backbone not in (None, "mlp") and OmegaConf.select(cfg, "algo.gate") == "ensemble":
-        raise ConfigError(f"backbone={backbone} is not available with algo.gate=ensemble; use backbone=mlp")
+    gate = OmegaConf.select(cfg, "algo.gate")
+    if backbone not in (None, "mlp") and gate in ("ensemble", "ensemble_dagger"):
+        raise ConfigError(f"backbone={backbone} is not available with algo.gate={gate}; use backbone=mlp")
     temporal = backbone in ("history", "lstm", "gru") or bool(OmegaConf.select(cfg, "backbone.previous_action"))
     if temporal and cfg.algo.name in ("hg_dagger", "hg_dagger_ensemble", "bc_corrective"):
         raise ConfigError(

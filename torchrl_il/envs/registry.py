@@ -68,9 +68,17 @@ class TaskSpec:
             evaluation reports them episode by episode.
         action_repeat: control steps per agent step.
         angle_dims: the dims of the flat ``"observation"`` that hold raw hinge angles
-            (radians, which an unlimited joint lets grow past +-pi); a learner may see
-            them as ``(cos, sin)`` (``backbone.angles=sincos``). Empty where the task
+            (radians, which an unlimited joint lets grow past +-pi); a learner sees
+            them as ``(cos, sin)`` by default (:attr:`angles`). Empty where the task
             already encodes its angles periodically (cartpole, pendulum).
+        collect_episode_steps: where interactive rounds cut the episodes they collect
+            (the default of ``algo.episode_steps``): short where an episode is one
+            short act (a reach), the full length where the whole episode matters.
+        expert_kind: the task's own expert, the default of ``expert.kind``:
+            ``"scripted"`` (its controller) or ``"learned"`` (a shipped SAC actor).
+
+    The last three are the task's defaults (:meth:`defaults`), which ``conf/env/<task>.yaml``
+    states and a user overrides like any option; ``docs/defaults.md`` justifies each.
     """
 
     name: str
@@ -83,12 +91,32 @@ class TaskSpec:
     outcomes: Callable[[torch.Tensor], dict[str, torch.Tensor]] | None = None
     action_repeat: int = 1
     angle_dims: tuple[int, ...] = ()
+    collect_episode_steps: int = 250
+    expert_kind: Literal["scripted", "learned"] = "scripted"
 
     def __post_init__(self) -> None:
         if self.success_from not in ("rewards", "observations"):
             raise ValueError(
                 f"success_from must be 'rewards' or 'observations', got {self.success_from!r}"
             )
+        if self.expert_kind not in ("scripted", "learned"):
+            raise ValueError(f"expert_kind must be 'scripted' or 'learned', got {self.expert_kind!r}")
+        if self.collect_episode_steps < 1:
+            raise ValueError(f"collect_episode_steps must be at least 1, got {self.collect_episode_steps}")
+
+    @property
+    def angles(self) -> Literal["raw", "sincos"]:
+        """How a learner sees the task's angles by default: ``"sincos"`` wherever it has raw ones."""
+        return "sincos" if self.angle_dims else "raw"
+
+    def defaults(self) -> dict[str, object]:
+        """The task's defaults, as the ``env`` config node names them.
+
+        Example:
+            >>> get_task("reacher_hard").defaults()
+            {'expert': 'scripted', 'angles': 'sincos', 'episode_steps': 50}
+        """
+        return {"expert": self.expert_kind, "angles": self.angles, "episode_steps": self.collect_episode_steps}
 
 
 _TASKS: dict[str, TaskSpec] = {}

@@ -1,8 +1,10 @@
 """The built-in tasks: eight dm-control suite tasks and two custom tasks.
 
-Their scripted experts are paired with them in :mod:`torchrl_il.experts.registry`. The locomotion tasks (``cheetah_run``, ``walker_walk``) have no scripted controller: their
-experts are SAC actors trained by ``scripts/train_expert.py`` and shipped in the package
-(``expert=learned``). They repeat each action (cheetah 4, walker 2 control steps) for every algorithm.
+Their scripted experts are paired with them in :mod:`torchrl_il.experts.registry`. The
+locomotion tasks (``cheetah_run``, ``walker_walk``) have no scripted controller: their
+experts are SAC actors trained by ``scripts/train_expert.py`` and shipped in the
+package, each task's own expert (``expert_kind="learned"``). They repeat each action
+(cheetah 4, walker 2 control steps) for every algorithm.
 """
 
 from __future__ import annotations
@@ -22,6 +24,9 @@ _SUCCESS_LEVEL = 0.8
 # (250 agent steps per episode), walker 2 (500).
 CHEETAH_ACTION_REPEAT = 4
 WALKER_ACTION_REPEAT = 2
+# Reacher's interactive rounds cut episodes to 50 steps: a reach takes about 30, and a
+# 250-step episode spends most of its labels holding still at a reached target.
+REACH_STEPS = 50
 
 
 def settled_in_target(rewards: torch.Tensor) -> torch.Tensor:
@@ -40,17 +45,19 @@ BUILTIN_TASKS = (
              success=settled_in_target, domain="point_mass", task="easy"),
     # position: the shoulder (unlimited) and wrist hinge angles.
     TaskSpec("reacher_easy", suite_builder("reacher", "easy"),
-             success=settled_in_target, domain="reacher", task="easy", angle_dims=(0, 1)),
+             success=settled_in_target, domain="reacher", task="easy", angle_dims=(0, 1),
+             collect_episode_steps=REACH_STEPS),
     TaskSpec("reacher_hard", suite_builder("reacher", "hard"),
-             success=settled_in_target, domain="reacher", task="hard", angle_dims=(0, 1)),
+             success=settled_in_target, domain="reacher", task="hard", angle_dims=(0, 1),
+             collect_episode_steps=REACH_STEPS),
     TaskSpec("point_mass_obstacle", build_point_mass_obstacle,
              success=obstacle_success, success_from="observations", outcomes=obstacle_outcome),
     TaskSpec("point_mass_cue", build_point_mass_cue,
              success=cue_success, outcomes=cue_outcome),
     TaskSpec("cheetah_run", repeated_suite_builder("cheetah", "run", CHEETAH_ACTION_REPEAT),
-             action_repeat=CHEETAH_ACTION_REPEAT),
+             action_repeat=CHEETAH_ACTION_REPEAT, expert_kind="learned"),
     TaskSpec("walker_walk", repeated_suite_builder("walker", "walk", WALKER_ACTION_REPEAT),
-             action_repeat=WALKER_ACTION_REPEAT),
+             action_repeat=WALKER_ACTION_REPEAT, expert_kind="learned", collect_episode_steps=500),
 )
 
 for _spec in BUILTIN_TASKS:

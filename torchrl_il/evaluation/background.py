@@ -219,8 +219,8 @@ class BackgroundEvaluator:
 
     Args:
         cfg: the run's config (the worker builds the task, expert and learner from it).
-        evaluate_here: ``evaluate_here(policy, interaction) -> EvalResult``: the run's own
-            evaluation of a learner, for jobs done in this process.
+        evaluate_here: ``evaluate_here(policy, interaction, episodes) -> EvalResult``: the
+            run's own evaluation of a learner, for jobs done in this process.
         start_method: ``fork`` (no start-up: the worker is a copy of this process) or
             ``spawn`` (a fresh interpreter, a few seconds of imports); ``None``: ``fork``
             where :func:`can_fork` holds.
@@ -234,6 +234,7 @@ class BackgroundEvaluator:
         context = multiprocessing.get_context(start_method)
         self.start_method = start_method
         self._evaluate_here = evaluate_here
+        self._final_episodes = int(cfg.eval.episodes)
         self._conn, child = context.Pipe()
         settings = {"cfg": OmegaConf.to_container(cfg, resolve=True), "threads": torch.get_num_threads()}
         # A forked worker closes what it inherited and must not keep: this end of the pipe
@@ -272,17 +273,24 @@ class BackgroundEvaluator:
             self._cond.notify()
         return job
 
-    def submit_learner(self, policy: TensorDictModuleBase, *, interaction: str = "deterministic") -> Evaluation:
-        """Hands over the learner's evaluation as it is now (its weights are copied)."""
+    def submit_learner(self, policy: TensorDictModuleBase, *, interaction: str = "deterministic",
+                       episodes: int | None = None) -> Evaluation:
+        """Hands over the learner's evaluation on ``episodes`` episodes (by default the final
+        evaluation's) as it is now (its weights are copied)."""
+        episodes = self._final_episodes if episodes is None else int(episodes)
         snapshot = copy.deepcopy(policy)
         request = {"what": "learner", "state": _state_arrays(policy), "members": _members(policy),
-                   "signature": repr(policy), "interaction": interaction,
+                   "signature": repr(policy), "interaction": interaction, "episodes": episodes,
                    "matmul_precision": torch.get_float32_matmul_precision()}
-        return self._submit(request, lambda: self._evaluate_here(snapshot, interaction))
+        return self._submit(request, lambda: self._evaluate_here(snapshot, interaction, episodes))
 
-    def submit_reference(self, which: str, compute: Callable[[], EvalResult]) -> Evaluation:
-        """Hands over the expert's (``"expert"``) or the random policy's (``"random"``) reference evaluation."""
-        return self._submit({"what": which, "matmul_precision": torch.get_float32_matmul_precision()}, compute)
+    def submit_reference(self, which: str, compute: Callable[[], EvalResult], *,
+                         episodes: int | None = None) -> Evaluation:
+        """Hands over the expert's (``"expert"``) or the random policy's (``"random"``) reference
+        evaluation on ``episodes`` episodes (by default the final evaluation's)."""
+        episodes = self._final_episodes if episodes is None else int(episodes)
+        return self._submit({"what": which, "episodes": episodes,
+                             "matmul_precision": torch.get_float32_matmul_precision()}, compute)
 
     def take(self, job: Evaluation) -> bool:
         """Removes ``job`` from the queue if the worker has not started it; ``True`` if it was removed."""
@@ -392,8 +400,8 @@ def _serve(conn, settings: dict[str, Any], parent_end=None, locks: list[int] = (
     pieces: dict[str, Any] = {}
     envs = EnvPool()
 
-    def eval_env():
-        return envs.get(task, seed=cfg.eval.seed, num_envs=cfg.eval.episodes)
+    def eval_env(episodes: int):
+        return envs.get(task, seed=cfg.eval.seed, num_envs=episodes)
 
     def setup() -> None:
         env = make_env(task, seed=cfg.seed)
@@ -415,20 +423,22 @@ def _serve(conn, settings: dict[str, Any], parent_end=None, locks: list[int] = (
     def answer(request: dict) -> EvalResult:
         torch.set_float32_matmul_precision(request["matmul_precision"])
         expert, action_spec = pieces["expert"], pieces["specs"][1]
+        env = eval_env(request["episodes"])
         if request["what"] == "expert":
             policy = make_expert(task, cfg.expert.kind, action_spec=action_spec, action_key=keys.ACTION,
                                  **expert_options(cfg.expert, seed=cfg.seed))
-            return evaluate(policy, eval_env(), task=task)
+            return evaluate(policy, env, task=task)
         if request["what"] == "random":
-            return evaluate(UniformRandomPolicy(action_spec, seed=cfg.seed), eval_env(), task=task)
-        return evaluate(learner(request), eval_env(), task=task, expert=expert, tolerance=cfg.eval.tolerance,
+            return evaluate(UniformRandomPolicy(action_spec, seed=cfg.seed), env, task=task)
+        return evaluate(learner(request), env, task=task, expert=expert, tolerance=cfg.eval.tolerance,
                         interaction=request["interaction"])
 
     try:
         # Ready before the first request (the run is still collecting its first round):
         # the task, the expert, the evaluation batch and the learner the config names.
         setup()
-        eval_env()
+        for episodes in {int(cfg.eval.episodes), min(int(cfg.eval.round_episodes), int(cfg.eval.episodes))}:
+            eval_env(episodes)
         members = ensemble_size_of(cfg)
         pieces[members] = build_learner(cfg, *pieces["specs"], ensemble_size=members)[0]
         while True:

@@ -22,7 +22,10 @@ from torchrl_il.sweeps import read_sweep
 
 __all__ = [
     "DEFAULT_BUDGETS",
+    "CONFIRM_FACTOR",
+    "HoldPoint",
     "LabelsToTarget",
+    "area_under_curve",
     "budget_table",
     "compute_line",
     "curves",
@@ -112,46 +115,113 @@ def budget_table(
     return "\n".join(lines) + "\n"
 
 
-def labels_to_reach(run: dict, target: float, metric: str = "eval.normalized_return") -> float:
-    """Cumulative expert labels at the first round reaching ``target``; ``inf`` if none did."""
-    for record in run["rounds"]:
-        if float(_get(record, metric)) >= target:
-            return float(record["data"]["expert_labels"])
-    return math.inf
+#: A run supports "held from L labels" only if it went on to at least this many times L.
+CONFIRM_FACTOR = 2.0
+
+
+@dataclass(frozen=True)
+class HoldPoint:
+    """Where one run reached a target and held it.
+
+    Attributes:
+        labels: cumulative expert labels at the first round from which every later
+            round stays at or above the target; ``inf`` if the last round is below it.
+        confirmed: the run went on to at least :data:`CONFIRM_FACTOR` times ``labels``,
+            so the hold was seen over as long again; only confirmed holds are claimed.
+    """
+
+    labels: float
+    confirmed: bool
+
+    def __str__(self) -> str:
+        if math.isinf(self.labels):
+            return "-"
+        return f"{self.labels:.0f}" if self.confirmed else f"({self.labels:.0f})"
+
+
+def labels_to_reach(run: dict, target: float, metric: str = "eval.normalized_return",
+                    confirm: float = CONFIRM_FACTOR) -> HoldPoint:
+    """Reach and hold: the labels at the first round after which every round stays at or above ``target``.
+
+    A first crossing is a noisy statistic (one evaluation that happens to pass); this
+    one asks that the run stay there, and that it ran on to ``confirm`` times those
+    labels for the claim to count (:attr:`HoldPoint.confirmed`).
+
+    Example:
+        >>> rounds = [{"eval": {"normalized_return": v}, "data": {"expert_labels": 1000 * (i + 1)}}
+        ...           for i, v in enumerate([0.2, 0.96, 0.9, 0.97, 0.98, 0.99, 0.99, 0.99])]
+        >>> labels_to_reach({"rounds": rounds}, 0.95)
+        HoldPoint(labels=4000.0, confirmed=True)
+    """
+    held = math.inf
+    for record in reversed(run["rounds"]):
+        if float(_get(record, metric)) < target:
+            break
+        held = float(record["data"]["expert_labels"])
+    last = float(run["rounds"][-1]["data"]["expert_labels"])
+    return HoldPoint(held, math.isfinite(held) and last >= confirm * held)
+
+
+def area_under_curve(run: dict, metric: str = "eval.normalized_return") -> float:
+    """The mean of ``metric`` over the run's range of labels: the trapezoid area under
+    return against cumulative labels, divided by that range (the value itself for one round)."""
+    xs = [float(r["data"]["expert_labels"]) for r in run["rounds"]]
+    ys = [float(_get(r, metric)) for r in run["rounds"]]
+    if len(xs) == 1 or xs[-1] == xs[0]:
+        return ys[-1]
+    area = sum((x1 - x0) * (y0 + y1) / 2 for x0, x1, y0, y1 in zip(xs, xs[1:], ys, ys[1:]))
+    return area / (xs[-1] - xs[0])
 
 
 @dataclass
 class LabelsToTarget:
-    """Labels to reach the target over the seeds of one group.
+    """Reach and hold over the seeds of one group, with the final return and the area beside it.
 
     Attributes:
-        per_seed: each seed's labels (``inf`` where the target was never reached).
-        reached: how many seeds reached it.
-        mean, half_width: mean and 95% CI over the seeds that reached it.
+        per_seed: each seed's :class:`HoldPoint`.
+        reached: how many seeds reached and held the target, confirmed.
+        mean, half_width: mean and 95% CI of the labels over those seeds.
         max_labels: the largest budget any seed of the group ran to.
+        final, auc: mean and 95% CI over seeds of the final evaluation and of :func:`area_under_curve`.
+        labels, queries: mean over seeds of the run's expert labels and expert queries.
     """
 
-    per_seed: list[float]
+    per_seed: list[HoldPoint]
     reached: int
     mean: float
     half_width: float
     max_labels: float
+    final: Cell | None = None
+    auc: Cell | None = None
+    labels: float = math.nan
+    queries: float = math.nan
 
     def __str__(self) -> str:
         n = len(self.per_seed)
         if self.reached == 0:
-            return f"not reached (> {self.max_labels:.0f})"
+            return f"not held (> {self.max_labels:.0f})"
         ci = "" if math.isnan(self.half_width) else f" ± {self.half_width:.0f}"
         text = f"{self.mean:.0f}{ci}"
-        return text if self.reached == n else f"{text} ({self.reached}/{n} seeds; others > {self.max_labels:.0f})"
+        return text if self.reached == n else f"{text} ({self.reached}/{n} seeds)"
 
 
 def labels_to_target(runs: list[dict], target: float, metric: str = "eval.normalized_return") -> LabelsToTarget:
     per_seed = [labels_to_reach(r, target, metric) for r in runs]
-    hit = [x for x in per_seed if math.isfinite(x)]
+    hit = [p.labels for p in per_seed if p.confirmed]
     mean, half = confidence_interval(hit) if hit else (math.inf, math.nan)
     max_labels = max(r["rounds"][-1]["data"]["expert_labels"] for r in runs)
-    return LabelsToTarget(per_seed, len(hit), mean, half, max_labels)
+    final = [float(_get(r, metric)) for r in runs]
+    auc = [area_under_curve(r, metric) for r in runs]
+    labels = [float(r["data"]["expert_labels"]) for r in runs]
+    queries = [float(r["data"].get("expert_queries", r["data"]["expert_labels"])) for r in runs]
+    return LabelsToTarget(per_seed, len(hit), mean, half, max_labels,
+                          final=Cell(*confidence_interval(final), seeds=len(final)),
+                          auc=Cell(*confidence_interval(auc), seeds=len(auc)),
+                          labels=sum(labels) / len(labels), queries=sum(queries) / len(queries))
+
+
+def _cell(cell: Cell) -> str:
+    return f"{cell.mean:.3f}" if math.isnan(cell.half_width) else f"{cell.mean:.3f} ± {cell.half_width:.3f}"
 
 
 def labels_to_target_table(
@@ -160,11 +230,13 @@ def labels_to_target_table(
 ) -> tuple[str, dict[tuple, LabelsToTarget]]:
     """Markdown of :func:`labels_to_target` per group, and the values behind it."""
     values = {g: labels_to_target(runs, target, metric) for g, runs in _by_group(results, rows).items()}
-    header = [*rows, f"labels to reach {target}", "per seed"]
+    header = [*rows, f"labels to reach and hold {target}", "per seed", "final return", "area under curve",
+              "expert labels", "expert queries"]
     lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
     for group, v in values.items():
-        seeds = ", ".join("-" if math.isinf(x) else f"{x:.0f}" for x in v.per_seed)
-        lines.append("| " + " | ".join([*map(str, group), str(v), seeds]) + " |")
+        seeds = ", ".join(map(str, v.per_seed))
+        lines.append("| " + " | ".join([*map(str, group), str(v), seeds, _cell(v.final), _cell(v.auc),
+                                        f"{v.labels:.0f}", f"{v.queries:.0f}"]) + " |")
     return "\n".join(lines) + "\n", values
 
 
@@ -279,7 +351,7 @@ def interactive_section(multirun_dir: Path, *, title: str | None = None, target:
     """The results page's section on runs in rounds: return at label budgets, and labels to a target.
 
     The normalized return at each budget of expert labels (:func:`budget_table`), the
-    labels at the first round reaching ``target`` (:func:`labels_to_target_table`),
+    labels to reach and hold ``target`` (:func:`labels_to_target_table`),
     DAgger against BC (:func:`labels_comparison`), the compute used, and the plot of
     return against labels (:func:`plot_curves`, at ``png`` or ``multirun_dir/rounds.png``).
 
@@ -319,8 +391,13 @@ def interactive_section(multirun_dir: Path, *, title: str | None = None, target:
               "A blank cell: no round of the runs came near B (a gated run that was rarely taken over "
               "collects fewer labels than its share); `(n=k)`: only k seeds had such a round.", "",
               budgets_md, "",
-              f"Expert labels at the first round whose evaluation reaches {target} normalized return "
-              "(mean ± 95% CI over the seeds that reach it; `-`: never within the run).", "", target_md, ""]
+              f"Reach and hold: the expert labels at the first round from which every later round's "
+              f"evaluation stays at or above {target} normalized return (mean ± 95% CI over the seeds "
+              f"that hold it; `-`: the run's last round is below it; in parentheses: held to the end of "
+              f"a run that did not go on to {CONFIRM_FACTOR:g} times those labels, so not counted). "
+              "Beside it, over all seeds: the final evaluation, the area under return against labels "
+              "(the mean return over the run's range of labels), and the expert labels and queries "
+              "(the expert gate queries the expert at every step, labelled or not).", "", target_md, ""]
     lines += labels_comparison(values)
     link = os.path.relpath(plot, doc.parent) if doc else plot
     lines += ["", f"![normalized return against expert labels]({link})", ""]

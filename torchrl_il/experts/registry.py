@@ -56,7 +56,7 @@ _OPTION_NAMES = ("delay", "noise_std", "smoothing", "path")
 
 def make_expert(
     task: str,
-    kind: str = "scripted",
+    kind: str | None = None,
     *,
     action_spec: TensorSpec,
     action_key: str = keys.EXPERT_ACTION,
@@ -74,7 +74,8 @@ def make_expert(
 
     Args:
         task: a registered task name.
-        kind: which expert: ``"scripted"`` (a hand-designed controller), ``"learned"``
+        kind: which expert; ``None``, the task's own (``TaskSpec.expert_kind``, which
+            ``env.expert`` states); ``"scripted"`` (a hand-designed controller), ``"learned"``
             (a SAC actor, :class:`~torchrl_il.experts.learned.LearnedExpert`), or the
             task's expert made imperfect: ``"delayed"``
             (:class:`~torchrl_il.experts.DelayedExpert`), ``"noisy"``
@@ -99,6 +100,8 @@ def make_expert(
         >>> type(make_expert("reacher_easy", "delayed", action_spec=spec, delay=2)).__name__
         'DelayedExpert'
     """
+    if kind is None:
+        kind = get_task(task).expert_kind
     if kind not in EXPERT_KINDS:
         raise ValueError(f"unknown expert kind {kind!r}; valid kinds: {', '.join(EXPERT_KINDS)}")
     factory = scripted_expert(task)

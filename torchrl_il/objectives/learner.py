@@ -130,8 +130,9 @@ def loss_options(cfg: DictConfig) -> dict[str, Any]:
 
 
 def ensemble_size_of(cfg: DictConfig) -> int:
-    """The learner's members a run's config asks for: ``algo.ensemble_size`` under the ensemble gate, else 1."""
-    if OmegaConf.select(cfg, "algo.gate") == "ensemble":
+    """The learner's members a run's config asks for: ``algo.ensemble_size`` under a gate that reads the
+    spread (``ensemble``, ``ensemble_dagger``), else 1."""
+    if OmegaConf.select(cfg, "algo.gate") in ("ensemble", "ensemble_dagger"):
         return int(OmegaConf.select(cfg, "algo.ensemble_size"))
     return 1
 

@@ -79,10 +79,7 @@ Status = Literal["same", "close", "DIFFERS", "expected difference", "missing"]
 # metrics must not.
 CONFIG_KEYS = frozenset({"config", "config_hash", "backbone", "algo_settings"})
 
-EXPECTED: dict[str, str] = {
-    "hg_dagger_ensemble_sincos": "the ensemble's members are built behind the backbone: they see the reacher's "
-                                 "angles as cos and sin, as the config says, not raw",
-}
+EXPECTED: dict[str, str] = {}
 """Case name -> why its metrics are meant to change; such a case shows ``expected difference``."""
 
 
