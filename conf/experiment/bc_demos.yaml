@@ -6,8 +6,8 @@
 # demonstration, and the policy copies them more precisely than the rare moving ones.
 # The hidden activation is GELU: on 25 reacher demonstrations (3 seeds) it gave 0.88
 # (reacher_easy) and 0.76 (reacher_hard) against ReLU's 0.84 and 0.64, ELU's 0.65 and
-# 0.50 and tanh's 0.77 and 0.58. Reacher's joint angles are seen as cos and sin
-# (backbone.angles=sincos; no other task has raw angles). 2 jobs at a time, one thread each.
+# 0.50 and tanh's 0.77 and 0.58. Reacher's joint angles are seen as cos and sin (the
+# task's default; no other task has raw angles). 2 jobs at a time, one thread each.
 #
 #   python scripts/train.py -m +experiment=bc_demos
 #   python scripts/aggregate.py multirun/bc_demos --doc docs/results.md --section bc-demos
@@ -17,9 +17,6 @@ defaults:
 policy:
   scale_lb: 0.3
   activation: gelu
-
-backbone:
-  angles: sincos
 
 train:
   progress: false

@@ -3,8 +3,8 @@
 # head, 10 rounds of 1000 expert labels, 300 gradient steps per round (warm start),
 # 3 seeds, on cartpole_swingup (250-step episodes); the reacher runs with 50-step
 # episodes and 5 seeds, and corrective BC on cartpole_swingup, as below. Every head sees
-# reacher's joint angles as cos and sin (backbone.angles=sincos; a no-op on cartpole,
-# whose observation already holds the pole angle's cosine and sine). The reacher runs use
+# reacher's joint angles as cos and sin (the task's default; cartpole's observation
+# already holds the pole angle's cosine and sine). The reacher runs use
 # GELU hidden activations for every head (policy.activation=gelu): there it took `mog` from
 # 0.969 to 0.995 normalized return against ReLU (5 seeds, 10 evaluation episodes), while on
 # cartpole_swingup corrective BC the Gaussian head fell to about 0.3 with it.
@@ -29,9 +29,6 @@ algo:
   episode_steps: 250
   steps_per_round: 300
   warm_start: true
-
-backbone:
-  angles: sincos
 
 train:
   progress: false

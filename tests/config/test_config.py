@@ -176,6 +176,9 @@ def test_bc_demos_preset_sweeps_the_six_tasks_and_four_budgets():
         cfg = compose("config", overrides=["+experiment=bc_demos"], return_hydra_config=True)
     validate(cfg)
     assert cfg.algo.name == "bc" and cfg.policy.name == "gaussian" and cfg.policy.scale_lb == 0.3
-    assert cfg.backbone.angles == "sincos" and cfg.train.steps == 3000
+    assert cfg.train.steps == 3000
+    with initialize(version_base=None, config_path="../../conf"):
+        reacher = compose("config", overrides=["+experiment=bc_demos", "env=reacher_easy"])
+    assert (cfg.backbone.angles, reacher.backbone.angles) == ("raw", "sincos")  # the tasks' defaults
     params = cfg.hydra.sweeper.params
     assert len(params.env.split(",")) == 6 and params["data.num_demos"] == "1,5,10,25" and params.seed == "0,1,2"
