@@ -1,0 +1,40 @@
+"""The defaults sweep's plan, commands and report (the runs themselves are the sweep's)."""
+
+import json
+from pathlib import Path
+
+import pytest
+
+from torchrl_il.analysis.defaults import BC_DEMOS, EVAL_SEED, FACTORS, Variant, plan, report, sweep_command
+
+
+def test_the_plan_changes_one_factor_at_a_time():
+    variants = plan()
+    assert len(variants) == sum(len(levels) for levels in FACTORS.values())
+    assert {v.algos for v in variants if v.factor in ("steps_per_round", "warm_start")} == {("dagger",)}
+    assert {v.algos for v in variants if v.factor == "head"} == {("bc", "dagger")}
+    assert all("=" not in v.folder for v in variants)
+    with pytest.raises(ValueError, match="unknown factor 'depth'; valid factors: head, activation"):
+        plan(("depth",))
+
+
+def test_sweep_commands_keep_the_acceptance_seeds_unseen():
+    variant = Variant("lr", "3e-4", ("train.lr=3e-4",), ("bc", "dagger"))
+    bc = sweep_command(variant, ("reacher_easy", "reacher_hard"), "bc", 3, Path("/runs"))
+    assert "seed=100,101,102" in bc and f"eval.seed={EVAL_SEED}" in bc and f"data.num_demos={BC_DEMOS}" in bc
+    assert "env=reacher_easy,reacher_hard" in bc and "train.lr=3e-4" in bc and "hydra.sweep.dir=/runs/lr--3e-4" in bc
+    dagger = sweep_command(variant, ("walker_walk",), "dagger", 2, Path("/runs"), ("policy=deterministic",),
+                           locomotion=True)
+    assert "algo=dagger" in dagger and "algo.rounds=20" in dagger and "policy=deterministic" in dagger
+    assert not any(a.startswith("data.num_demos") for a in dagger)
+
+
+def test_report_tabulates_each_level(tmp_path):
+    jobs = [{"task": t, "algo": a, "seed": s, "normalized_return": v}
+            for t, a, s, v in [("x", "bc", 100, 0.5), ("x", "bc", 101, 0.7), ("y", "bc", 100, 0.9),
+                               ("x", "dagger", 100, 1.0)]]
+    path = tmp_path / "lr--1e-3.json"
+    path.write_text(json.dumps({"factor": "lr", "level": "1e-3", "jobs": jobs}))
+    text = report([path])
+    assert "| lr | 1e-3 | 0.600 ± " in text and "| 0.900 | 0.750 | 2 | the code's |" in text  # mean over tasks (0.6 + 0.9) / 2
+    assert "| lr | 1e-3 | 1.000 |  | 1.000 | 1 |" in text  # dagger ran on x only, one seed

@@ -1,0 +1,180 @@
+"""The sweep behind the learner defaults: one factor at a time around a base point.
+
+Each variant of a factor (the head, the activation, the width and depth, the learning
+rate, gradient clipping; for DAgger also the gradient steps per round and the warm
+start) is the base point with that one setting changed. A variant runs BC from
+:data:`BC_DEMOS` demonstrations and DAgger on its default budget (twice as many rounds
+on the locomotion tasks) over the tasks and run seeds of the plan, every job evaluated
+on task seeds from :data:`EVAL_SEED`: the seeds the tables in ``docs/`` use (run seeds
+0-9, evaluation seeds 0 and up) stay unseen. Each (variant, algorithm, group of tasks) is one Hydra
+multirun of ``scripts/train.py`` under ``root/<variant>``, two jobs at a time with one
+thread each; started again it skips the finished jobs (:mod:`torchrl_il.sweeps`), so
+the sweep can be stopped and resumed. :func:`summarize_variant` keeps what the report
+needs of a finished variant as a small JSON file, and :func:`report` tabulates them.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import subprocess
+import sys
+from dataclasses import dataclass
+from pathlib import Path
+
+from torchrl_il.evaluation.aggregate import confidence_interval
+from torchrl_il.evaluation.rounds import area_under_curve, labels_to_reach
+from torchrl_il.io import atomic_write_json
+from torchrl_il.sweeps import read_sweep
+
+__all__ = ["BC_DEMOS", "EVAL_SEED", "FACTORS", "LOCOMOTION", "SCRIPTED", "TASK_FACTORS", "Variant", "plan", "report",
+           "run_variant", "summarize_variant", "sweep_command"]
+
+SCRIPTED = ("cartpole_balance", "cartpole_swingup", "pendulum_swingup", "point_mass_easy", "reacher_easy",
+            "reacher_hard")
+LOCOMOTION = ("cheetah_run", "walker_walk")
+#: Demonstrations BC learns from in the sweep (the budget of the BC acceptance).
+BC_DEMOS = 25
+#: The first evaluation task seed of every sweep job.
+EVAL_SEED = 10_000
+#: The first run seed of the sweep.
+RUN_SEED = 100
+
+#: factor -> level -> the overrides that set it (an empty list: the base point's level).
+FACTORS: dict[str, dict[str, tuple[str, ...]]] = {
+    "head": {"gaussian": ("policy=gaussian",), "gaussian_lb0.3": ("policy=gaussian", "policy.scale_lb=0.3"),
+             "deterministic": ("policy=deterministic",)},
+    "activation": {"relu": (), "gelu": ("policy.activation=gelu",), "tanh": ("policy.activation=tanh",)},
+    "width": {"2x256": (), "2x512": ("policy.num_cells=[512,512]",), "3x256": ("policy.num_cells=[256,256,256]",)},
+    "lr": {"1e-3": (), "3e-4": ("train.lr=3e-4",), "3e-3": ("train.lr=3e-3",)},
+    "grad_clip": {"none": (), "1.0": ("train.grad_clip=1.0",)},
+    "steps_per_round": {"300": (), "1000": ("algo.steps_per_round=1000",)},
+    "warm_start": {"warm": (), "cold": ("algo.warm_start=false",)},
+}
+#: The task defaults' factors: each is swept on the tasks whose default it is (``"task"``
+#: is the task's own default, the other level the setting of the other tasks).
+TASK_FACTORS: dict[str, tuple[tuple[str, ...], dict[str, tuple[str, ...]]]] = {
+    "task_angles": (("reacher_easy", "reacher_hard"), {"task": (), "raw": ("backbone.angles=raw",)}),
+    "task_episode_steps": (("reacher_easy", "reacher_hard"), {"task": (), "250": ("algo.episode_steps=250",)}),
+}
+#: The factors that only an algorithm in rounds reads.
+_ROUNDS_ONLY = ("steps_per_round", "warm_start", "task_episode_steps")
+
+
+@dataclass(frozen=True)
+class Variant:
+    """The base point with one factor set to one level."""
+
+    factor: str
+    level: str
+    overrides: tuple[str, ...]
+    algos: tuple[str, ...]
+    #: the tasks it runs on; ``None``: those of the sweep.
+    tasks: tuple[str, ...] | None = None
+
+    @property
+    def name(self) -> str:
+        return f"{self.factor}={self.level}"
+
+    @property
+    def folder(self) -> str:
+        """The variant's folder and summary name (no ``=``, which a Hydra override cannot hold)."""
+        return f"{self.factor}--{self.level}"
+
+
+def plan(factors: tuple[str, ...] | None = None) -> list[Variant]:
+    """The variants of ``factors`` (by default the learner's, :data:`FACTORS`), each factor's
+    levels in order; the task defaults' factors (:data:`TASK_FACTORS`) are named explicitly."""
+    valid = [*FACTORS, *TASK_FACTORS]
+    unknown = sorted(set(factors or ()) - set(valid))
+    if unknown:
+        raise ValueError(f"unknown factor {unknown[0]!r}; valid factors: {', '.join(valid)}")
+    out = []
+    for factor in factors or tuple(FACTORS):
+        algos = ("dagger",) if factor in _ROUNDS_ONLY else ("bc", "dagger")
+        tasks, levels = TASK_FACTORS[factor] if factor in TASK_FACTORS else (None, FACTORS[factor])
+        out += [Variant(factor, level, overrides, algos, tasks) for level, overrides in levels.items()]
+    return out
+
+
+def sweep_command(variant: Variant, tasks: tuple[str, ...], algo: str, seeds: int, root: Path,
+                  base: tuple[str, ...] = (), *, locomotion: bool = False) -> list[str]:
+    """The multirun of one variant and one algorithm over ``tasks`` (all scripted or all locomotion).
+
+    BC trains once on :data:`BC_DEMOS` demonstrations; DAgger runs its default rounds,
+    twice as many on the locomotion tasks.
+    """
+    seed_list = ",".join(str(RUN_SEED + i) for i in range(seeds))
+    budget = [f"data.num_demos={BC_DEMOS}"] if algo == "bc" else (["algo.rounds=20"] if locomotion else [])
+    return [sys.executable, "scripts/train.py", "-m", f"algo={algo}", *base, *variant.overrides, *budget,
+            f"env={','.join(tasks)}", f"seed={seed_list}",
+            f"eval.seed={EVAL_SEED}", "logger=none", "train.progress=false", "train.threads=1",
+            "hydra/launcher=joblib", "hydra.launcher.n_jobs=2",
+            f"hydra.sweep.dir={root / variant.folder}", "hydra.sweep.subdir=${env.name}_${algo.name}_s${seed}"]
+
+
+def run_variant(variant: Variant, *, tasks: tuple[str, ...], seeds: int, root: Path,
+                base: tuple[str, ...] = (), cwd: Path | None = None) -> None:
+    """Runs (or resumes) one variant: a multirun per algorithm and group of tasks (scripted, locomotion).
+
+    A variant of a task default runs on its own tasks, whatever ``tasks`` says.
+    """
+    tasks = variant.tasks or tasks
+    groups = [tuple(t for t in tasks if t not in LOCOMOTION), tuple(t for t in tasks if t in LOCOMOTION)]
+    for algo in variant.algos:
+        for group, locomotion in zip(groups, (False, True)):
+            if not group:
+                continue
+            command = sweep_command(variant, group, algo, seeds, root, base, locomotion=locomotion)
+            done = subprocess.run(command, cwd=cwd)
+            if done.returncode != 0:
+                raise RuntimeError(f"the sweep of {variant.name} ({algo} on {', '.join(group)}) failed "
+                                   f"(exit {done.returncode})")
+
+
+def summarize_variant(variant: Variant, root: Path, out: Path, base: tuple[str, ...] = ()) -> Path:
+    """The finished jobs of a variant as ``out/<variant>.json``: per job its final return,
+    disagreement and labels, and for DAgger reach and hold (0.95) and the area under its curve."""
+    jobs = []
+    for run in read_sweep(root / variant.folder).run_dirs:
+        r = run.results
+        job = {"task": r["task"], "algo": r["algo"], "seed": r["seed"],
+               "normalized_return": r["eval"]["normalized_return"],
+               "disagreement_rate": r["eval"]["disagreement_rate"], "expert_labels": r["data"]["expert_labels"]}
+        if "rounds" in r:
+            hold = labels_to_reach(r, 0.95)
+            job |= {"hold_labels": None if math.isinf(hold.labels) else hold.labels, "hold_confirmed": hold.confirmed,
+                    "auc": area_under_curve(r)}
+        jobs.append(job)
+    path = Path(out) / f"{variant.folder}.json"
+    atomic_write_json({"factor": variant.factor, "level": variant.level, "overrides": list(variant.overrides),
+                       "base": list(base), "jobs": jobs}, path)
+    return path
+
+
+def report(summaries: list[Path]) -> str:
+    """Markdown: per factor and level, the mean final normalized return (95% CI over seeds) of BC and
+    DAgger on each task, the mean over tasks, and the base point each variant changed."""
+    rows = [json.loads(Path(p).read_text()) for p in summaries]
+    tasks = sorted({j["task"] for row in rows for j in row["jobs"]})
+    lines = []
+    for algo in ("bc", "dagger"):
+        header = ["factor", "level", *tasks, "mean over tasks", "seeds", "base point"]
+        lines += [f"### {algo}", "", "| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
+        for row in rows:
+            cells, means = [], []
+            for task in tasks:
+                values = [j["normalized_return"] for j in row["jobs"] if j["algo"] == algo and j["task"] == task]
+                if not values:
+                    cells.append("")
+                    continue
+                mean, half = confidence_interval(values)
+                means.append(mean)
+                cells.append(f"{mean:.3f}" if math.isnan(half) else f"{mean:.3f} ± {half:.3f}")
+            if means:
+                seeds = len({j["seed"] for j in row["jobs"] if j["algo"] == algo})
+                lines.append("| " + " | ".join([row["factor"], row["level"], *cells,
+                                                f"{sum(means) / len(means):.3f}", str(seeds),
+                                                " ".join(f"`{o}`" for o in row.get("base", [])) or "the code's"]) + " |")
+        lines.append("")
+    return "\n".join(lines)
