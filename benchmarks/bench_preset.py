@@ -32,7 +32,9 @@ def sweep(src: Path, out: Path, task: str, cache: Path) -> float:
     """Runs the preset from the checkout ``src`` into ``out``; returns the wall seconds."""
     env = dict(os.environ, PYTHONPATH=str(src), TORCHRL_IL_CACHE=str(cache))
     command = [sys.executable, str(src / "scripts" / "train.py"), "-m", "+experiment=interactive",
-               f"hydra.sweeper.params.env={task}", f"hydra.sweep.dir={out}", "logger=none"]
+               f"hydra.sweeper.params.env={task}", f"hydra.sweep.dir={out}", "logger=none",
+               # the final evaluation's episodes before they became 30: a baseline from before does the same work
+               "eval.episodes=10"]
     start = time.time()
     done = subprocess.run(command, env=env, cwd=src, capture_output=True, text=True)
     wall = time.time() - start
@@ -75,7 +77,8 @@ def main() -> None:
                            check=True, capture_output=True)
         old, new = job_metrics(work / "before"), job_metrics(work / "now")
     same = old == new and len(new) > 0
-    lines = [f"$ python scripts/train.py -m +experiment=interactive hydra.sweeper.params.env={args.task} logger=none",
+    lines = [f"$ python scripts/train.py -m +experiment=interactive hydra.sweeper.params.env={args.task} logger=none "
+             "eval.episodes=10",
              f"{len(new)} jobs (6 algorithms x 5 seeds), 2 at a time, 1 thread each",
              f"  before (commit {args.baseline}): {before / 60:6.1f} min",
              f"  now:                    {now / 60:6.1f} min   {before / now:.2f}x faster",

@@ -38,8 +38,10 @@ from pathlib import Path
 from torchrl_il.io import write_doc_section
 
 ROOT = Path(__file__).resolve().parents[1]
+# eval.episodes=10: the final evaluation's episodes before they became 30, so that a
+# baseline from before then does the same work.
 OVERRIDES = ["env=cartpole_swingup", "algo=dagger", "seed=0", "logger=none", "train.threads=1",
-             "train.progress=false"]
+             "train.progress=false", "eval.episodes=10"]
 PHASES = ("start-up", "env builds", "collection", "training", "evaluation", "saving", "other")
 
 # Which library functions make up each phase; a name missing from a checkout is skipped.
