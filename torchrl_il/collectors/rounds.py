@@ -145,11 +145,7 @@ class RoundContext:
     def rollouts(self, policy: TensorDictModuleBase, batch: int = 0) -> TensorDictBase:
         """Batch ``batch`` of the round's episodes: :func:`collect_rollouts` of ``policy``."""
         seed = self.batch_seed(batch)
-        env = self.task
-        if self.envs is not None and self.workers == 0:
-            # What collect_rollouts would build for the task name.
-            env = self.envs.get(self.task, seed=seed, num_envs=min(self.num_envs, self.episodes),
-                                max_episode_steps=self.episode_steps)
+        env = self._env(seed, min(self.num_envs, self.episodes)) if self.workers == 0 else self.task
         with torch.no_grad():
             return collect_rollouts(
                 env, policy, self.episodes, episode_steps=self.episode_steps, seed=seed,
@@ -163,13 +159,16 @@ class RoundContext:
         round uses, so they can measure a learner on states it was not trained on.
         """
         seed = self.seed + HELD_OUT_SEED
-        env = self.task
-        if self.envs is not None:
-            env = self.envs.get(self.task, seed=seed, num_envs=min(self.num_envs, episodes),
-                                max_episode_steps=self.episode_steps)
         with torch.no_grad():
-            return collect_rollouts(env, policy, episodes, episode_steps=self.episode_steps, seed=seed,
-                                    num_envs=self.num_envs)
+            return collect_rollouts(self._env(seed, min(self.num_envs, episodes)), policy, episodes,
+                                    episode_steps=self.episode_steps, seed=seed, num_envs=self.num_envs)
+
+    def _env(self, seed: int, num_envs: int):
+        """The pool's batch of ``num_envs`` environments from task seed ``seed`` (what
+        :func:`collect_rollouts` would build for the task name), or the name without a pool."""
+        if self.envs is None:
+            return self.task
+        return self.envs.get(self.task, seed=seed, num_envs=num_envs, max_episode_steps=self.episode_steps)
 
     def side_by_side(self, policy: MixturePolicy) -> int:
         """How many consecutive batches :meth:`rollout_batches` may step at once (1: one at a time).
@@ -198,14 +197,12 @@ class RoundContext:
             return [self.rollouts(policy, batch) for batch in range(first, first + count)]
         episodes = count * self.episodes
         seed = self.batch_seed(first)
-        env, acting = self.task, _Chunked(policy, self.episodes)
+        env = self._env(seed, episodes)
         with torch.no_grad():
-            if self.envs is not None:
-                env = self.envs.get(self.task, seed=seed, num_envs=episodes, max_episode_steps=self.episode_steps)
-                if acts_block_by_block(policy, env, self.episodes):
-                    acting = policy
-            data = collect_rollouts(env, acting, episodes, episode_steps=self.episode_steps, seed=seed,
-                                    num_envs=episodes)
+            # Without a pool there is no environment to try the policy on before collecting.
+            alone = not isinstance(env, str) and acts_block_by_block(policy, env, self.episodes)
+            data = collect_rollouts(env, policy if alone else _Chunked(policy, self.episodes), episodes,
+                                    episode_steps=self.episode_steps, seed=seed, num_envs=episodes)
         # One episode per environment, environment j on task seed seed + j: batch
         # first + b holds environments b * episodes .. (b + 1) * episodes - 1.
         episode = data.get(keys.EPISODE)
