@@ -15,7 +15,7 @@ $(VENV)/.installed: pyproject.toml constraints.txt
 setup: $(VENV)/.installed
 
 demo: setup
-	$(PY) scripts/train.py
+	$(PY) scripts/demo.py
 
 test: setup
 	$(PY) -m pytest $(PYTEST_ARGS)
@@ -60,7 +60,7 @@ bench-docs: setup
 	$(PY) benchmarks/bench_preset.py --baseline $(BASELINE) --doc docs/benchmarks.md
 
 # docs/results.md: BC against the number of demonstrations, six tasks, three seeds.
-BC_DEMOS_NOTE := The preset (conf/experiment/bc_demos.yaml) trains the Gaussian head (GELU activations, policy.activation=gelu) for 3000 steps with its scale bounded below by 0.3 (policy.scale_lb) and shows the reacher joint angles as cos and sin (backbone.angles=sincos).
+BC_DEMOS_NOTE := The preset (conf/experiment/bc_demos.yaml) sets only the demonstrations and the seeds: the learner is the default one (docs/defaults.md).
 results: setup
 	rm -rf multirun/bc_demos
 	OMP_NUM_THREADS=1 $(PY) scripts/train.py -m +experiment=bc_demos
@@ -78,12 +78,6 @@ interactive-results: setup
 	OMP_NUM_THREADS=1 $(PY) scripts/train.py -m +experiment=imperfect
 	$(PY) scripts/aggregate.py multirun/imperfect --imperfect --baseline multirun/interactive --doc docs/results.md \
 	  --command "OMP_NUM_THREADS=1 python scripts/train.py -m +experiment=imperfect"
-	rm -rf multirun/interactive_short
-	OMP_NUM_THREADS=1 $(PY) scripts/train.py -m +experiment=interactive_short
-	$(PY) scripts/aggregate.py multirun/interactive_short --interactive --doc docs/results.md \
-	  --section interactive-short --png docs/interactive_short.png \
-	  --title "Interactive imitation on reacher_hard with 50-step episodes" \
-	  --command "OMP_NUM_THREADS=1 python scripts/train.py -m +experiment=interactive_short"
 
 # docs/results.md, the multimodal sections: every head on the bimodal obstacle task (30
 # BC runs), then every head by DAgger on reacher hard and by corrective BC on cartpole swing-up.
@@ -91,8 +85,7 @@ multimodal-results: setup
 	rm -rf multirun/multimodal multirun/multimodal_unimodal
 	OMP_NUM_THREADS=1 $(PY) scripts/train.py -m +experiment=multimodal
 	$(PY) scripts/multimodal.py obstacle multirun/multimodal --doc docs/results.md --png docs/multimodal.png
-	OMP_NUM_THREADS=1 $(PY) scripts/train.py -m +experiment=multimodal_unimodal env=reacher_hard algo.episode_steps=50 seed=0,1,2,3,4 \
-	  train.grad_clip=1.0 policy.activation=gelu
+	OMP_NUM_THREADS=1 $(PY) scripts/train.py -m +experiment=multimodal_unimodal env=reacher_hard
 	OMP_NUM_THREADS=1 $(PY) scripts/train.py -m +experiment=multimodal_unimodal algo=bc_corrective \
 	  hydra.sweep.dir=multirun/multimodal_unimodal/cartpole_swingup_bc_corrective
 	$(PY) scripts/multimodal.py unimodal multirun/multimodal_unimodal --doc docs/results.md --episodes 100 --jobs 2

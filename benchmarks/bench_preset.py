@@ -23,6 +23,7 @@ import tempfile
 import time
 from pathlib import Path
 
+from checkout import checkout
 from torchrl_il.io import write_doc_section
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -66,15 +67,9 @@ def main() -> None:
     with tempfile.TemporaryDirectory() as tmp:
         work = Path(tmp) if args.work is None else args.work.resolve()
         work.mkdir(parents=True, exist_ok=True)
-        baseline = work / "baseline"
-        subprocess.run(["git", "-C", str(ROOT), "worktree", "add", "--detach", str(baseline), args.baseline],
-                       check=True, capture_output=True)
-        try:
+        with checkout(args.baseline, work / "baseline") as baseline:
             before = sweep(baseline, work / "before", args.task, work / "cache-before")
             now = sweep(ROOT, work / "now", args.task, work / "cache-now")
-        finally:
-            subprocess.run(["git", "-C", str(ROOT), "worktree", "remove", "--force", str(baseline)],
-                           check=True, capture_output=True)
         old, new = job_metrics(work / "before"), job_metrics(work / "now")
     same = old == new and len(new) > 0
     lines = [f"$ python scripts/train.py -m +experiment=interactive hydra.sweeper.params.env={args.task} logger=none "

@@ -33,8 +33,10 @@ import subprocess
 import sys
 import tempfile
 import time
+from contextlib import ExitStack
 from pathlib import Path
 
+from checkout import checkout
 from torchrl_il.io import write_doc_section
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -168,12 +170,10 @@ def main() -> None:
                         help="measure every column this many times, in turn, and report the median run")
     args = parser.parse_args()
     runs: dict[str, list[dict]] = {}
-    with tempfile.TemporaryDirectory() as tmp:
+    with tempfile.TemporaryDirectory() as tmp, ExitStack() as stack:
         work, cache = Path(tmp), Path(tmp) / "cache"
         if args.baseline is not None:
-            args.baseline_src = work / "baseline"
-            subprocess.run(["git", "-C", str(ROOT), "worktree", "add", "--detach", str(args.baseline_src),
-                            args.baseline], check=True, capture_output=True)
+            args.baseline_src = stack.enter_context(checkout(args.baseline, work / "baseline"))
         for r in range(args.repeats):  # the columns in turn, so that a slow spell of the machine hits them all
             def add(name: str, src: Path, tag: str, folder: Path, extra: tuple[str, ...] = ()) -> None:
                 if r > 0 and "cold" in name:  # a cold column starts from an empty cache every time
@@ -190,9 +190,6 @@ def main() -> None:
             # train.compile=true, first with an empty compile cache, then with the one it filled.
             add("compiled, cold", ROOT, "compiled-cold", cache / "now", ("train.compile=true",))
             add("compiled, warm", ROOT, "compiled-warm", cache / "now", ("train.compile=true",))
-        if args.baseline is not None:
-            subprocess.run(["git", "-C", str(ROOT), "worktree", "remove", "--force", str(args.baseline_src)],
-                           check=True, capture_output=True)
     # Each column: its run of median wall time.
     columns = {name: sorted(measured, key=lambda c: c["wall"])[len(measured) // 2] for name, measured in runs.items()}
     lines = [] if args.baseline is None else [f"before: commit {args.baseline}"]

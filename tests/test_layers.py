@@ -21,7 +21,7 @@ PACKAGE = ROOT / "torchrl_il"
 
 #: Bottom to top; names on one line are one layer (the leaf modules), and may import each other.
 LAYERS = (
-    ("keys", "io", "cache", "instantiate", "run_dir", "runs", "sweeps", "loggers"),
+    ("lazy", "keys", "io", "cache", "instantiate", "run_dir", "runs", "sweeps", "loggers"),
     ("envs",),
     ("experts",),
     ("data",),

@@ -11,15 +11,9 @@ from hydra.core.hydra_config import HydraConfig
 from hydra.types import RunMode
 from omegaconf import DictConfig
 
-from torchrl_il.algorithms.expert_training import train_expert
-from torchrl_il.collectors import collect_demonstrations
+# The schemas only: ``--help`` and Hydra's composition need nothing more. What a job
+# runs (torch, TorchRL, dm-control) is imported when a job starts.
 from torchrl_il.config import register_configs
-from torchrl_il.data import save_demonstrations
-from torchrl_il.envs import get_task, make_env
-from torchrl_il.experiment import run
-from torchrl_il.experts import expert_options, make_expert
-from torchrl_il.runs import check_output_dir
-from torchrl_il.sweeps import STATUS_FILE, mark_failed
 
 __all__ = ["collect_entry", "error_line", "fail", "hydra_entry", "register_configs", "train_expert_entry"]
 
@@ -79,6 +73,8 @@ def hydra_entry(cfg: DictConfig) -> dict:
     (:class:`torchrl_il.sweeps.SweepSummary`).
     """
 
+    from torchrl_il.experiment import run
+
     # TorchRL announces every storage it allocates at INFO; a run in rounds makes many.
     logging.getLogger("torchrl").setLevel(logging.WARNING)
     hc = HydraConfig.get()
@@ -105,6 +101,7 @@ def hydra_entry(cfg: DictConfig) -> dict:
 
 def _job_failed(output_dir: Path, num: int, message: str, *, with_traceback: bool = False) -> None:
     """A failed job of a multirun: ``error: job N: message`` and its ``status.json``; no exit."""
+    from torchrl_il.sweeps import STATUS_FILE, mark_failed
 
     mark_failed(output_dir, message, with_traceback=with_traceback)
     where = f" (traceback in {output_dir / STATUS_FILE})" if with_traceback else ""
@@ -113,6 +110,11 @@ def _job_failed(output_dir: Path, num: int, message: str, *, with_traceback: boo
 
 def collect_entry(cfg: DictConfig) -> None:
     """Collects ``cfg.episodes`` expert episodes and writes the dataset folder ``cfg.out``."""
+    from torchrl_il.collectors import collect_demonstrations
+    from torchrl_il.data import save_demonstrations
+    from torchrl_il.envs import get_task, make_env
+    from torchrl_il.experts import expert_options, make_expert
+    from torchrl_il.runs import check_output_dir
 
     try:
         if cfg.episodes < 1:
@@ -142,6 +144,7 @@ def collect_entry(cfg: DictConfig) -> None:
 
 def train_expert_entry(cfg: DictConfig) -> None:
     """Trains and exports a SAC expert in ``cfg.run_dir`` (Hydra's run directory by default)."""
+    from torchrl_il.algorithms.expert_training import train_expert
 
     logging.getLogger("torchrl").setLevel(logging.WARNING)
     try:

@@ -219,6 +219,8 @@ def mark_failed(output_dir: str | Path, message: str, *, with_traceback: bool = 
     status = read_json_object(output_dir / STATUS_FILE) or {}
     if status.get("status") == "running" and status.get("pid") not in (None, os.getpid()) and _alive(status["pid"]):
         return  # another live run's folder (its lock refused this one): its status stays
+    if status.get("status") in ("finished", "skipped") and (output_dir / RESULTS_FILE).is_file():
+        return  # the finished results of another config, which refused this job: they keep their status
     extra = {"traceback": traceback.format_exc()} if with_traceback else {}
     try:
         _write_status(output_dir, "failed", error=message, **extra)

@@ -20,4 +20,4 @@ hydra:
   sweeper:
     params:
       env: cartpole_swingup,reacher_hard
-      seed: 0,1,2
+      seed: 0,1,2,3,4

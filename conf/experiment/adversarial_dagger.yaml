@@ -1,16 +1,13 @@
 # @package _global_
-# The DAgger baseline of +experiment=adversarial: round 0 is 10 expert demonstrations (as BC's),
-# then 3 rounds of 10 learner episodes labelled by the expert; the Gaussian policy, 1000 gradient
-# steps per round from the previous round's weights.
+# The DAgger baseline of +experiment=adversarial: 40 rounds of about 1000 expert labels (the
+# 40k environment steps of a GAIL run as labels), everything else the library's defaults.
 defaults:
   - override /algo: dagger
   - override /hydra/launcher: joblib
 
 algo:
-  rounds: 4
-  labels_per_round: 10000
-  episode_steps: 1000
-  steps_per_round: 1000
+  rounds: 40
+  labels_per_round: 1000
 
 train:
   progress: false
@@ -25,4 +22,4 @@ hydra:
   sweeper:
     params:
       env: cartpole_swingup,reacher_hard
-      seed: 0,1,2
+      seed: 0,1,2,3,4

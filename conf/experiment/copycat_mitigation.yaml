@@ -1,7 +1,7 @@
 # @package _global_
 # Mitigating copycat behaviour (see copycat.yaml): DAgger with the previous-action
-# nuisance present, on the BC runs' label and gradient-step budget (5 rounds of 2000
-# expert labels, 600 gradient steps each), the expert or the learner driving whole
+# nuisance present, on the BC runs' label budget (5 rounds of 2000 expert labels; the
+# library's default gradient steps per round), the expert or the learner driving whole
 # episodes (per-step mixing would make action histories that never occur when the
 # learner drives alone). Sweep the settings where the nuisance costs return, e.g.
 #
@@ -18,8 +18,6 @@ defaults:
 algo:
   rounds: 5
   labels_per_round: 2000
-  episode_steps: 1000
-  steps_per_round: 600
   mix_mode: episode
 
 backbone:

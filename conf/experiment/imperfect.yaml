@@ -1,6 +1,6 @@
 # @package _global_
 # BC, DAgger and expert-gated DAgger under each imperfect expert on cartpole swing-up,
-# on the budget of the interactive experiment, 3 seeds (the scripted expert's runs are
+# on the budget of the interactive experiment, 5 seeds (the scripted expert's runs are
 # those of the interactive experiment).
 #
 #   python scripts/train.py -m +experiment=imperfect
@@ -18,4 +18,4 @@ hydra:
       env: cartpole_swingup
       expert: delayed,noisy,smoothed
       algo: bc,dagger,hg_dagger
-      seed: 0,1,2
+      seed: 0,1,2,3,4

@@ -1,21 +1,16 @@
 # @package _global_
-# BC and DAgger on the locomotion tasks, imitating the shipped SAC experts: a deterministic
-# 2x256 MLP, 10 rounds of 2000 expert labels (full episodes: cheetah 250 agent steps, walker 500),
-# 500 gradient steps per round from the previous round's weights, 3 seeds, 2 jobs at a time.
+# BC and DAgger on the locomotion tasks, imitating their own experts (the shipped SAC actors):
+# 20 rounds of about 1000 expert labels, everything else the library's defaults, 5 seeds,
+# 2 jobs at a time.
 #
 #   OMP_NUM_THREADS=1 python scripts/train.py -m +experiment=locomotion
 #   python scripts/aggregate.py multirun/locomotion --interactive --doc docs/results.md
 defaults:
-  - override /expert: learned
-  - override /policy: deterministic
   - override /hydra/launcher: joblib
 
 algo:
-  rounds: 10
-  labels_per_round: 2000
-  episode_steps: 500
-  steps_per_round: 500
-  warm_start: true
+  rounds: 20
+  labels_per_round: 1000
 
 train:
   progress: false
@@ -31,4 +26,4 @@ hydra:
     params:
       env: cheetah_run,walker_walk
       algo: bc,dagger
-      seed: 0,1,2
+      seed: 0,1,2,3,4

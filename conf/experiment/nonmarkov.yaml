@@ -3,7 +3,7 @@
 # and the smoothed one (a moving average of its actions) on point_mass_easy and
 # cartpole_swingup. BC from
 # 10 demonstrations with history windows of k = 1..32 and with recurrent backbones,
-# 3 seeds: does seeing the past lower the validation loss and raise the return?
+# 5 seeds: does seeing the past lower the validation loss and raise the return?
 #
 #   python scripts/train.py -m +experiment=nonmarkov
 #   python scripts/train.py -m +experiment=nonmarkov_recurrent
@@ -34,4 +34,4 @@ hydra:
       env: point_mass_easy,cartpole_swingup
       expert: delayed,smoothed
       backbone.length: 1,2,4,8,16,32
-      seed: 0,1,2
+      seed: 0,1,2,3,4

@@ -17,4 +17,4 @@ hydra:
       expert: delayed,smoothed
       backbone: lstm,gru
       backbone.length: 1  # (not read by recurrent backbones)
-      seed: 0,1,2
+      seed: 0,1,2,3,4

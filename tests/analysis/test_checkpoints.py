@@ -74,4 +74,5 @@ def test_dmcontrol_study_on_tiny_runs(tmp_path):
     assert proc.returncode == 0, proc.stderr[-2000:]
     text = doc.read_text()
     assert "| point_mass_easy | bc |" in text and "| point_mass_easy | dagger |" in text
+    assert "| own eps |" in text and "| 1/eps | exponent, T to 1/eps [95% CI] |" in text
     assert (tmp_path / "d.png").is_file()

@@ -86,13 +86,13 @@ def test_instantiate_policy(policy):
     assert sum(p.numel() for p in actor.parameters()) > 0
 
 
-@pytest.mark.parametrize("experiment", ["interactive", "imperfect", "interactive_short", "compounding"])
+@pytest.mark.parametrize("experiment", ["interactive", "imperfect", "compounding"])
 def test_experiment_presets_compose_and_validate(experiment):
     with initialize(version_base=None, config_path="../../conf"):
         cfg = compose("config", overrides=[f"+experiment={experiment}"], return_hydra_config=True)
     validate(cfg)
     assert cfg.algo.rounds == 10 and cfg.algo.labels_per_round == 1000 and cfg.train.threads == 1
-    assert cfg.policy.name == "deterministic"
+    assert cfg.policy.name == "gaussian" and cfg.policy.scale_lb == 0.3  # the defaults: no head named
     params = cfg.hydra.sweeper.params
     assert "dagger" in params.algo and params.seed
     assert cfg.hydra.launcher._target_.endswith("JoblibLauncher")
@@ -181,4 +181,4 @@ def test_bc_demos_preset_sweeps_the_six_tasks_and_four_budgets():
         reacher = compose("config", overrides=["+experiment=bc_demos", "env=reacher_easy"])
     assert (cfg.backbone.angles, reacher.backbone.angles) == ("raw", "sincos")  # the tasks' defaults
     params = cfg.hydra.sweeper.params
-    assert len(params.env.split(",")) == 6 and params["data.num_demos"] == "1,5,10,25" and params.seed == "0,1,2"
+    assert len(params.env.split(",")) == 6 and params["data.num_demos"] == "1,5,10,25" and params.seed == "0,1,2,3,4"

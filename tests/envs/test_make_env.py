@@ -1,3 +1,6 @@
+import subprocess
+import sys
+
 import pytest
 import torch
 from torchrl.envs.utils import check_env_specs
@@ -75,3 +78,11 @@ def test_custom_task_registration_is_one_call():
     register_task(spec)
     env = make_env("cartpole_two_poles_test", seed=0)
     assert env.rollout(2).get(keys.OBSERVATION).shape[-1] == 8
+
+
+@pytest.mark.slow
+def test_building_a_suite_task_prints_nothing():
+    """dm-control's notice about its own cheetah model (``settotalmass``) is no line for a user."""
+    code = "from torchrl_il.envs import make_env; make_env('cheetah_run').rollout(2)"
+    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert done.stdout == "" and done.stderr == ""

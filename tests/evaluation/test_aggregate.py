@@ -77,3 +77,19 @@ def test_write_summary_and_its_page(tmp_path):
     assert "- demo_episodes=1: 2 of 2 groups reach a mean of at least 0.8 (a, b)" in page
     assert "- demo_episodes=5: 0 of 1 groups reach a mean of at least 0.8\n" in page
     assert "![BC](../out/summary.png)" in page
+
+
+def test_iqm_over_tasks_is_rliables_stratified_bootstrap():
+    from torchrl_il.evaluation.aggregate import iqm_over_tasks
+
+    scores = {"dagger": {"a": [1.0, 0.9, 0.95, 0.97, 0.2], "b": [0.8, 0.85, 0.9, 0.99, 1.0]},
+              "bc": {"a": [0.1, 0.2, 0.3, 0.4, 0.5], "b": [0.5, 0.5, 0.5, 0.5, 0.5]}}
+    agg = iqm_over_tasks(scores, reps=500)
+    # The IQM drops the lowest and the highest quarter (two each) of the 10 scores: dagger's 0.2 does not count.
+    ten = sorted(scores["dagger"]["a"] + scores["dagger"]["b"])
+    assert agg["dagger"].iqm == pytest.approx(sum(ten[2:8]) / 6)
+    assert agg["dagger"].low <= agg["dagger"].iqm <= agg["dagger"].high and agg["dagger"].runs == 5
+    assert agg["bc"].high < agg["dagger"].low  # the intervals separate
+    assert iqm_over_tasks(scores, reps=500) == agg  # seeded: the same report twice
+    with pytest.raises(ValueError, match="bc has no runs on c; every method needs every task"):
+        iqm_over_tasks({"dagger": {"a": [1.0], "c": [1.0]}, "bc": {"a": [0.1]}}, reps=10)

@@ -97,7 +97,8 @@ def test_deterministic_loss_is_squared_error():
 @pytest.mark.parametrize("direct", [True, False])
 def test_labels_on_bounds_give_a_finite_bounded_loss(direct):
     act_dim, margin = 2, 1e-3
-    actor = _gaussian(act_dim)
+    torch.manual_seed(0)  # the scale's floor of softplus alone: bounded at 1e-4, not the default 0.3
+    actor = make_gaussian_policy(Unbounded(shape=(OBS_DIM,)), Bounded(-1.0, 1.0, shape=(act_dim,)), scale_lb=1e-4)
     data = _data(64, act_dim)
     data["expert_action"] = torch.ones(64, act_dim)
     # Drive the policy to the most likely output for the bound label: the mode on

@@ -265,3 +265,17 @@ def test_sincos_angles_make_the_policy_periodic_on_reacher_and_change_nothing_el
     with pytest.raises(ValueError, match="needs the task"):
         build_policy(GAUSSIAN, cart.observation_spec["observation"], cart.action_spec,
                      backbone={"name": "mlp", "angles": "sincos"})
+
+
+def test_a_gap_in_the_steps_starts_a_new_stretch_of_history():
+    """Labelled takeovers begin mid-episode: each stretch of consecutive steps is its own history."""
+    from tensordict import TensorDict
+
+    from torchrl_il.policies.backbones.inputs import episode_positions
+
+    data = TensorDict({keys.EPISODE: torch.tensor([0, 0, 0, 0, 1, 1]),
+                       keys.STEP_COUNT: torch.tensor([3, 4, 7, 8, 0, 1])}, batch_size=[6])
+    assert episode_positions(data).tolist() == [0, 1, 0, 1, 0, 1]
+    data.set(keys.STEP_COUNT, torch.tensor([3, 4, 4, 8, 0, 1]))
+    with pytest.raises(ValueError, match="does not follow the one before it"):
+        episode_positions(data)

@@ -17,6 +17,7 @@ from torchrl_il.sweeps import (
     SweepConfigError,
     config_hash,
     differing_keys,
+    mark_failed,
     read_sweep,
     skip_if_finished,
     summarize_sweep,
@@ -160,6 +161,9 @@ def test_a_folder_with_another_configs_results_is_refused(tmp_path):
     (tmp_path / "interactive").mkdir()
     (tmp_path / "interactive" / "state.pt").write_bytes(b"")
     assert skip_if_finished(longer, tmp_path) is None
+    # The refused job's failure leaves the finished folder's status as it was.
+    mark_failed(tmp_path, "holds the results of another config")
+    assert json.loads((tmp_path / STATUS_FILE).read_text())["status"] == "skipped"
     (tmp_path / "results.json").write_text("{}")
     with pytest.raises(SweepConfigError, match="records no config_hash"):
         skip_if_finished(cfg, tmp_path)

@@ -149,3 +149,23 @@ def test_train_script_with_a_huge_learning_rate_exits_in_one_line(tmp_path):
     assert ": loss_bc is " in lines[0] and lines[0].endswith("(train.lr=1000000.0 may be too high)")
     assert not (run_dir / "results.json").exists()
     assert (run_dir / "checkpoint.pt").read_bytes() == good
+
+
+def test_normalizers_keep_their_statistics_until_refitted(setup):
+    from torchrl_il.policies.networks import InputNormalizer
+
+    env, _, demos = setup
+    first, rest = split_by_episode(demos, 3)
+    policy = make_policy("gaussian", env.observation_spec[keys.OBSERVATION], env.action_spec)
+    loss = BehaviorCloningLoss(policy)
+    trainer = BCTrainer(loss, make_replay_buffer(first, loss, room=len(rest)), progress=False)
+    norm = next(m for m in policy.modules() if isinstance(m, InputNormalizer))
+    fitted = norm.loc.clone()
+    assert torch.allclose(fitted, first.get(keys.OBSERVATION).mean(0))
+    shifted = rest.clone()
+    shifted.set(keys.OBSERVATION, shifted.get(keys.OBSERVATION) + 5.0)
+    trainer.extend(shifted)
+    assert torch.equal(norm.loc, fitted)  # frozen: the statistics of the first data
+    trainer.refit_normalizers()
+    both = torch.cat([first.get(keys.OBSERVATION), shifted.get(keys.OBSERVATION)])
+    assert torch.allclose(norm.loc, both.mean(0), atol=1e-5)

@@ -249,6 +249,8 @@ def run_interactive(ctx: RunContext, collector: LabellingStrategy) -> AlgorithmR
             if trainer is not None and algo.warm_start:
                 if transitions.shape[0]:
                     trainer.extend(transitions)
+                if algo.refit_normalizers:
+                    trainer.refit_normalizers()
             else:
                 if trainer is not None:
                     run.policy, run.loss = run.build_learner(r)

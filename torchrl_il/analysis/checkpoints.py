@@ -23,7 +23,13 @@ from tensordict import TensorDictBase
 from tensordict.nn import InteractionType, set_interaction_type
 
 from torchrl_il import keys
-from torchrl_il.analysis.compounding import cumulative_cost, fit_exponent, horizon_grid, survival_curve
+from torchrl_il.analysis.compounding import (
+    cumulative_cost,
+    fit_exponent,
+    fit_up_to_one_over_eps,
+    horizon_grid,
+    survival_curve,
+)
 from torchrl_il.config import read_run_config
 from torchrl_il.collectors import collect_demonstrations
 from torchrl_il.envs import action_bounds, make_env
@@ -238,13 +244,17 @@ def dmcontrol_section(checkpoints: list[Checkpoint], *, multirun_dir: str | Path
                 continue
             cost = torch.cat(pooled[algo])
             horizon = cost.shape[1]
-            fit = fit_exponent(cost, horizon_grid(10, horizon), bootstrap=bootstrap, generator=g)
             e = sum(eps[algo]) / len(eps[algo])
+            # Where the theory speaks (T up to about 1/eps), and the whole episode beside it.
+            reach, fit = fit_up_to_one_over_eps(cost, e, bootstrap=bootstrap, generator=g)
+            whole = fit_exponent(cost, horizon_grid(10, horizon), bootstrap=bootstrap, generator=g)
+            own = cost.double().mean().item()  # eps on the learner's own states: the mean cost of its steps
+            total = cumulative_cost(cost)[-1].item()
             drift, level = state_drift(torch.cat(obs[algo]), bank, reference)
             panel[algo] = {"cost": cost, "eps": e, "fit": fit, "drift": drift, "level": level}
-            rows.append(f"| {task} | {algo} | {e:.4f} ({', '.join(f'{x:.4f}' for x in eps[algo])}) | "
-                        f"{matched} of {len(seeds)} | {fit} | {cumulative_cost(cost)[-1].item():.1f} | "
-                        f"{survival_curve(cost)[-1].item():.3f} |")
+            rows.append(f"| {task} | {algo} | {e:.4f} ({', '.join(f'{x:.4f}' for x in eps[algo])}) | {own:.4f} | "
+                        f"{matched} of {len(seeds)} | {reach} | {fit} | {whole} | {total:.1f} | "
+                        f"{total / horizon:.3f} | {survival_curve(cost)[-1].item():.3f} |")
         panels[task] = panel
 
     import matplotlib
@@ -312,11 +322,15 @@ def dmcontrol_section(checkpoints: list[Checkpoint], *, multirun_dir: str | Path
         f"eps: mistake rate (10% of the action range, max-norm) of a round's policy on {held_out_episodes} held-out "
         f"expert episodes (task seeds from 900000). Per seed, the BC and DAgger rounds with the closest eps "
         f"(within {within:.0%}) are paired and rolled out for {episodes} episodes with the expert "
-        "labelling; episodes are pooled over seeds; exponents of J(T) ~ T^k over T from 10 to the episode "
-        f"length, 95% intervals from {bootstrap} bootstrap resamples of the episodes.", "",
-        "| task | algo | held-out eps (per seed) | seeds matched | exponent [95% CI] | J(T) at T = 1000 | "
-        "P(no mistake in the episode) |",
-        "|---|---|---|---|---|---|---|", *rows, "", *verdicts, "",
+        "labelling; episodes are pooled over seeds. The exponent of J(T) ~ T^k is fitted where the theory "
+        "speaks, over T up to about 1/eps (from min(10, 1/(4 eps)); past 1/eps every learner has made its "
+        "mistake and J(T) grows linearly, so any exponent tends to 1), and, beside it, over T from 10 to the "
+        f"episode length; 95% intervals from {bootstrap} bootstrap resamples of the episodes. The learner's "
+        "own eps is the mean cost of the steps of its own episodes, beside the held-out expert one; "
+        "J(T)/T at the episode length is the mistake rate the whole episode ends with.", "",
+        "| task | algo | held-out eps (per seed) | own eps | seeds matched | 1/eps | exponent, T to 1/eps [95% CI] "
+        "| exponent, T to 1000 | J(T) at T = 1000 | J(T)/T at T = 1000 | P(no mistake in the episode) |",
+        "|---|---|---|---|---|---|---|---|---|---|---|", *rows, "", *verdicts, "",
         f"![cumulative cost, survival and drift]({os.path.relpath(png, doc.parent) if doc else png})",
         "",
         "Rows of the figure: cumulative cost on log-log axes with the eps T and eps T^2 lines from the measured "

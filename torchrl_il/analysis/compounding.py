@@ -27,6 +27,7 @@ __all__ = [
     "cumulative_cost",
     "cumulative_cost_band",
     "fit_exponent",
+    "fit_up_to_one_over_eps",
     "horizon_grid",
     "survival_curve",
 ]
@@ -87,6 +88,10 @@ class ExponentFit:
     high: float
     estimable: bool = True
 
+    @classmethod
+    def not_estimable(cls) -> ExponentFit:
+        return cls(math.nan, math.nan, math.nan, estimable=False)
+
     def __str__(self) -> str:
         if not self.estimable:
             return "not estimable"
@@ -118,7 +123,7 @@ def fit_exponent(
     totals = cost.double().cumsum(-1)[:, index]  # [episodes, horizons]
     mean = totals.mean(0)
     if bool((mean <= 0).any()):
-        return ExponentFit(math.nan, math.nan, math.nan, estimable=False)
+        return ExponentFit.not_estimable()
     exponent = _slope(horizons, mean)
     n = totals.shape[0]
     draws = torch.randint(n, (bootstrap, n), generator=generator)
@@ -131,6 +136,39 @@ def fit_exponent(
         return ExponentFit(exponent, math.nan, math.nan)
     s = torch.tensor(slopes, dtype=torch.float64)
     return ExponentFit(exponent, float(s.quantile(0.025)), float(s.quantile(0.975)))
+
+
+#: The shortest 1/eps over which :func:`fit_up_to_one_over_eps` fits an exponent: four horizons at least.
+MIN_FIT_HORIZON = 4
+
+
+def fit_up_to_one_over_eps(cost: torch.Tensor, eps: float, *, bootstrap: int = 1000,
+                           generator: torch.Generator | None = None) -> tuple[int, ExponentFit]:
+    """The exponent of ``J(T) ~ T^k`` where the theory speaks: over ``T`` up to about ``1 / eps``.
+
+    Past ``1 / eps`` steps every learner has made its mistake and ``J(T)`` grows linearly,
+    BC's and DAgger's alike, so a fit that runs far beyond it tends to 1 whatever happened
+    before. The horizons run from ``min(10, 1 / (4 eps))`` to ``1 / eps`` (at most the episode).
+
+    Returns:
+        ``(1 / eps in steps, the fit)``; not estimable when ``1 / eps`` is under
+        :data:`MIN_FIT_HORIZON` steps.
+
+    Example:
+        >>> g = torch.Generator().manual_seed(0)
+        >>> first = (torch.rand(1000, 1000, generator=g) < 0.01).float()  # a first mistake at rate 0.01 ...
+        >>> cost = (first.cumsum(-1) > 0).float()  # ... and a mistake at every step after it: eps T^2 / 2 early
+        >>> reach, fit = fit_up_to_one_over_eps(cost, 0.01, bootstrap=50)
+        >>> whole = fit_exponent(cost, horizon_grid(10, 1000), bootstrap=50)  # the whole episode: towards 1
+        >>> reach, round(fit.exponent, 1), round(whole.exponent, 1)
+        (100, 1.8, 1.6)
+    """
+    horizon = cost.shape[1]
+    reach = min(horizon, round(1 / eps)) if eps > 0 else horizon
+    if reach < MIN_FIT_HORIZON:
+        return reach, ExponentFit.not_estimable()
+    grid = horizon_grid(max(1, min(10, reach // 4)), reach)
+    return reach, fit_exponent(cost, grid, bootstrap=bootstrap, generator=generator)
 
 
 def bc_worst_case_cost(eps: float, q: float, horizon: int) -> torch.Tensor:

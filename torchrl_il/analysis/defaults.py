@@ -19,10 +19,11 @@ import json
 import math
 import subprocess
 import sys
+from collections import defaultdict
 from dataclasses import dataclass
 from pathlib import Path
 
-from torchrl_il.evaluation.aggregate import confidence_interval
+from torchrl_il.evaluation.aggregate import confidence_interval, iqm_over_tasks
 from torchrl_il.evaluation.rounds import area_under_curve, labels_to_reach
 from torchrl_il.io import atomic_write_json
 from torchrl_il.sweeps import read_sweep
@@ -42,7 +43,7 @@ RUN_SEED = 100
 
 #: factor -> level -> the overrides that set it (an empty list: the base point's level).
 FACTORS: dict[str, dict[str, tuple[str, ...]]] = {
-    "head": {"gaussian": ("policy=gaussian",), "gaussian_lb0.3": ("policy=gaussian", "policy.scale_lb=0.3"),
+    "head": {"gaussian_lb1e-4": ("policy=gaussian", "policy.scale_lb=1e-4"), "gaussian_lb0.3": ("policy=gaussian", "policy.scale_lb=0.3"),
              "deterministic": ("policy=deterministic",)},
     "activation": {"relu": (), "gelu": ("policy.activation=gelu",), "tanh": ("policy.activation=tanh",)},
     "width": {"2x256": (), "2x512": ("policy.num_cells=[512,512]",), "3x256": ("policy.num_cells=[256,256,256]",)},
@@ -50,6 +51,8 @@ FACTORS: dict[str, dict[str, tuple[str, ...]]] = {
     "grad_clip": {"none": (), "1.0": ("train.grad_clip=1.0",)},
     "steps_per_round": {"300": (), "1000": ("algo.steps_per_round=1000",)},
     "warm_start": {"warm": (), "cold": ("algo.warm_start=false",)},
+    "normalizers": {"frozen": (), "refit": ("algo.refit_normalizers=true",)},
+    "bc_steps": {"3000": (), "10000": ("train.steps=10000",)},
 }
 #: The task defaults' factors: each is swept on the tasks whose default it is (``"task"``
 #: is the task's own default, the other level the setting of the other tasks).
@@ -57,8 +60,9 @@ TASK_FACTORS: dict[str, tuple[tuple[str, ...], dict[str, tuple[str, ...]]]] = {
     "task_angles": (("reacher_easy", "reacher_hard"), {"task": (), "raw": ("backbone.angles=raw",)}),
     "task_episode_steps": (("reacher_easy", "reacher_hard"), {"task": (), "250": ("algo.episode_steps=250",)}),
 }
-#: The factors that only an algorithm in rounds reads.
-_ROUNDS_ONLY = ("steps_per_round", "warm_start", "task_episode_steps")
+#: The factors that only an algorithm in rounds reads, and those that only one-shot BC reads.
+_ROUNDS_ONLY = ("steps_per_round", "warm_start", "normalizers", "task_episode_steps")
+_BC_ONLY = ("bc_steps",)
 
 
 @dataclass(frozen=True)
@@ -81,6 +85,17 @@ class Variant:
         """The variant's folder and summary name (no ``=``, which a Hydra override cannot hold)."""
         return f"{self.factor}--{self.level}"
 
+    def folder_at(self, base: tuple[str, ...] = ()) -> str:
+        """:attr:`folder` around a base point: the code's, or ``base`` named after its overrides
+        (``("policy.scale_lb=0.3",)`` gives ``activation--gelu__scale_lb-0.3``)."""
+        if not base:
+            return self.folder
+        def slug(override: str) -> str:
+            key, _, value = override.partition("=")
+            return f"{key.split('.')[-1]}-{value}".replace("/", "-")
+
+        return self.folder + "__" + "_".join(slug(o) for o in base)
+
 
 def plan(factors: tuple[str, ...] | None = None) -> list[Variant]:
     """The variants of ``factors`` (by default the learner's, :data:`FACTORS`), each factor's
@@ -91,7 +106,7 @@ def plan(factors: tuple[str, ...] | None = None) -> list[Variant]:
         raise ValueError(f"unknown factor {unknown[0]!r}; valid factors: {', '.join(valid)}")
     out = []
     for factor in factors or tuple(FACTORS):
-        algos = ("dagger",) if factor in _ROUNDS_ONLY else ("bc", "dagger")
+        algos = ("dagger",) if factor in _ROUNDS_ONLY else ("bc",) if factor in _BC_ONLY else ("bc", "dagger")
         tasks, levels = TASK_FACTORS[factor] if factor in TASK_FACTORS else (None, FACTORS[factor])
         out += [Variant(factor, level, overrides, algos, tasks) for level, overrides in levels.items()]
     return out
@@ -110,18 +125,19 @@ def sweep_command(variant: Variant, tasks: tuple[str, ...], algo: str, seeds: in
             f"env={','.join(tasks)}", f"seed={seed_list}",
             f"eval.seed={EVAL_SEED}", "logger=none", "train.progress=false", "train.threads=1",
             "hydra/launcher=joblib", "hydra.launcher.n_jobs=2",
-            f"hydra.sweep.dir={root / variant.folder}", "hydra.sweep.subdir=${env.name}_${algo.name}_s${seed}"]
+            f"hydra.sweep.dir={root / variant.folder_at(base)}", "hydra.sweep.subdir=${env.name}_${algo.name}_s${seed}"]
 
 
 def run_variant(variant: Variant, *, tasks: tuple[str, ...], seeds: int, root: Path,
-                base: tuple[str, ...] = (), cwd: Path | None = None) -> None:
+                base: tuple[str, ...] = (), cwd: Path | None = None, algos: tuple[str, ...] | None = None) -> None:
     """Runs (or resumes) one variant: a multirun per algorithm and group of tasks (scripted, locomotion).
 
-    A variant of a task default runs on its own tasks, whatever ``tasks`` says.
+    A variant of a task default runs on its own tasks, whatever ``tasks`` says; ``algos``
+    keeps only those of the variant's algorithms (a first screen with BC alone, say).
     """
     tasks = variant.tasks or tasks
     groups = [tuple(t for t in tasks if t not in LOCOMOTION), tuple(t for t in tasks if t in LOCOMOTION)]
-    for algo in variant.algos:
+    for algo in (a for a in variant.algos if algos is None or a in algos):
         for group, locomotion in zip(groups, (False, True)):
             if not group:
                 continue
@@ -136,7 +152,7 @@ def summarize_variant(variant: Variant, root: Path, out: Path, base: tuple[str, 
     """The finished jobs of a variant as ``out/<variant>.json``: per job its final return,
     disagreement and labels, and for DAgger reach and hold (0.95) and the area under its curve."""
     jobs = []
-    for run in read_sweep(root / variant.folder).run_dirs:
+    for run in read_sweep(root / variant.folder_at(base)).run_dirs:
         r = run.results
         job = {"task": r["task"], "algo": r["algo"], "seed": r["seed"],
                "normalized_return": r["eval"]["normalized_return"],
@@ -146,35 +162,54 @@ def summarize_variant(variant: Variant, root: Path, out: Path, base: tuple[str, 
             job |= {"hold_labels": None if math.isinf(hold.labels) else hold.labels, "hold_confirmed": hold.confirmed,
                     "auc": area_under_curve(r)}
         jobs.append(job)
-    path = Path(out) / f"{variant.folder}.json"
+    path = Path(out) / f"{variant.folder_at(base)}.json"
     atomic_write_json({"factor": variant.factor, "level": variant.level, "overrides": list(variant.overrides),
                        "base": list(base), "jobs": jobs}, path)
     return path
 
 
 def report(summaries: list[Path]) -> str:
-    """Markdown: per factor and level, the mean final normalized return (95% CI over seeds) of BC and
-    DAgger on each task, the mean over tasks, and the base point each variant changed."""
+    """Markdown: per algorithm and group of tasks (scripted, locomotion), per factor and level,
+    the mean final normalized return (95% CI over seeds) on each task, the mean over the
+    group's tasks, their IQM with its stratified-bootstrap interval, and the base point
+    each variant changed. Each group is its own table, so that a row's aggregates cover
+    the same tasks as the other rows of its table."""
     rows = [json.loads(Path(p).read_text()) for p in summaries]
-    tasks = sorted({j["task"] for row in rows for j in row["jobs"]})
+    present = sorted({j["task"] for row in rows for j in row["jobs"]})
+    others = tuple(t for t in present if t not in SCRIPTED + LOCOMOTION)
+    groups = [("scripted tasks", SCRIPTED + others), ("locomotion tasks", LOCOMOTION)]
     lines = []
     for algo in ("bc", "dagger"):
-        header = ["factor", "level", *tasks, "mean over tasks", "seeds", "base point"]
-        lines += [f"### {algo}", "", "| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
-        for row in rows:
-            cells, means = [], []
-            for task in tasks:
-                values = [j["normalized_return"] for j in row["jobs"] if j["algo"] == algo and j["task"] == task]
-                if not values:
-                    cells.append("")
-                    continue
-                mean, half = confidence_interval(values)
-                means.append(mean)
-                cells.append(f"{mean:.3f}" if math.isnan(half) else f"{mean:.3f} ± {half:.3f}")
-            if means:
-                seeds = len({j["seed"] for j in row["jobs"] if j["algo"] == algo})
-                lines.append("| " + " | ".join([row["factor"], row["level"], *cells,
-                                                f"{sum(means) / len(means):.3f}", str(seeds),
-                                                " ".join(f"`{o}`" for o in row.get("base", [])) or "the code's"]) + " |")
-        lines.append("")
+        for group, names in groups:
+            tasks = [t for t in names if t in present]
+            table = [_report_row(row, algo, tasks) for row in rows]
+            table = [line for line in table if line is not None]
+            if not table:
+                continue
+            header = ["factor", "level", *tasks, "mean over tasks", "IQM over tasks [95% CI]", "seeds", "base point"]
+            lines += [f"### {algo}, {group}", "", "| " + " | ".join(header) + " |", "|" + "---|" * len(header),
+                      *table, ""]
     return "\n".join(lines)
+
+
+def _report_row(row: dict, algo: str, tasks: list[str]) -> str | None:
+    per_task = defaultdict(list)
+    for j in row["jobs"]:
+        if j["algo"] == algo and j["task"] in tasks:
+            per_task[j["task"]].append(j["normalized_return"])
+    if not per_task:
+        return None
+    cells, means = [], []
+    for task in tasks:
+        if not per_task[task]:
+            cells.append("")
+            continue
+        mean, half = confidence_interval(per_task[task])
+        means.append(mean)
+        cells.append(f"{mean:.3f}" if math.isnan(half) else f"{mean:.3f} ± {half:.3f}")
+    ran = {t: v for t, v in per_task.items() if v}
+    seeds = min(len(v) for v in ran.values())
+    iqm = iqm_over_tasks({"row": ran})["row"]
+    base = " ".join(f"`{o}`" for o in row.get("base", [])) or "the code's"
+    return "| " + " | ".join([row["factor"], row["level"], *cells, f"{sum(means) / len(means):.3f}", str(iqm),
+                              str(seeds), base]) + " |"

@@ -13,13 +13,8 @@ from typing import Any
 from hydra.core.config_store import ConfigStore
 from omegaconf import II, MISSING
 
-from torchrl_il.algorithms import ALGORITHMS
-from torchrl_il.trainers.sac import SACSettings
-from torchrl_il.envs import list_tasks
-from torchrl_il.evaluation.background import BACKGROUND_CHOICES
-from torchrl_il.experts import EXPERT_KINDS
 from torchrl_il.instantiate import ConfigError
-from torchrl_il.loggers import LOGGER_KINDS
+from torchrl_il.trainers.settings import SACSettings
 
 __all__ = [
     "AlgoConfig",
@@ -98,6 +93,8 @@ class EnvConfig:
     @staticmethod
     def check(node: Any) -> None:
         """Refuses an unregistered task, fewer than one environment and unknown defaults."""
+        from torchrl_il.envs import list_tasks  # the registries load when a config is checked, not composed
+
         if node.name not in list_tasks():
             raise ConfigError(f"unknown env.name {node.name!r}; valid choices: {', '.join(list_tasks())}")
         _at_least(node, "env", {"num_envs": 1, "episode_steps": 1})
@@ -135,6 +132,8 @@ class ExpertConfig:
         smoothing = node.get("smoothing")
         if smoothing is not None and not 0 <= smoothing < 1:
             raise ConfigError(f"expert.smoothing must be in [0, 1), got {smoothing}")
+        from torchrl_il.experts import EXPERT_KINDS
+
         _one_of(node, "expert", {"kind": EXPERT_KINDS})
 
 
@@ -150,9 +149,11 @@ class PolicyConfig:
 
 @dataclass
 class GaussianPolicyConfig(PolicyConfig):
+    """The default head; ``scale_lb`` bounds its scale below (:func:`~torchrl_il.policies.make_gaussian_policy`)."""
+
     _target_: str = "torchrl_il.policies.make_gaussian_policy"
     name: str = "gaussian"
-    scale_lb: float = 1e-4
+    scale_lb: float = 0.3
 
 
 @dataclass
@@ -294,7 +295,10 @@ class AlgoConfig:
     Interactive algorithms run ``rounds`` rounds; each collects about ``labels_per_round``
     expert labels in episodes cut to ``episode_steps`` steps, adds them to the
     aggregated dataset, and trains ``steps_per_round`` gradient steps, from the
-    previous round's weights (``warm_start``) or from scratch. For ``bc``,
+    previous round's weights (``warm_start``) or from scratch. A warm-started learner's
+    input normalizers keep the statistics of the first round's data unless
+    ``refit_normalizers`` fits them again on the aggregate each round (a learner
+    trained from scratch fits them on the aggregate anyway). For ``bc``,
     ``rounds: 0`` trains once on ``data.num_demos`` full demonstrations for
     ``train.steps`` steps; ``rounds > 0`` collects expert demonstrations round by
     round on the same budget as the interactive algorithms. ``workers > 0``
@@ -307,6 +311,7 @@ class AlgoConfig:
     episode_steps: int = II("env.episode_steps")
     steps_per_round: int = 300
     warm_start: bool = True
+    refit_normalizers: bool = False
     workers: int = 0
 
     #: Whether the algorithm runs in rounds (``algo.rounds`` of at least 1).
@@ -315,6 +320,8 @@ class AlgoConfig:
     @classmethod
     def check(cls, node: Any) -> None:
         """Refuses an unknown algorithm and counts out of range."""
+        from torchrl_il.algorithms import ALGORITHMS
+
         if node.name not in ALGORITHMS:
             raise ConfigError(f"unknown algo.name {node.name!r}; valid choices: {', '.join(ALGORITHMS)}")
         _at_least(node, "algo", {"rounds": 0, "labels_per_round": 1, "episode_steps": 1, "steps_per_round": 0,
@@ -553,6 +560,8 @@ class LoggerConfig:
 
     @staticmethod
     def check(node: Any) -> None:
+        from torchrl_il.loggers import LOGGER_KINDS
+
         _one_of(node, "logger", {"kind": LOGGER_KINDS, "mode": ("offline", "online", "disabled")})
 
 
@@ -626,6 +635,8 @@ class EvalConfig:
 
     @staticmethod
     def check(node: Any) -> None:
+        from torchrl_il.evaluation.background import BACKGROUND_CHOICES
+
         _at_least(node, "eval", {"episodes": 1, "round_episodes": 1})
         if node.background not in BACKGROUND_CHOICES:
             raise ConfigError(f"eval.background must be one of {', '.join(BACKGROUND_CHOICES)}, "

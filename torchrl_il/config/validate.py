@@ -17,8 +17,6 @@ from omegaconf.errors import OmegaConfBaseException
 from yaml import YAMLError
 
 from torchrl_il.instantiate import ConfigError, find_targets, resolve_target
-from torchrl_il.collectors import schedules
-from torchrl_il.policies import POLICIES
 
 __all__ = ["ALLOWED_TARGETS", "check_beta_schedule_target", "check_policy_target", "read_run_config", "validate"]
 
@@ -31,6 +29,8 @@ def check_policy_target(cfg: DictConfig) -> None:
     Raises:
         ConfigError: in one line naming the target and the valid ones.
     """
+    from torchrl_il.policies import POLICIES  # the stack loads when a config is checked, not composed
+
     target = OmegaConf.select(cfg, "policy._target_")
     try:
         factory = resolve_target(target)
@@ -54,6 +54,8 @@ def check_beta_schedule_target(cfg: DictConfig) -> None:
     Raises:
         ConfigError: in one line naming the target and the valid ones.
     """
+    from torchrl_il.collectors import schedules
+
     target = OmegaConf.select(cfg, "algo.beta_schedule._target_")
     if target is None and OmegaConf.select(cfg, "algo.beta_schedule") is None:
         return

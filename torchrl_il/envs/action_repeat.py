@@ -13,7 +13,7 @@ from collections.abc import Callable
 
 from dm_control.rl import control
 
-from torchrl_il.envs.registry import seeds_task_only
+from torchrl_il.envs.registry import load_suite, seeds_task_only
 
 __all__ = ["RepeatedActionTask", "repeated_suite_builder"]
 
@@ -96,9 +96,7 @@ def repeated_suite_builder(domain: str, task: str, repeat: int) -> Callable[[int
 
     @seeds_task_only
     def build(seed: int) -> control.Environment:
-        from dm_control import suite
-
-        base = suite.load(domain, task, task_kwargs={"random": seed})
+        base = load_suite(domain, task, seed)
         n_sub_steps = base._n_sub_steps
         time_limit = base._step_limit * base.physics.timestep() * n_sub_steps
         return control.Environment(

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import dataclasses
 import functools
+import logging
 import math
 from collections.abc import Callable
 from typing import Literal
@@ -25,6 +26,7 @@ __all__ = [
     "seeds_task_only",
     "get_task",
     "list_tasks",
+    "load_suite",
     "observation_layout",
     "suite_builder",
     "velocity_dims",
@@ -136,14 +138,33 @@ def seeds_task_only(builder: Callable[[int], object]) -> Callable[[int], object]
 
 
 
+class _SuiteAssetNotice(logging.Filter):
+    """Drops MuJoCo's notice that a dm-control suite model uses a deprecated attribute
+    (``settotalmass`` in ``cheetah.xml``): the model is dm-control's, nothing a user can act on."""
+
+    def filter(self, record: logging.LogRecord) -> bool:
+        return "compiler attribute 'settotalmass' is deprecated" not in record.getMessage()
+
+
+@functools.cache
+def _quiet_suite_assets() -> None:
+    logging.getLogger("absl").addFilter(_SuiteAssetNotice())
+
+
+def load_suite(domain: str, task: str, seed: int):
+    """A dm-control suite task with task seed ``seed``, without dm-control's notices about its own models."""
+    from dm_control import suite
+
+    _quiet_suite_assets()
+    return suite.load(domain, task, task_kwargs={"random": seed})
+
+
 def suite_builder(domain: str, task: str) -> Callable[[int], object]:
     """Returns ``builder(seed)`` loading a dm-control suite task with that task seed."""
 
     @seeds_task_only
     def build(seed: int):
-        from dm_control import suite
-
-        return suite.load(domain, task, task_kwargs={"random": seed})
+        return load_suite(domain, task, seed)
 
     return build
 

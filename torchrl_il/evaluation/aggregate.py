@@ -15,7 +15,9 @@ from torchrl_il.sweeps import read_sweep
 
 __all__ = [
     "Cell",
+    "Aggregate",
     "confidence_interval",
+    "iqm_over_tasks",
     "load_results",
     "plot_summary",
     "summarize",
@@ -39,6 +41,70 @@ def confidence_interval(values: list[float]) -> tuple[float, float]:
     var = sum((v - mean) ** 2 for v in values) / (n - 1)
     t = _T95[n - 2] if n - 1 <= len(_T95) else 1.96
     return mean, t * math.sqrt(var / n)
+
+
+@dataclass(frozen=True)
+class Aggregate:
+    """A cross-task aggregate: the interquartile mean and its 95% stratified-bootstrap interval."""
+
+    iqm: float
+    low: float
+    high: float
+    runs: int
+    tasks: int
+
+    def __str__(self) -> str:
+        return f"{self.iqm:.3f} [{self.low:.3f}, {self.high:.3f}]"
+
+
+#: Bootstrap resamples of :func:`iqm_over_tasks`, and the seed of their generator.
+BOOTSTRAP_REPS = 2000
+BOOTSTRAP_SEED = 0
+
+
+def iqm_over_tasks(scores: dict[str, dict[str, list[float]]], *, reps: int = BOOTSTRAP_REPS,
+                   seed: int = BOOTSTRAP_SEED) -> dict[str, Aggregate]:
+    """Per method, the interquartile mean of its normalized scores over tasks and runs, with
+    ``rliable``'s stratified-bootstrap 95% interval (Agarwal et al., 2021: runs resampled
+    within each task).
+
+    Args:
+        scores: method -> task -> one score per run. Every method needs the same tasks; a
+            task's runs are cut to the fewest any method and task of the call has, so that
+            the score matrix is rectangular.
+        reps: bootstrap resamples.
+        seed: the seed of the resampling, so that a report is reproducible.
+
+    Raises:
+        ValueError: a method without runs on some task of another method.
+
+    Example:
+        >>> agg = iqm_over_tasks({"bc": {"a": [0.1, 0.2, 0.9], "b": [0.5, 0.6, 0.7]}}, reps=200)
+        >>> round(agg["bc"].iqm, 3), agg["bc"].runs, agg["bc"].tasks
+        (0.5, 3, 2)
+    """
+    import numpy as np
+    from rliable import library, metrics  # heavy (pandas, arch): imported for a report only
+
+    tasks = sorted({t for per_task in scores.values() for t in per_task})
+    for method, per_task in scores.items():
+        missing = [t for t in tasks if not per_task.get(t)]
+        if missing:
+            raise ValueError(f"{method} has no runs on {', '.join(missing)}; every method needs every task")
+    runs = min(len(v) for per_task in scores.values() for v in per_task.values())
+    matrices = {m: np.array([[per_task[t][r] for t in tasks] for r in range(runs)], dtype=float)
+                for m, per_task in scores.items()}
+    # rliable draws its resampled runs from NumPy's global generator (its ``random_state`` only
+    # reaches arch, which its own resampling bypasses): seed that, and put it back afterwards.
+    state = np.random.get_state()
+    np.random.seed(seed)
+    try:
+        point, interval = library.get_interval_estimates(
+            matrices, lambda x: np.array([metrics.aggregate_iqm(x)]), reps=reps)
+    finally:
+        np.random.set_state(state)
+    return {m: Aggregate(float(point[m][0]), float(interval[m][0][0]), float(interval[m][1][0]), runs, len(tasks))
+            for m in scores}
 
 
 def load_results(multirun_dir: str | Path, *, on_missing: Callable[[str], None] | None = None) -> list[dict]:

@@ -31,7 +31,7 @@ def make_gaussian_policy(
     *,
     num_cells: Sequence[int] = (256, 256),
     activation: Literal["relu", "tanh", "elu", "gelu"] = "relu",
-    scale_lb: float = 1e-4,
+    scale_lb: float = 0.3,
     observation_key: str = keys.OBSERVATION,
     action_key: str = keys.ACTION,
 ) -> ProbabilisticActor:
@@ -50,7 +50,10 @@ def make_gaussian_policy(
     Keyword Args:
         num_cells: hidden layer widths.
         activation: hidden activation.
-        scale_lb: lower bound on the Gaussian's scale.
+        scale_lb: lower bound on the Gaussian's scale, in the tanh's pre-image. The
+            default 0.3 keeps the likelihood from concentrating on the many
+            near-stationary labels of a demonstration at the expense of the rare moving
+            ones (the head rows of ``docs/defaults.md``).
         observation_key: the entry read.
         action_key: the entry written.
 

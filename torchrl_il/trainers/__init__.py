@@ -7,21 +7,12 @@ TorchRL's SAC pieces and ``torchrl.trainers`` hooks. Both write the checkpoints 
 on are the fast paths of :mod:`torchrl_il.trainers.fast_paths`.
 """
 
-from torchrl_il.trainers.bc import BCTrainer, LossData, make_replay_buffer
-from torchrl_il.trainers.checkpoint import load_checkpoint, save_checkpoint
-from torchrl_il.trainers.fast_paths import CompiledAdamStep, matmul_precision
-from torchrl_il.trainers.sac import SACSettings, SoftActorCritic, make_sac_actor, make_sac_qvalue
+from torchrl_il.lazy import lazy_exports
 
-__all__ = [
-    "BCTrainer",
-    "CompiledAdamStep",
-    "LossData",
-    "SACSettings",
-    "SoftActorCritic",
-    "load_checkpoint",
-    "make_replay_buffer",
-    "make_sac_actor",
-    "make_sac_qvalue",
-    "matmul_precision",
-    "save_checkpoint",
-]
+__getattr__, __dir__, __all__ = lazy_exports(__name__, {
+    "bc": ("BCTrainer", "LossData", "make_replay_buffer"),
+    "checkpoint": ("load_checkpoint", "save_checkpoint"),
+    "fast_paths": ("CompiledAdamStep", "matmul_precision"),
+    "sac": ("SoftActorCritic", "make_sac_actor", "make_sac_qvalue"),
+    "settings": ("SACSettings",),
+})

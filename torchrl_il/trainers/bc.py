@@ -267,7 +267,7 @@ class BCTrainer:
         if self.sequence_length is not None:
             self._check_sequences()
         # The policy's input statistics come from the data it is trained on.
-        self.loss_data.fit_normalizers(self._stored())
+        self.refit_normalizers()
         if val_data is not None:
             val_data = self.loss_data.prepared(val_data)
         self.val_data = val_data.select(*in_keys, strict=False) if val_data is not None else None
@@ -304,6 +304,10 @@ class BCTrainer:
     def _stored(self) -> TensorDictBase:
         """The buffer's transitions as plain tensors (a memory-mapped storage's included)."""
         return self.buffer.storage._storage[: len(self.buffer)].apply(lambda t: t.as_subclass(torch.Tensor))
+
+    def refit_normalizers(self) -> None:
+        """Fits the policy's input normalizers again, on every transition the buffer holds now."""
+        self.loss_data.fit_normalizers(self._stored())
 
     def extend(self, data: TensorDictBase) -> None:
         """Adds transitions to the buffer, prepared for the loss (sampled from the next step on)."""

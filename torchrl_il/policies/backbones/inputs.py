@@ -23,25 +23,29 @@ __all__ = ["LearnerInputs", "add_previous_action", "episode_positions", "shift_i
 
 
 def episode_positions(data: TensorDictBase) -> torch.Tensor:
-    """The step of each transition within its episode, ``[N]``, for data ordered by episode.
+    """The step of each transition within its stretch of consecutive steps, ``[N]``, for data ordered by episode.
 
     Transitions of one episode must be contiguous and in time order (what the
-    collectors and the aggregated datasets store); where the data holds a
-    ``"step_count"``, it is checked against the positions, so data in another
-    order is refused rather than silently mixed.
+    collectors and the aggregated datasets store). Where the data holds a
+    ``"step_count"``, it is checked: a step that does not come after the one before it
+    in the same episode is refused rather than silently mixed, and a gap in the steps
+    (the expert's takeovers of expert-gated DAgger, labelled from mid-episode on) starts
+    a new stretch, whose history begins there.
     """
     episode = data.get(keys.EPISODE).reshape(-1)
     n = episode.shape[0]
     index = torch.arange(n)
     start = torch.ones(n, dtype=torch.bool)
     start[1:] = episode[1:] != episode[:-1]
-    first = torch.where(start, index, torch.zeros_like(index)).cummax(0).values
-    position = index - first
     step = data.get(keys.STEP_COUNT, None)
-    if step is not None and not torch.equal(step.reshape(-1).long(), position):
-        raise ValueError("transitions must be ordered by episode and by time within each episode "
-                         "(their step_count disagrees with their position in the episode)")
-    return position
+    if step is not None:
+        step = step.reshape(-1).long()
+        if bool((~start[1:] & (step[1:] <= step[:-1])).any()):
+            raise ValueError("transitions must be ordered by episode and by time within each episode "
+                             "(a step_count does not follow the one before it in its episode)")
+        start[1:] |= step[1:] != step[:-1] + 1
+    first = torch.where(start, index, torch.zeros_like(index)).cummax(0).values
+    return index - first
 
 
 def shift_in_episode(x: torch.Tensor, position: torch.Tensor, lag: int) -> torch.Tensor:

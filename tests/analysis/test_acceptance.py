@@ -1,0 +1,50 @@
+"""The acceptance checks' commands and verdicts, on hand-made results (the runs themselves are the check's)."""
+
+import json
+from pathlib import Path
+
+import pytest
+
+from torchrl_il.analysis.acceptance import CHECKS, acceptance_command, acceptance_report, check_names
+
+
+def _write(root: Path, check: str, task: str, seed: int, final: float, rounds: list[float]) -> None:
+    run = root / check / f"{task}_s{seed}"
+    run.mkdir(parents=True)
+    results = {"task": task, "seed": seed, "eval": {"normalized_return": final},
+               "rounds": [{"eval": {"normalized_return": v}, "data": {"expert_labels": 1000 * (i + 1)}}
+                          for i, v in enumerate(rounds)]}
+    (run / "results.json").write_text(json.dumps(results))
+
+
+def test_commands_name_only_a_task_an_algorithm_and_a_budget():
+    command = acceptance_command(CHECKS["dagger"], Path("/runs"))
+    overrides = [a for a in command[3:] if not a.startswith(("hydra", "train.progress", "train.threads", "logger"))]
+    assert overrides == ["algo=dagger", "algo.rounds=20", "env=cartpole_swingup,pendulum_swingup,reacher_easy,"
+                         "reacher_hard", "seed=0,1,2,3,4,5,6,7,8,9"]
+    with pytest.raises(ValueError, match="unknown check 'x'; valid checks: dagger, dagger_locomotion, bc"):
+        check_names("dagger,x")
+
+
+def test_dagger_passes_only_with_every_hold_within_10k_and_confirmed(tmp_path):
+    check = CHECKS["dagger"]
+    for task in check.tasks:
+        for seed in range(10):
+            late = task == "reacher_hard" and seed == 3  # holds from 12k labels on: fails
+            rounds = [0.5] * (11 if late else 4) + [0.97] * (9 if late else 16)
+            _write(tmp_path, "dagger", task, seed, 0.98, rounds)
+    text = acceptance_report(check, tmp_path)
+    assert "| cartpole_swingup | 0.980 [0.980, 0.980] | " + " ".join(["5000"] * 10) + " | pass |" in text
+    assert "12000" in text and "| FAIL |" in text and "3 of 4 tasks pass (FAIL)" in text
+
+
+def test_bc_counts_tasks_at_0_8_on_each_half_of_the_seeds(tmp_path):
+    check = CHECKS["bc"]
+    for i, task in enumerate(check.tasks):
+        for seed in range(10):
+            value = 0.9 if i < 4 else 0.5
+            if i == 3 and seed >= 5:
+                value = 0.6  # the fourth task passes on seeds 0-4 only
+            _write(tmp_path, "bc", task, seed, value, [value])
+    text = acceptance_report(check, tmp_path)
+    assert "seeds 0-4: 4 of 6 tasks at 0.8 or more (pass); seeds 5-9: 3 of 6 tasks at 0.8 or more (FAIL)" in text

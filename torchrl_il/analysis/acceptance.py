@@ -1,0 +1,141 @@
+"""What a user gets with the defaults: runs with no preset on the acceptance seeds, and the verdicts.
+
+Each :class:`Check` is one multirun of ``scripts/train.py`` with nothing but a task, an
+algorithm and a budget named, on run seeds 0-9 (the seeds the tables use) and the
+default evaluation seeds, and a rule its runs must pass:
+
+- ``dagger``: on each scripted task and seed, DAgger reaches and holds 0.95 normalized
+  return (:func:`~torchrl_il.evaluation.rounds.labels_to_reach`) within 10k labels; the
+  runs go on to 20k labels so that each hold is confirmed over as long again.
+- ``dagger_locomotion``: at 20k labels on each locomotion task, the mean final normalized
+  return over the seeds at least 0.95 and every seed at least 0.9.
+- ``bc``: BC from 25 demonstrations at least 0.8 (the mean over seeds) on at least 4 of
+  the 6 scripted tasks, on seeds 0-4 and again on seeds 5-9.
+
+``python scripts/sweep_defaults.py acceptance --checks dagger,bc`` runs them (resumable,
+under ``multirun/acceptance/<check>``) and prints the verdicts.
+"""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+from collections import defaultdict
+from dataclasses import dataclass
+from pathlib import Path
+
+from torchrl_il.evaluation.aggregate import confidence_interval
+from torchrl_il.evaluation.rounds import labels_to_reach
+from torchrl_il.sweeps import read_sweep
+
+__all__ = ["CHECKS", "Check", "acceptance_command", "acceptance_report", "check_names", "run_check"]
+
+ACCEPTANCE_SEEDS = tuple(range(10))
+HALVES = ((0, 1, 2, 3, 4), (5, 6, 7, 8, 9))
+
+
+@dataclass(frozen=True)
+class Check:
+    """One acceptance multirun: the algorithm, its tasks, its budget overrides and its rule."""
+
+    name: str
+    algo: str
+    tasks: tuple[str, ...]
+    budget: tuple[str, ...]
+    rule: str
+
+
+CHECKS = {
+    "dagger": Check("dagger", "dagger", ("cartpole_swingup", "pendulum_swingup", "reacher_easy", "reacher_hard"),
+                    ("algo.rounds=20",), "reaches and holds 0.95 within 10k labels on every seed (confirmed to 20k)"),
+    "dagger_locomotion": Check("dagger_locomotion", "dagger", ("cheetah_run", "walker_walk"), ("algo.rounds=20",),
+                               "at 20k labels: mean over seeds at least 0.95, every seed at least 0.9"),
+    "bc": Check("bc", "bc", ("cartpole_balance", "cartpole_swingup", "pendulum_swingup", "point_mass_easy",
+                             "reacher_easy", "reacher_hard"), ("data.num_demos=25",),
+                "at least 0.8 on at least 4 of the 6 tasks, on seeds 0-4 and on seeds 5-9"),
+}
+
+
+def acceptance_command(check: Check, root: Path, seeds: tuple[int, ...] = ACCEPTANCE_SEEDS) -> list[str]:
+    """The multirun of one check: the defaults, its budget, every task and seed, 2 jobs at a time."""
+    return [sys.executable, "scripts/train.py", "-m", f"algo={check.algo}", *check.budget,
+            f"env={','.join(check.tasks)}", f"seed={','.join(map(str, seeds))}", "logger=none",
+            "train.progress=false", "train.threads=1", "hydra/launcher=joblib", "hydra.launcher.n_jobs=2",
+            f"hydra.sweep.dir={root / check.name}", "hydra.sweep.subdir=${env.name}_s${seed}"]
+
+
+def run_check(check: Check, root: Path, cwd: Path | None = None) -> None:
+    """Runs (or resumes) one check's multirun."""
+    done = subprocess.run(acceptance_command(check, root), cwd=cwd)
+    if done.returncode != 0:
+        raise RuntimeError(f"the acceptance runs of {check.name} failed (exit {done.returncode})")
+
+
+def _runs(check: Check, root: Path) -> dict[str, dict[int, dict]]:
+    runs: dict[str, dict[int, dict]] = defaultdict(dict)
+    for run in read_sweep(root / check.name).run_dirs:
+        r = run.results
+        runs[r["task"]][int(r["seed"])] = r
+    return runs
+
+
+def _verdict(ok: bool) -> str:
+    return "pass" if ok else "FAIL"
+
+
+def acceptance_report(check: Check, root: Path) -> str:
+    """Markdown: per task and seed what the rule reads, and whether the check passes."""
+    runs = _runs(check, root)
+    lines = [f"### `{check.name}`: {check.rule}", "",
+             "$ python " + " ".join(a for a in acceptance_command(check, Path("multirun/acceptance"))[1:]
+                                    if not a.startswith(("train.progress", "train.threads", "hydra"))), ""]
+    if check.name == "bc":
+        header = ["task", *(f"seeds {h[0]}-{h[-1]}: mean [95% CI]" for h in HALVES)]
+        lines += ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
+        passed = {h: 0 for h in HALVES}
+        for task in check.tasks:
+            cells = []
+            for half in HALVES:
+                values = [runs[task][s]["eval"]["normalized_return"] for s in half if s in runs[task]]
+                if len(values) < len(half):
+                    cells.append(f"{len(values)} of {len(half)} runs")
+                    continue
+                mean, hw = confidence_interval(values)
+                passed[half] += mean >= 0.8
+                cells.append(f"{mean:.3f} [{mean - hw:.3f}, {mean + hw:.3f}]")
+            lines.append(f"| {task} | " + " | ".join(cells) + " |")
+        lines += ["", "; ".join(f"seeds {h[0]}-{h[-1]}: {passed[h]} of {len(check.tasks)} tasks at 0.8 or more "
+                                f"({_verdict(passed[h] >= 4)})" for h in HALVES)]
+        return "\n".join(lines) + "\n"
+    header = ["task", "final normalized return: mean [min, max]",
+              "labels to reach and hold 0.95 per seed", "verdict"]
+    lines += ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
+    verdicts = []
+    for task in check.tasks:
+        mine = [runs[task][s] for s in ACCEPTANCE_SEEDS if s in runs[task]]
+        if len(mine) < len(ACCEPTANCE_SEEDS):
+            lines.append(f"| {task} | {len(mine)} of {len(ACCEPTANCE_SEEDS)} runs | | |")
+            verdicts.append(False)
+            continue
+        finals = [r["eval"]["normalized_return"] for r in mine]
+        holds = [labels_to_reach(r, 0.95) for r in mine]
+        if check.name == "dagger":
+            ok = all(h.confirmed and h.labels <= 10_000 for h in holds)
+        else:
+            ok = sum(finals) / len(finals) >= 0.95 and min(finals) >= 0.9
+        verdicts.append(ok)
+        lines.append(f"| {task} | {sum(finals) / len(finals):.3f} [{min(finals):.3f}, {max(finals):.3f}] | "
+                     f"{' '.join(str(h) for h in holds)} | {_verdict(ok)} |")
+    lines += ["", f"{sum(verdicts)} of {len(check.tasks)} tasks pass ({_verdict(all(verdicts))}). "
+              "A hold in parentheses was not confirmed (the run did not go on to twice its labels); "
+              "`-`: the last round is below 0.95."]
+    return "\n".join(lines) + "\n"
+
+
+def check_names(text: str | None) -> list[Check]:
+    """The checks named in a comma-separated list (all by default), refusing unknown names."""
+    names = text.split(",") if text else list(CHECKS)
+    unknown = [n for n in names if n not in CHECKS]
+    if unknown:
+        raise ValueError(f"unknown check {unknown[0]!r}; valid checks: {', '.join(CHECKS)}")
+    return [CHECKS[n] for n in names]
