@@ -37,10 +37,12 @@ def test_report_tabulates_each_level(tmp_path):
     jobs = [{"task": t, "algo": a, "seed": s, "normalized_return": v}
             for t, a, s, v in [("x", "bc", 100, 0.5), ("x", "bc", 101, 0.7), ("y", "bc", 100, 0.9),
                                ("x", "dagger", 100, 1.0)]]
+    jobs[-1] |= {"hold_labels": 2000, "hold_confirmed": True}
     path = tmp_path / "lr--1e-3.json"
     path.write_text(json.dumps({"factor": "lr", "level": "1e-3", "jobs": jobs}))
     text = report([path])
     # mean over tasks (0.6 + 0.9) / 2; the IQM of x's first run and y's one run (a rectangular matrix)
     assert "| lr | 1e-3 | 0.600 ± " in text and "| 0.900 | 0.750 | 0.700 [0.700, 0.700] | 1 | the code's |" in text
-    assert "| lr | 1e-3 | 1.000 |  | 1.000 | 1.000 [1.000, 1.000] | 1 |" in text  # dagger ran on x only, one seed
+    # dagger ran on x only, one seed, and held
+    assert "| lr | 1e-3 | 1.000 |  | 1.000 | 1.000 [1.000, 1.000] | 1 of 1 | 1 |" in text
     assert "### bc, scripted tasks" in text and "locomotion" not in text  # no locomotion job: no such table

@@ -169,3 +169,29 @@ def test_normalizers_keep_their_statistics_until_refitted(setup):
     trainer.refit_normalizers()
     both = torch.cat([first.get(keys.OBSERVATION), shifted.get(keys.OBSERVATION)])
     assert torch.allclose(norm.loc, both.mean(0), atol=1e-5)
+
+
+def test_cosine_schedule_anneals_within_each_train_call(setup):
+    env, _, demos = setup
+    _, trainer = _trainer(env, demos.data, lr=1e-3, lr_schedule="cosine", lr_final=0.1)
+    seen = []
+    update = trainer._update
+
+    def recording():
+        seen.append(trainer.optimizer.param_groups[0]["lr"])
+        return update()
+
+    trainer._update = recording
+    trainer.train(5)
+    trainer.train(5)
+    # lr * (f + (1 - f) * (1 + cos(pi i / n)) / 2), restarted at lr by the second call.
+    expected = [1e-3 * (0.1 + 0.9 * 0.5 * (1 + torch.cos(torch.tensor(torch.pi * i / 5)).item())) for i in range(5)]
+    assert seen == pytest.approx(expected * 2, rel=1e-6)
+    assert seen[0] == 1e-3 and seen[4] == pytest.approx(1e-3 * (0.1 + 0.9 * 0.5 * (1 - 0.809017)), rel=1e-5)
+    _, constant = _trainer(env, demos.data, lr=1e-3)
+    constant.train(3)
+    assert constant.optimizer.param_groups[0]["lr"] == 1e-3
+    with pytest.raises(ValueError, match="lr_schedule must be one of constant, cosine, got 'linear'"):
+        _trainer(env, demos.data, lr_schedule="linear")
+    with pytest.raises(ValueError, match=r"lr_final must be in \[0, 1\], got 2"):
+        _trainer(env, demos.data, lr_schedule="cosine", lr_final=2)

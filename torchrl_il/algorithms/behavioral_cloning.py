@@ -80,6 +80,8 @@ def run_bc(ctx: RunContext) -> AlgorithmResult:
         compile=cfg.train.compile,
         matmul_precision=cfg.train.matmul_precision,
         grad_clip=cfg.train.grad_clip,
+        lr_schedule=cfg.train.lr_schedule,
+        lr_final=cfg.train.lr_final,
         progress=cfg.train.progress,
     )
     ctx.logger.log({"data/demo_episodes": cfg.data.num_demos,

@@ -223,6 +223,7 @@ def run_interactive(ctx: RunContext, collector: LabellingStrategy) -> AlgorithmR
                                         room=capacity - data.shape[0], storage_dir=root / "buffer")
             return BCTrainer(run.loss, buffer, lr=cfg.train.lr, logger=ctx.logger, compile=cfg.train.compile,
                              matmul_precision=cfg.train.matmul_precision, grad_clip=cfg.train.grad_clip,
+                             lr_schedule=cfg.train.lr_schedule, lr_final=cfg.train.lr_final,
                              progress=cfg.train.progress)
 
         state = store.load_state()

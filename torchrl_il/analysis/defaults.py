@@ -49,7 +49,8 @@ FACTORS: dict[str, dict[str, tuple[str, ...]]] = {
     "width": {"2x256": (), "2x512": ("policy.num_cells=[512,512]",), "3x256": ("policy.num_cells=[256,256,256]",)},
     "lr": {"1e-3": (), "3e-4": ("train.lr=3e-4",), "3e-3": ("train.lr=3e-3",)},
     "grad_clip": {"none": (), "1.0": ("train.grad_clip=1.0",)},
-    "steps_per_round": {"300": (), "1000": ("algo.steps_per_round=1000",)},
+    "lr_schedule": {"constant": (), "cosine": ("train.lr_schedule=cosine",)},
+    "steps_per_round": {"300": (), "600": ("algo.steps_per_round=600",), "1000": ("algo.steps_per_round=1000",)},
     "warm_start": {"warm": (), "cold": ("algo.warm_start=false",)},
     "normalizers": {"frozen": (), "refit": ("algo.refit_normalizers=true",)},
     "bc_steps": {"3000": (), "10000": ("train.steps=10000",)},
@@ -171,7 +172,9 @@ def summarize_variant(variant: Variant, root: Path, out: Path, base: tuple[str, 
 def report(summaries: list[Path]) -> str:
     """Markdown: per algorithm and group of tasks (scripted, locomotion), per factor and level,
     the mean final normalized return (95% CI over seeds) on each task, the mean over the
-    group's tasks, their IQM with its stratified-bootstrap interval, and the base point
+    group's tasks, their IQM with its stratified-bootstrap interval, for DAgger how many
+    runs reach and hold 0.95 with the hold confirmed (the run going on to twice the
+    labels of the first round of the hold), and the base point
     each variant changed. Each group is its own table, so that a row's aggregates cover
     the same tasks as the other rows of its table."""
     rows = [json.loads(Path(p).read_text()) for p in summaries]
@@ -186,7 +189,9 @@ def report(summaries: list[Path]) -> str:
             table = [line for line in table if line is not None]
             if not table:
                 continue
-            header = ["factor", "level", *tasks, "mean over tasks", "IQM over tasks [95% CI]", "seeds", "base point"]
+            holds = ["holds 0.95 (confirmed)"] if algo == "dagger" else []
+            header = ["factor", "level", *tasks, "mean over tasks", "IQM over tasks [95% CI]", *holds, "seeds",
+                      "base point"]
             lines += [f"### {algo}, {group}", "", "| " + " | ".join(header) + " |", "|" + "---|" * len(header),
                       *table, ""]
     return "\n".join(lines)
@@ -211,5 +216,10 @@ def _report_row(row: dict, algo: str, tasks: list[str]) -> str | None:
     seeds = min(len(v) for v in ran.values())
     iqm = iqm_over_tasks({"row": ran})["row"]
     base = " ".join(f"`{o}`" for o in row.get("base", [])) or "the code's"
+    holds = []
+    if algo == "dagger":
+        mine = [j for j in row["jobs"] if j["algo"] == algo and j["task"] in tasks]
+        held = sum(j.get("hold_labels") is not None and bool(j.get("hold_confirmed")) for j in mine)
+        holds = [f"{held} of {len(mine)}"]
     return "| " + " | ".join([row["factor"], row["level"], *cells, f"{sum(means) / len(means):.3f}", str(iqm),
-                              str(seeds), base]) + " |"
+                              *holds, str(seeds), base]) + " |"

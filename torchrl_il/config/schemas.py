@@ -590,6 +590,10 @@ class TrainConfig:
     matmul_precision: str = "float32"
     #: the most global gradient norm of a step (larger gradients are rescaled); 0: no clipping.
     grad_clip: float = 0.0
+    #: ``constant``, or ``cosine``: annealed within each training call (BC's run, each
+    #: interactive round) from ``lr`` to ``lr * lr_final``.
+    lr_schedule: str = "constant"
+    lr_final: float = 0.0
     progress: bool = True
     #: torch's intra-op threads for the run; 0 keeps torch's default (one per core).
     #: The networks here are small: a second thread costs more than it gives (a default
@@ -604,7 +608,9 @@ class TrainConfig:
                                   "grad_clip": 0})
         if not 0 < node.lr:
             raise ConfigError(f"train.lr must be positive, got {node.lr}")
-        _one_of(node, "train", {"matmul_precision": ("float32", "bfloat16")})
+        _one_of(node, "train", {"matmul_precision": ("float32", "bfloat16"), "lr_schedule": ("constant", "cosine")})
+        if not 0 <= node.lr_final <= 1:
+            raise ConfigError(f"train.lr_final must be in [0, 1], got {node.lr_final}")
 
 
 @dataclass

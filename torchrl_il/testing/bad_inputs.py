@@ -824,6 +824,8 @@ CASES: list[Case] = [
     _config("smoothed expert smoothing infinite", "expert=smoothed", "expert.smoothing=inf",
             fragments=("expert.smoothing",)),
     _config("gradient clip NaN", "train.grad_clip=nan", fragments=("train.grad_clip",)),
+    _config("unknown learning-rate schedule", "train.lr_schedule=linear", fragments=("train.lr_schedule", "cosine")),
+    _config("learning-rate floor NaN", "train.lr_schedule=cosine", "train.lr_final=nan", fragments=("train.lr_final",)),
     _config("label margin infinite", "loss.label_margin=inf", fragments=("loss.label_margin",)),
     _config("policy scale bound NaN", "policy.scale_lb=nan", fragments=("policy.scale_lb",)),
     _config("evaluation tolerance NaN", "eval.tolerance=nan", fragments=("eval.tolerance",)),

@@ -31,7 +31,10 @@ from torchrl_il.runs import DivergenceError, nonfinite_value
 from torchrl_il.trainers.checkpoint import save_checkpoint
 from torchrl_il.trainers.fast_paths import CompiledAdamStep, matmul_precision, summed_loss
 
-__all__ = ["BCTrainer", "LossData", "make_replay_buffer"]
+__all__ = ["BCTrainer", "LR_SCHEDULES", "LossData", "make_replay_buffer"]
+
+#: ``train.lr_schedule`` choices (:class:`BCTrainer`).
+LR_SCHEDULES = ("constant", "cosine")
 
 log = logging.getLogger(__name__)
 
@@ -210,6 +213,12 @@ class BCTrainer:
         generator: random number generator for the minibatch indices (default: the
             global one).
         grad_clip: rescale each step's gradient to at most this global norm (0: never).
+        lr_schedule: ``"constant"`` keeps ``lr``; ``"cosine"`` anneals it within each
+            :meth:`train` call, from ``lr`` at its first step to ``lr * lr_final`` at its
+            last (a BC run's one call; each round of an interactive run, restarted at
+            ``lr``: the learner each round hands on is the end of an annealing, not a
+            point of the step noise at full ``lr``).
+        lr_final: the fraction of ``lr`` the cosine schedule ends at.
         progress: show a tqdm progress bar.
         loss_data: the loss's data hook; defaults to ``LossData.of(loss_module)``.
 
@@ -242,11 +251,20 @@ class BCTrainer:
         matmul_precision: Literal["float32", "bfloat16"] = "float32",
         generator: torch.Generator | None = None,
         grad_clip: float = 0.0,
+        lr_schedule: Literal["constant", "cosine"] = "constant",
+        lr_final: float = 0.0,
         progress: bool = True,
         loss_data: LossData | None = None,
     ) -> None:
         if not grad_clip >= 0:
             raise ValueError(f"grad_clip must be non-negative (0: no clipping), got {grad_clip}")
+        if lr_schedule not in LR_SCHEDULES:
+            raise ValueError(f"lr_schedule must be one of {', '.join(LR_SCHEDULES)}, got {lr_schedule!r}")
+        if not 0 <= lr_final <= 1:
+            raise ValueError(f"lr_final must be in [0, 1], got {lr_final}")
+        self.lr = float(lr)
+        self.lr_schedule = lr_schedule
+        self.lr_final = float(lr_final)
         self.grad_clip = float(grad_clip)
         if matmul_precision not in ("float32", "bfloat16"):
             raise ValueError(
@@ -418,7 +436,9 @@ class BCTrainer:
         # on a host sync.
         recent: list[torch.Tensor] = []
         terms: list[str] | None = None
-        for _ in range(steps):
+        for i in range(steps):
+            if self.lr_schedule == "cosine":
+                self._set_lr(self.lr * (self.lr_final + (1 - self.lr_final) * 0.5 * (1 + math.cos(math.pi * i / steps))))
             out = self._update()
             self.step += 1
             if terms is None:
@@ -451,8 +471,12 @@ class BCTrainer:
             self.save(self.checkpoint_path)
         return metrics
 
+    def _set_lr(self, lr: float) -> None:
+        for group in self.optimizer.param_groups:
+            group["lr"] = lr
+
     def _divergence_hint(self) -> str:
-        return f"(train.lr={self.optimizer.param_groups[0]['lr']} may be too high)"
+        return f"(train.lr={self.lr} may be too high)"
 
     def _nonfinite_parameter(self) -> str | None:
         """The name of the first parameter holding a NaN or inf, or ``None``."""
@@ -520,6 +544,6 @@ class BCTrainer:
     def save(self, path: str | Path) -> Path:
         """Writes the checkpoint (:func:`~torchrl_il.trainers.checkpoint.save_checkpoint`): the
         state dicts of :meth:`state_dict` and ``NAME.json``; refuses non-finite parameters."""
-        metadata = {"kind": "bc", "lr": self.optimizer.param_groups[0]["lr"], "batch_size": self.batch_size,
+        metadata = {"kind": "bc", "lr": self.lr, "batch_size": self.batch_size,
                     "transitions": len(self.buffer)}
         return save_checkpoint(path, self.state_dict(), step=self.step, metadata=metadata)
