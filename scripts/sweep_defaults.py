@@ -3,7 +3,7 @@
     python scripts/sweep_defaults.py run --factors head              # resumable
     python scripts/sweep_defaults.py run --base policy=deterministic --factors activation,width,lr --algos bc
     python scripts/sweep_defaults.py report --doc docs/defaults.md
-    python scripts/sweep_defaults.py acceptance --checks dagger,bc --doc docs/defaults.md
+    python scripts/sweep_defaults.py acceptance --checks dagger,bc,labels --doc docs/defaults.md
 
 ``acceptance`` runs the defaults with no preset on the acceptance seeds 0-9
 (:mod:`torchrl_il.analysis.acceptance`, resumable; ``--report-only`` reads finished runs)

@@ -22,7 +22,7 @@ def test_commands_name_only_a_task_an_algorithm_and_a_budget():
     overrides = [a for a in command[3:] if not a.startswith(("hydra", "train.progress", "train.threads", "logger"))]
     assert overrides == ["algo=dagger", "algo.rounds=20", "env=cartpole_swingup,pendulum_swingup,reacher_easy,"
                          "reacher_hard", "seed=0,1,2,3,4,5,6,7,8,9"]
-    with pytest.raises(ValueError, match="unknown check 'x'; valid checks: dagger, dagger_locomotion, bc"):
+    with pytest.raises(ValueError, match="unknown check 'x'; valid checks: dagger, dagger_locomotion, bc, labels"):
         check_names("dagger,x")
 
 
@@ -48,3 +48,27 @@ def test_bc_counts_tasks_at_0_8_on_each_half_of_the_seeds(tmp_path):
             _write(tmp_path, "bc", task, seed, value, [value])
     text = acceptance_report(check, tmp_path)
     assert "seeds 0-4: 4 of 6 tasks at 0.8 or more (pass); seeds 5-9: 3 of 6 tasks at 0.8 or more (FAIL)" in text
+
+
+def test_labels_compares_median_holds_and_never_credits_censoring(tmp_path):
+    check = CHECKS["labels"]
+    assert "algo.rounds=30" in acceptance_command(check, tmp_path) and "algo=bc" in acceptance_command(check, tmp_path)
+    for task in check.tasks:
+        for seed in range(5):
+            _write(tmp_path, "dagger", task, seed, 0.98, [0.5] * 2 + [0.97] * 18)  # holds from 3000
+            if task == "cartpole_swingup":  # BC never holds: 30000 at least, a ratio of 10
+                bc = [0.5] * 30
+            elif task == "pendulum_swingup":  # BC holds from 9000: a ratio of 3, enough
+                bc = [0.5] * 8 + [0.97] * 22
+            elif task == "reacher_easy":  # BC holds from 6000: a ratio of 2
+                bc = [0.5] * 5 + [0.97] * 25
+            else:  # BC reaches late, unconfirmed (at least 25000); DAgger's seed 0 is missing
+                bc = [0.5] * 24 + [0.97] * 6
+            _write(tmp_path, "labels", task, seed, bc[-1], bc)
+    (tmp_path / "dagger" / "reacher_hard_s0" / "results.json").unlink()
+    text = acceptance_report(check, tmp_path)
+    assert "| cartpole_swingup | " + " ".join(["3000"] * 5) + " | - - - - - | 3000 | 30000 | at least 10.0 | pass |" in text
+    assert "| pendulum_swingup | " in text and "| 3000 | 9000 | 3.0 | pass |" in text
+    assert "| 3000 | 6000 | 2.0 | FAIL |" in text
+    assert "| reacher_hard | 4 of 5 seeds of both |" in text
+    assert "2 of 4 tasks with DAgger at a third of BC's labels or less (pass)" in text

@@ -11,13 +11,20 @@ default evaluation seeds, and a rule its runs must pass:
   return over the seeds at least 0.95 and every seed at least 0.9.
 - ``bc``: BC from 25 demonstrations at least 0.8 (the mean over seeds) on at least 4 of
   the 6 scripted tasks, on seeds 0-4 and again on seeds 5-9.
+- ``labels``: BC in rounds (the expert drives, the same learner, gradient steps per label
+  and rounds of labels as DAgger) on to 30k labels, three times DAgger's budget, against
+  the ``dagger`` check's runs: on at least two tasks DAgger's median labels to reach and
+  hold 0.95 are at most a third of BC's. BC's labels are a lower bound where its hold is
+  not confirmed (it may hold later) and 30k where it never holds, so a pass is never
+  flattered by censoring.
 
-``python scripts/sweep_defaults.py acceptance --checks dagger,bc`` runs them (resumable,
+``python scripts/sweep_defaults.py acceptance --checks dagger,bc,labels`` runs them (resumable,
 under ``multirun/acceptance/<check>``) and prints the verdicts.
 """
 
 from __future__ import annotations
 
+import math
 import subprocess
 import sys
 from collections import defaultdict
@@ -53,7 +60,14 @@ CHECKS = {
     "bc": Check("bc", "bc", ("cartpole_balance", "cartpole_swingup", "pendulum_swingup", "point_mass_easy",
                              "reacher_easy", "reacher_hard"), ("data.num_demos=25",),
                 "at least 0.8 on at least 4 of the 6 tasks, on seeds 0-4 and on seeds 5-9"),
+    "labels": Check("labels", "bc", ("cartpole_swingup", "pendulum_swingup", "reacher_easy", "reacher_hard"),
+                    ("algo.rounds=30",), "on at least two tasks DAgger reaches and holds 0.95 with at most a third "
+                    "of the labels BC in rounds needs (BC run to 30k labels, seeds 0-4)"),
 }
+#: The seeds of the ``labels`` check (BC in rounds is run on these; DAgger's holds are the ``dagger`` check's).
+LABELS_SEEDS = (0, 1, 2, 3, 4)
+#: BC in rounds runs to this many labels: three times DAgger's default budget.
+LABELS_BUDGET = 30_000
 
 
 def acceptance_command(check: Check, root: Path, seeds: tuple[int, ...] = ACCEPTANCE_SEEDS) -> list[str]:
@@ -64,9 +78,13 @@ def acceptance_command(check: Check, root: Path, seeds: tuple[int, ...] = ACCEPT
             f"hydra.sweep.dir={root / check.name}", "hydra.sweep.subdir=${env.name}_s${seed}"]
 
 
+def _seeds(check: Check) -> tuple[int, ...]:
+    return LABELS_SEEDS if check.name == "labels" else ACCEPTANCE_SEEDS
+
+
 def run_check(check: Check, root: Path, cwd: Path | None = None) -> None:
     """Runs (or resumes) one check's multirun."""
-    done = subprocess.run(acceptance_command(check, root), cwd=cwd)
+    done = subprocess.run(acceptance_command(check, root, _seeds(check)), cwd=cwd)
     if done.returncode != 0:
         raise RuntimeError(f"the acceptance runs of {check.name} failed (exit {done.returncode})")
 
@@ -87,8 +105,10 @@ def acceptance_report(check: Check, root: Path) -> str:
     """Markdown: per task and seed what the rule reads, and whether the check passes."""
     runs = _runs(check, root)
     lines = [f"### `{check.name}`: {check.rule}", "",
-             "$ python " + " ".join(a for a in acceptance_command(check, Path("multirun/acceptance"))[1:]
+             "$ python " + " ".join(a for a in acceptance_command(check, Path("multirun/acceptance"), _seeds(check))[1:]
                                     if not a.startswith(("train.progress", "train.threads", "hydra"))), ""]
+    if check.name == "labels":
+        return "\n".join(lines + _labels_report(check, runs, _runs(CHECKS["dagger"], root))) + "\n"
     if check.name == "bc":
         header = ["task", *(f"seeds {h[0]}-{h[-1]}: mean [95% CI]" for h in HALVES)]
         lines += ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
@@ -130,6 +150,40 @@ def acceptance_report(check: Check, root: Path) -> str:
               "A hold in parentheses was not confirmed (the run did not go on to twice its labels); "
               "`-`: the last round is below 0.95."]
     return "\n".join(lines) + "\n"
+
+
+def _median(values: list[float]) -> float:
+    ordered = sorted(values)
+    mid = len(ordered) // 2
+    return ordered[mid] if len(ordered) % 2 else (ordered[mid - 1] + ordered[mid]) / 2
+
+
+def _labels_report(check: Check, bc: dict[str, dict[int, dict]], dagger: dict[str, dict[int, dict]]) -> list[str]:
+    """Per task: each algorithm's holds per seed, the medians and their ratio, and the verdict."""
+    header = ["task", "DAgger: labels to reach and hold 0.95 per seed", "BC in rounds: per seed",
+              "median DAgger", "median BC (at least)", "BC / DAgger", "verdict"]
+    lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
+    passed = 0
+    for task in check.tasks:
+        missing = [s for s in LABELS_SEEDS if s not in bc[task] or s not in dagger[task]]
+        if missing:
+            lines.append(f"| {task} | {len(LABELS_SEEDS) - len(missing)} of {len(LABELS_SEEDS)} seeds of both | "
+                         "| | | | |")
+            continue
+        d_holds = [labels_to_reach(dagger[task][s], 0.95) for s in LABELS_SEEDS]
+        b_holds = [labels_to_reach(bc[task][s], 0.95) for s in LABELS_SEEDS]
+        # DAgger's labels count only where its hold is confirmed; BC's are a lower bound.
+        d_need = _median([h.labels if h.confirmed else math.inf for h in d_holds])
+        b_need = _median([min(h.labels, LABELS_BUDGET) for h in b_holds])
+        ok = math.isfinite(d_need) and 3 * d_need <= b_need
+        passed += ok
+        ratio = b_need / d_need if math.isfinite(d_need) else math.nan
+        at_least = "at least " if any(not h.confirmed for h in b_holds) else ""
+        lines.append(f"| {task} | {' '.join(map(str, d_holds))} | {' '.join(map(str, b_holds))} | {d_need:.0f} | "
+                     f"{b_need:.0f} | {at_least}{ratio:.1f} | {_verdict(ok)} |")
+    lines += ["", f"{passed} of {len(check.tasks)} tasks with DAgger at a third of BC's labels or less "
+              f"({_verdict(passed >= 2)}). BC's `-`: no hold by {LABELS_BUDGET} labels, counted as {LABELS_BUDGET}."]
+    return lines
 
 
 def check_names(text: str | None) -> list[Check]:
