@@ -36,6 +36,7 @@ __all__ = [
     "Config",
     "DataConfig",
     "DeterministicPolicyConfig",
+    "DiffusionPolicyConfig",
     "EnvConfig",
     "EvalConfig",
     "ExpertConfig",
@@ -205,6 +206,39 @@ class AutoregressivePolicyConfig(PolicyConfig):
     #: symmetric range): with an even count, acting at bin centres never outputs it.
     num_bins: int = 33
     num_action_samples: int = 32
+
+
+@dataclass
+class DiffusionPolicyConfig(PolicyConfig):
+    """``policy=diffusion``: a denoising diffusion head (:func:`~torchrl_il.policies.multimodal.make_diffusion_policy`).
+
+    Trained on ``diffusion_steps`` noise levels, acting by ``ddim_steps`` DDIM steps
+    with the moving average (decay ``ema``) of its weights, from noise held per
+    episode (drawn from a generator seeded by ``seed``).
+    """
+
+    _target_: str = "torchrl_il.policies.multimodal.make_diffusion_policy"
+    name: str = "diffusion"
+    diffusion_steps: int = 100
+    ddim_steps: int = 10
+    ema: float = 0.995
+    seed: int = 0
+
+    @staticmethod
+    def check(node: Any) -> None:
+        """Refuses fewer than one diffusion step, DDIM steps outside [1, diffusion_steps], a decay outside [0, 1)."""
+        steps = node.get("diffusion_steps")
+        if steps is not None and steps < 1:
+            raise ConfigError(f"policy.diffusion_steps must be at least 1, got {steps}")
+        ddim = node.get("ddim_steps")
+        if ddim is not None and steps is not None and not 1 <= ddim <= steps:
+            raise ConfigError(f"policy.ddim_steps must be in [1, policy.diffusion_steps={steps}], got {ddim}")
+        ema = node.get("ema")
+        if ema is not None and not 0 <= ema < 1:
+            raise ConfigError(f"policy.ema must be in [0, 1), got {ema}")
+        from torchrl_il.policies.networks import ACTIVATIONS
+
+        _one_of(node, "policy", {"activation": tuple(ACTIVATIONS)})
 
 
 @dataclass
@@ -680,6 +714,7 @@ def register_configs() -> None:
         ("schema_policy_realnvp", RealNVPPolicyConfig),
         ("schema_policy_svgd", SVGDPolicyConfig),
         ("schema_policy_autoregressive", AutoregressivePolicyConfig),
+        ("schema_policy_diffusion", DiffusionPolicyConfig),
         ("schema_backbone", BackboneConfig),
         ("schema_loss", LossConfig),
         ("schema_loss_cvae", CVAELossConfig),

@@ -168,7 +168,7 @@ def _warn_untrained(cfg: DictConfig) -> None:
 
 
 #: The groups whose schema checks its own node, in the order they are checked.
-GROUPS = ("env", "expert", "backbone", "loss", "algo", "logger", "data", "train", "eval")
+GROUPS = ("env", "expert", "policy", "backbone", "loss", "algo", "logger", "data", "train", "eval")
 
 
 def _check_groups(cfg: DictConfig) -> None:

@@ -4,6 +4,7 @@ from torchrl_il.objectives.autoregressive import AutoregressiveLoss
 from torchrl_il.objectives.backbone import BackboneLoss
 from torchrl_il.objectives.bc import BehaviorCloningLoss, shrink_into_bounds
 from torchrl_il.objectives.cvae import CVAELoss
+from torchrl_il.objectives.diffusion import DiffusionLoss
 from torchrl_il.objectives.ensemble import EnsembleBCLoss
 from torchrl_il.objectives.heads import HeadLoss, MaximumLikelihoodLoss
 from torchrl_il.objectives.learner import HEAD_LOSSES, LOSS_OPTIONS, build_learner, loss_options, make_loss
@@ -19,6 +20,7 @@ __all__ = [
     "BackboneLoss",
     "BehaviorCloningLoss",
     "CVAELoss",
+    "DiffusionLoss",
     "EnsembleBCLoss",
     "HeadLoss",
     "MaximumLikelihoodLoss",

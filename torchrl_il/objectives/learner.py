@@ -22,6 +22,7 @@ from torchrl_il.objectives.autoregressive import AutoregressiveLoss
 from torchrl_il.objectives.backbone import BackboneLoss
 from torchrl_il.objectives.bc import BehaviorCloningLoss
 from torchrl_il.objectives.cvae import CVAELoss
+from torchrl_il.objectives.diffusion import DiffusionLoss
 from torchrl_il.objectives.ensemble import EnsembleBCLoss
 from torchrl_il.objectives.heads import HeadLoss
 from torchrl_il.objectives.mog import MoGLoss
@@ -32,6 +33,7 @@ from torchrl_il.policies.backbones import BackbonePolicy, policy_from_config
 from torchrl_il.policies.multimodal import (
     AutoregressivePolicy,
     CVAEPolicy,
+    DiffusionPolicy,
     MixtureOfGaussiansPolicy,
     MultimodalPolicy,
     RealNVPPolicy,
@@ -48,6 +50,7 @@ HEAD_LOSSES: dict[type[MultimodalPolicy], type[HeadLoss]] = {
     RealNVPPolicy: RealNVPLoss,
     SVGDPolicy: SVGDLoss,
     AutoregressivePolicy: AutoregressiveLoss,
+    DiffusionPolicy: DiffusionLoss,
 }
 
 #: The options every policy's loss takes (the ``loss`` config node's common fields).

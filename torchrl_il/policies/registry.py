@@ -12,6 +12,7 @@ from torchrl_il.policies.gaussian import make_gaussian_policy
 from torchrl_il.policies.multimodal import (
     make_autoregressive_policy,
     CVAEPolicy,
+    make_diffusion_policy,
     make_mog_policy,
     make_realnvp_policy,
     SVGDPolicy,
@@ -28,6 +29,7 @@ POLICIES: dict[str, Callable[..., TensorDictModuleBase]] = {
     "realnvp": make_realnvp_policy,
     "svgd": SVGDPolicy,
     "autoregressive": make_autoregressive_policy,
+    "diffusion": make_diffusion_policy,
 }
 
 

@@ -183,7 +183,9 @@ class BCTrainer:
     much as a forward pass), and ``compile=True`` runs the whole step as one compiled
     graph (:class:`~torchrl_il.trainers.fast_paths.CompiledAdamStep`), with checkpoints
     that are those of ``torch.optim.Adam``. The policy's input normalizers are fitted on
-    the buffer's transitions when the trainer is built.
+    the buffer's transitions when the trainer is built. After every optimizer step the
+    trainer calls ``after_optimizer_step()`` on each module of the loss that defines it
+    (the diffusion head moves its acting weights' moving average there).
 
     Args:
         loss_module: a loss whose ``"loss_*"`` outputs are summed and minimized.
@@ -295,6 +297,10 @@ class BCTrainer:
                                       compile=compile and self.sequence_length is None)
         self._param_names = self._step.param_names
         self._params = self._step.params
+        # What follows each optimizer step: a module that keeps state of its own weights
+        # (the diffusion head's moving average) defines ``after_optimizer_step``.
+        self._after_step = [module.after_optimizer_step for module in loss_module.modules()
+                            if callable(getattr(module, "after_optimizer_step", None))]
 
     @property
     def capacity(self) -> int:
@@ -344,6 +350,12 @@ class BCTrainer:
         return self.buffer.storage[index.reshape(-1)].reshape(self.num_slices, length)
 
     def _update(self) -> dict[str, torch.Tensor]:
+        out = self._gradient_step()
+        for hook in self._after_step:
+            hook()
+        return out
+
+    def _gradient_step(self) -> dict[str, torch.Tensor]:
         with matmul_precision(self.matmul_precision):
             if self.sequence_length is not None:
                 out = self.loss_module(self._sample_sequences())

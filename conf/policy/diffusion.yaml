@@ -1,0 +1,2 @@
+defaults:
+  - /schema_policy_diffusion@_here_

@@ -1,0 +1,62 @@
+"""The loss of the diffusion head: noise prediction (DDPM's simplified objective)."""
+
+from __future__ import annotations
+
+import torch
+
+from torchrl_il.objectives.heads import HeadLoss
+from torchrl_il.policies.multimodal.diffusion import DiffusionPolicy
+
+__all__ = ["DiffusionLoss"]
+
+
+class DiffusionLoss(HeadLoss):
+    """``loss_bc = E_{t, eps} |eps - eps_theta(sqrt(alpha_bar_t) u + sqrt(1 - alpha_bar_t) eps, o, t)|^2``.
+
+    The epsilon-prediction loss of Ho et al. (2020) and Chi et al. (2023), averaged over
+    the batch and the action dimensions, with one timestep ``t`` (uniform) and one noise
+    ``eps ~ N(0, I)`` per transition, on the label ``u`` mapped onto the unit box and
+    the normalized observation (:meth:`~torchrl_il.policies.multimodal.DiffusionPolicy.denoising_loss`).
+    It is what ``torchrl.objectives.DiffusionBCLoss`` computes (tested equal, the same
+    draws in the same order); that module is not used itself because its functional
+    copy of the network's parameters is what it differentiates, so the trainer's
+    compiled step, which swaps the policy's own parameters, would not reach them, and
+    because it reads the label and the observation as they are stored.
+
+    ``"action_error"`` is the mean absolute error of a DDIM sample against the label:
+    in evaluation mode (the trainer's validation) on the whole batch; in training mode,
+    on its first ``error_rows`` transitions only, since sampling costs ``ddim_steps``
+    forward passes.
+
+    Args:
+        actor_network: the :class:`~torchrl_il.policies.multimodal.DiffusionPolicy`.
+
+    Keyword Args:
+        label_margin: fraction of the half-range that labels are moved inside the bounds.
+
+    Example:
+        >>> import torch
+        >>> from tensordict import TensorDict
+        >>> from torchrl.data import Bounded, Unbounded
+        >>> from torchrl_il.policies.multimodal import make_diffusion_policy
+        >>> policy = make_diffusion_policy(Unbounded(shape=(3,)), Bounded(-1, 1, shape=(2,)), num_cells=(16,))
+        >>> out = DiffusionLoss(policy)(TensorDict({"observation": torch.zeros(8, 3),
+        ...                                          "expert_action": torch.zeros(8, 2)}, [8]))
+        >>> sorted(out.keys())
+        ['action_error', 'loss_bc']
+    """
+
+    #: Transitions of a training batch whose sampled action is compared with the label.
+    error_rows = 32
+
+    def __init__(self, actor_network: DiffusionPolicy, *, label_margin: float = 1e-3) -> None:
+        super().__init__(actor_network, label_margin=label_margin)
+
+    def terms(self, observation: torch.Tensor, action: torch.Tensor) -> dict[str, torch.Tensor]:
+        policy = self.actor_network
+        out = {"loss_bc": policy.denoising_loss(observation, action)}
+        if self.training:
+            observation, action = observation[: self.error_rows], action[: self.error_rows]
+        with torch.no_grad():
+            out["action_error"] = (policy.sample(observation) - action).abs().mean()
+        return out
