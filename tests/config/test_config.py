@@ -163,6 +163,22 @@ def test_backbone_options_are_checked(overrides, message):
         validate(_compose(*overrides))
 
 
+@pytest.mark.parametrize("overrides,message", [
+    (("policy.ddim_steps=0",), "policy.ddim_steps must be in [1, policy.diffusion_steps=100], got 0"),
+    (("policy.diffusion_steps=20", "policy.ddim_steps=50"),
+     "policy.ddim_steps must be in [1, policy.diffusion_steps=20], got 50"),
+    (("policy.diffusion_steps=0",), "policy.diffusion_steps must be at least 1, got 0"),
+    (("policy.ema=1.0",), "policy.ema must be in [0, 1), got 1.0"),
+    (("policy.ema=-0.5",), "policy.ema must be in [0, 1), got -0.5"),
+    (("policy.activation=swish",), "unknown policy.activation 'swish'; valid choices: relu, tanh, elu, gelu"),
+])
+def test_diffusion_options_are_checked_in_one_line(overrides, message):
+    validate(_compose("policy=diffusion"))
+    with pytest.raises(ConfigError) as err:
+        validate(_compose("policy=diffusion", *overrides))
+    assert str(err.value) == message
+
+
 @pytest.mark.parametrize("experiment", ["memory", "nonmarkov", "nonmarkov_recurrent", "copycat", "copycat_mitigation"])
 def test_nonmarkov_presets_compose_and_validate(experiment):
     with initialize(version_base=None, config_path="../../conf"):

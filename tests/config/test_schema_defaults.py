@@ -37,7 +37,7 @@ def _signature_defaults(fn) -> dict:
 
 def test_every_head_has_a_schema():
     assert sorted(_defaults(s)["name"] for s in POLICY_SCHEMAS) == sorted(
-        ["gaussian", "deterministic", "mog", "cvae", "realnvp", "svgd", "autoregressive"])
+        ["gaussian", "deterministic", "mog", "cvae", "realnvp", "svgd", "autoregressive", "diffusion"])
 
 
 @pytest.mark.parametrize("schema", POLICY_SCHEMAS, ids=lambda s: s.__name__)

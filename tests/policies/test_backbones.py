@@ -199,7 +199,8 @@ def test_collected_transitions_hold_no_recurrent_state():
     assert not any("recurrent_state" in str(k) for k in data.keys(True, True))
 
 
-@pytest.mark.parametrize("head", ["gaussian", "mog", "cvae", "realnvp", "svgd", "autoregressive", "deterministic"])
+@pytest.mark.parametrize("head", ["gaussian", "mog", "cvae", "realnvp", "svgd", "autoregressive", "diffusion",
+                                  "deterministic"])
 @pytest.mark.parametrize("backbone", [{"name": "history", "length": 3}, {"name": "gru", "hidden_size": 8,
                                                                        "sequence_length": 4}])
 def test_every_head_trains_and_acts_behind_every_backbone(head, backbone):

@@ -16,17 +16,20 @@ class DiffusionLoss(HeadLoss):
     The epsilon-prediction loss of Ho et al. (2020) and Chi et al. (2023), averaged over
     the batch and the action dimensions, with one timestep ``t`` (uniform) and one noise
     ``eps ~ N(0, I)`` per transition, on the label ``u`` mapped onto the unit box and
-    the normalized observation (:meth:`~torchrl_il.policies.multimodal.DiffusionPolicy.denoising_loss`).
+    the normalized observation (:meth:`~torchrl_il.policies.multimodal.DiffusionPolicy.denoising_terms`).
     It is what ``torchrl.objectives.DiffusionBCLoss`` computes (tested equal, the same
-    draws in the same order); that module is not used itself because its functional
-    copy of the network's parameters is what it differentiates, so the trainer's
-    compiled step, which swaps the policy's own parameters, would not reach them, and
-    because it reads the label and the observation as they are stored.
+    draws in the same order). That module is not used itself: it runs the network with
+    a container of the parameters of its own (``convert_to_functional``), which the
+    trainer's compiled step, swapping the policy's parameters, does not reach (its step
+    leaves the weights as they were), and it reads the label and the observation as
+    they are stored, where every head here scores the label in the unit box on the
+    normalized observation.
 
-    ``"action_error"`` is the mean absolute error of a DDIM sample against the label:
-    in evaluation mode (the trainer's validation) on the whole batch; in training mode,
-    on its first ``error_rows`` transitions only, since sampling costs ``ddim_steps``
-    forward passes.
+    ``"action_error"`` is, in evaluation mode (the trainer's validation), the mean
+    absolute error of a DDIM sample against the label, as for the other heads; in
+    training mode, where sampling (``ddim_steps`` forward passes) would cost twice the
+    gradient step, the error of the clean action the noise prediction implies in one
+    step from the noisy label (larger: at high noise levels little of the label is left).
 
     Args:
         actor_network: the :class:`~torchrl_il.policies.multimodal.DiffusionPolicy`.
@@ -46,17 +49,14 @@ class DiffusionLoss(HeadLoss):
         ['action_error', 'loss_bc']
     """
 
-    #: Transitions of a training batch whose sampled action is compared with the label.
-    error_rows = 32
-
     def __init__(self, actor_network: DiffusionPolicy, *, label_margin: float = 1e-3) -> None:
         super().__init__(actor_network, label_margin=label_margin)
 
     def terms(self, observation: torch.Tensor, action: torch.Tensor) -> dict[str, torch.Tensor]:
         policy = self.actor_network
-        out = {"loss_bc": policy.denoising_loss(observation, action)}
+        loss, clean_error = policy.denoising_terms(observation, action)
         if self.training:
-            observation, action = observation[: self.error_rows], action[: self.error_rows]
+            return {"loss_bc": loss, "action_error": clean_error}
         with torch.no_grad():
-            out["action_error"] = (policy.sample(observation) - action).abs().mean()
-        return out
+            sampled_error = (policy.sample(observation) - action).abs().mean()
+        return {"loss_bc": loss, "action_error": sampled_error}

@@ -826,6 +826,8 @@ CASES: list[Case] = [
     _config("gradient clip NaN", "train.grad_clip=nan", fragments=("train.grad_clip",)),
     _config("label margin infinite", "loss.label_margin=inf", fragments=("loss.label_margin",)),
     _config("policy scale bound NaN", "policy.scale_lb=nan", fragments=("policy.scale_lb",)),
+    _config("diffusion head with no DDIM step", "policy=diffusion", "policy.ddim_steps=0",
+            fragments=("policy.ddim_steps",)),
     _config("evaluation tolerance NaN", "eval.tolerance=nan", fragments=("eval.tolerance",)),
     _config("GAIL discount NaN", "algo=gail", "algo.gamma=nan", fragments=("algo.gamma",)),
     _config("no evaluation episodes", "eval.episodes=0", fragments=("eval.episodes",)),

@@ -149,7 +149,7 @@ def _frozen_copy(module: nn.Module) -> nn.Module:
 class DiffusionPolicy(MultimodalPolicy):
     """A conditional DDPM over unit-box actions, trained by noise prediction, acting by DDIM.
 
-    Training (:meth:`denoising_loss`): ``x_t = sqrt(alpha_bar_t) u + sqrt(1 - alpha_bar_t) eps``
+    Training (:meth:`denoising_terms`): ``x_t = sqrt(alpha_bar_t) u + sqrt(1 - alpha_bar_t) eps``
     for the label ``u`` in the unit box, a timestep ``t`` uniform over the
     ``diffusion_steps`` and ``eps ~ N(0, I)``; the loss is ``|eps - eps_theta(x_t, o, t)|^2``.
 
@@ -215,7 +215,9 @@ class DiffusionPolicy(MultimodalPolicy):
         action_key: str = keys.ACTION,
     ) -> None:
         super().__init__(observation_spec, action_spec, observation_key=observation_key, action_key=action_key)
-        timesteps = ddim_timesteps(diffusion_steps, ddim_steps)  # checks both counts
+        if diffusion_steps < 1:
+            raise ValueError(f"diffusion_steps must be at least 1, got {diffusion_steps}")
+        timesteps = ddim_timesteps(diffusion_steps, ddim_steps)
         if not 0 <= ema < 1:
             raise ValueError(f"ema must be in [0, 1), got {ema}")
         self.network = network
@@ -245,14 +247,14 @@ class DiffusionPolicy(MultimodalPolicy):
         obs = obs.expand(*x.shape[:-1], obs.shape[-1])
         return network(torch.cat([x, obs, t.to(x.dtype).unsqueeze(-1).expand(*x.shape[:-1], 1)], -1))
 
-    def denoising_loss(
+    def denoising_terms(
         self,
         observation: torch.Tensor,
         action: torch.Tensor,
         timestep: torch.Tensor | None = None,
         noise: torch.Tensor | None = None,
-    ) -> torch.Tensor:
-        """The noise-prediction error ``mean |eps - eps_theta(x_t, o, t)|^2`` over the batch and the action dims.
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        """The noise-prediction error and, detached, the error of the clean action it implies.
 
         Args:
             observation: ``[*B, obs_dim]``, in the task's units.
@@ -262,7 +264,9 @@ class DiffusionPolicy(MultimodalPolicy):
                 the order of ``DiffusionBCLoss``'s draws).
 
         Returns:
-            A scalar.
+            Two scalars: ``mean |eps - eps_theta(x_t, o, t)|^2`` over the batch and the
+            action dimensions, and the mean absolute error, in the task's units, of the
+            clean action predicted from ``x_t`` in one step (clipped to the bounds).
         """
         obs, u = self.normalizer(observation), self.to_unit(action)
         if timestep is None:
@@ -271,7 +275,11 @@ class DiffusionPolicy(MultimodalPolicy):
             noise = torch.randn_like(u)
         alpha_bar = self.alphas_cumprod[timestep].unsqueeze(-1)
         noisy = alpha_bar.sqrt() * u + (1 - alpha_bar).sqrt() * noise
-        return (self.predict_noise(noisy, obs, timestep) - noise).pow(2).mean()
+        predicted = self.predict_noise(noisy, obs, timestep)
+        with torch.no_grad():
+            clean = ((noisy - (1 - alpha_bar).sqrt() * predicted) / alpha_bar.sqrt()).clamp(-1.0, 1.0)
+            clean_error = ((clean - u).abs() * self.half_width).mean()
+        return (predicted - noise).pow(2).mean(), clean_error
 
     def ddim(self, obs: torch.Tensor, noise: torch.Tensor) -> torch.Tensor:
         """The unit-box action DDIM denoises from ``noise [*N, *B, d]`` at normalized ``obs [*B, obs_dim]``."""
