@@ -162,18 +162,19 @@ class DiffusionPolicy(MultimodalPolicy):
       drawn once per episode from the policy's own generator (seeded by ``seed``) and
       held, like the latent heads' latent, under ``("policy_state", "latent")``,
       redrawn per environment where ``"is_init"`` is set. The action is a sample of
-      the model at every step, so in one of its modes, and the same noise follows the
-      same mode as the state changes; the zero latent, the mean of the noise, would
-      land between the modes;
+      the model at every step, so in one of its modes, and a continuous map keeps a
+      held noise on its mode as the state moves; the zero latent, the mean of the
+      noise, would land between the modes;
     * sampling, a fresh ``x_T`` every step.
 
-    The moving average (decay ``ema``, held under the TensorDict-free
-    :attr:`ema_network` and saved in the state dict) is updated by
-    :meth:`after_optimizer_step`, which :class:`~torchrl_il.trainers.BCTrainer`
-    calls after each optimizer step. Its decay warms up as TensorFlow's
-    ``ExponentialMovingAverage(num_updates=...)``, ``min(ema, (1 + n) / (10 + n))``
-    after ``n`` updates, so that a short training run does not keep the random
-    initial weights. There is no likelihood: :meth:`log_prob` raises.
+    The moving average (decay ``ema``) is :attr:`ema_network`, a copy of the network
+    whose parameters are buffers: the state dict, so every checkpoint, holds it, and
+    no optimizer sees it. :meth:`after_optimizer_step` updates it, and
+    :class:`~torchrl_il.trainers.BCTrainer` calls that after each optimizer step. Its
+    decay warms up as TensorFlow's ``ExponentialMovingAverage(num_updates=...)``,
+    ``min(ema, (1 + n) / (10 + n))`` after ``n`` updates, so that a short training run
+    does not keep the random initial weights. There is no likelihood: :meth:`log_prob`
+    raises.
 
     Args:
         observation_spec: spec of the flat observation (its last dim is the input size).
@@ -194,7 +195,8 @@ class DiffusionPolicy(MultimodalPolicy):
         >>> from tensordict import TensorDict
         >>> from torchrl.data import Bounded, Unbounded
         >>> policy = make_diffusion_policy(Unbounded(shape=(3,)), Bounded(-1, 1, shape=(2,)), num_cells=(16,))
-        >>> td = policy(TensorDict({"observation": torch.zeros(4, 3), "is_init": torch.ones(4, 1, dtype=torch.bool)}, [4]))
+        >>> start = TensorDict({"observation": torch.zeros(4, 3), "is_init": torch.ones(4, 1, dtype=torch.bool)}, [4])
+        >>> td = policy(start)
         >>> td["action"].shape, td["next", "policy_state", "latent"].shape
         (torch.Size([4, 2]), torch.Size([4, 2]))
         >>> policy.sample(torch.zeros(4, 3), 5).shape
@@ -225,7 +227,6 @@ class DiffusionPolicy(MultimodalPolicy):
         self.diffusion_steps = diffusion_steps
         self.ddim_steps = ddim_steps
         self.ema = ema
-        self.seed = seed
         self.generator = torch.Generator().manual_seed(seed)
         alphas_cumprod = torch.cumprod(1 - cosine_beta_schedule(diffusion_steps).double(), 0)
         # A function of diffusion_steps, so not saved: a state dict cannot disagree with it.
