@@ -828,6 +828,8 @@ CASES: list[Case] = [
     _config("learning-rate floor NaN", "train.lr_schedule=cosine", "train.lr_final=nan", fragments=("train.lr_final",)),
     _config("label margin infinite", "loss.label_margin=inf", fragments=("loss.label_margin",)),
     _config("policy scale bound NaN", "policy.scale_lb=nan", fragments=("policy.scale_lb",)),
+    _config("diffusion head with no DDIM step", "policy=diffusion", "policy.ddim_steps=0",
+            fragments=("policy.ddim_steps",)),
     _config("evaluation tolerance NaN", "eval.tolerance=nan", fragments=("eval.tolerance",)),
     _config("GAIL discount NaN", "algo=gail", "algo.gamma=nan", fragments=("algo.gamma",)),
     _config("no evaluation episodes", "eval.episodes=0", fragments=("eval.episodes",)),
