@@ -13,7 +13,7 @@ from torchrl_il.collectors import ExpertDemonstrations, collect_demonstrations
 from torchrl_il.data import DemoDataset, load_demonstrations, split_by_episode
 from torchrl_il.instantiate import ConfigError
 from torchrl_il.objectives import build_learner
-from torchrl_il.trainers import BCTrainer, make_replay_buffer
+from torchrl_il.trainers import BCTrainer, make_replay_buffer, resolve_lr_schedule
 
 __all__ = ["run_bc", "get_demonstrations"]
 
@@ -80,7 +80,7 @@ def run_bc(ctx: RunContext) -> AlgorithmResult:
         compile=cfg.train.compile,
         matmul_precision=cfg.train.matmul_precision,
         grad_clip=cfg.train.grad_clip,
-        lr_schedule=cfg.train.lr_schedule,
+        lr_schedule=resolve_lr_schedule(cfg.train.lr_schedule, rounds=False),
         lr_final=cfg.train.lr_final,
         progress=cfg.train.progress,
     )

@@ -52,7 +52,7 @@ from torchrl_il.data.sources import DEMONSTRATION, SOURCE_NAMES, tag_round
 from torchrl_il.envs import episode_length
 from torchrl_il.objectives import build_learner
 from torchrl_il.runs import check_identity, run_identity
-from torchrl_il.trainers import BCTrainer, load_checkpoint, make_replay_buffer, save_checkpoint
+from torchrl_il.trainers import BCTrainer, load_checkpoint, make_replay_buffer, resolve_lr_schedule, save_checkpoint
 
 __all__ = ["InteractiveRun", "run_interactive"]
 
@@ -223,7 +223,8 @@ def run_interactive(ctx: RunContext, collector: LabellingStrategy) -> AlgorithmR
                                         room=capacity - data.shape[0], storage_dir=root / "buffer")
             return BCTrainer(run.loss, buffer, lr=cfg.train.lr, logger=ctx.logger, compile=cfg.train.compile,
                              matmul_precision=cfg.train.matmul_precision, grad_clip=cfg.train.grad_clip,
-                             lr_schedule=cfg.train.lr_schedule, lr_final=cfg.train.lr_final,
+                             lr_schedule=resolve_lr_schedule(cfg.train.lr_schedule, rounds=True),
+                             lr_final=cfg.train.lr_final,
                              progress=cfg.train.progress)
 
         state = store.load_state()

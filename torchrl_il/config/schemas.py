@@ -343,7 +343,7 @@ class AlgoConfig:
     rounds: int = 0
     labels_per_round: int = 1000
     episode_steps: int = II("env.episode_steps")
-    steps_per_round: int = 300
+    steps_per_round: int = 600
     warm_start: bool = True
     refit_normalizers: bool = False
     workers: int = 0
@@ -624,9 +624,10 @@ class TrainConfig:
     matmul_precision: str = "float32"
     #: the most global gradient norm of a step (larger gradients are rescaled); 0: no clipping.
     grad_clip: float = 0.0
-    #: ``constant``, or ``cosine``: annealed within each training call (BC's run, each
-    #: interactive round) from ``lr`` to ``lr * lr_final``.
-    lr_schedule: str = "constant"
+    #: ``constant``; ``cosine``: annealed within each training call (BC's one run, each
+    #: round of a run in rounds) from ``lr`` to ``lr * lr_final``; ``auto``: cosine for a
+    #: run in rounds, constant for BC's one training (docs/defaults.md measures both).
+    lr_schedule: str = "auto"
     lr_final: float = 0.0
     progress: bool = True
     #: torch's intra-op threads for the run; 0 keeps torch's default (one per core).
@@ -642,7 +643,7 @@ class TrainConfig:
                                   "grad_clip": 0})
         if not 0 < node.lr:
             raise ConfigError(f"train.lr must be positive, got {node.lr}")
-        _one_of(node, "train", {"matmul_precision": ("float32", "bfloat16"), "lr_schedule": ("constant", "cosine")})
+        _one_of(node, "train", {"matmul_precision": ("float32", "bfloat16"), "lr_schedule": ("auto", "constant", "cosine")})
         if not 0 <= node.lr_final <= 1:
             raise ConfigError(f"train.lr_final must be in [0, 1], got {node.lr_final}")
 

@@ -10,7 +10,7 @@ on are the fast paths of :mod:`torchrl_il.trainers.fast_paths`.
 from torchrl_il.lazy import lazy_exports
 
 __getattr__, __dir__, __all__ = lazy_exports(__name__, {
-    "bc": ("BCTrainer", "LossData", "make_replay_buffer"),
+    "bc": ("BCTrainer", "LR_SCHEDULES", "LossData", "make_replay_buffer", "resolve_lr_schedule"),
     "checkpoint": ("load_checkpoint", "save_checkpoint"),
     "fast_paths": ("CompiledAdamStep", "matmul_precision"),
     "sac": ("SoftActorCritic", "make_sac_actor", "make_sac_qvalue"),

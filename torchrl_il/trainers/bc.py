@@ -31,10 +31,24 @@ from torchrl_il.runs import DivergenceError, nonfinite_value
 from torchrl_il.trainers.checkpoint import save_checkpoint
 from torchrl_il.trainers.fast_paths import CompiledAdamStep, matmul_precision, summed_loss
 
-__all__ = ["BCTrainer", "LR_SCHEDULES", "LossData", "make_replay_buffer"]
+__all__ = ["BCTrainer", "LR_SCHEDULES", "LossData", "make_replay_buffer", "resolve_lr_schedule"]
 
-#: ``train.lr_schedule`` choices (:class:`BCTrainer`).
+#: :class:`BCTrainer`'s ``lr_schedule`` choices.
 LR_SCHEDULES = ("constant", "cosine")
+
+
+def resolve_lr_schedule(name: str, *, rounds: bool) -> str:
+    """``train.lr_schedule`` for one trainer: ``"auto"`` is ``"cosine"`` for a run in
+    rounds (each round's learner the end of an annealing) and ``"constant"`` for BC's one
+    training; the other choices are themselves.
+
+    Example:
+        >>> resolve_lr_schedule("auto", rounds=True), resolve_lr_schedule("auto", rounds=False)
+        ('cosine', 'constant')
+    """
+    if name == "auto":
+        return "cosine" if rounds else "constant"
+    return name
 
 log = logging.getLogger(__name__)
 
