@@ -13,7 +13,9 @@ from torchrl_il.experiment import reference_key, run
 
 register_configs()
 BC = ["env=point_mass_easy", "algo=bc", "data.num_demos=1", "train.steps=20", "eval.episodes=2",
-      "eval.sample=false", "logger=none", "train.progress=false", "policy.num_cells=[16]", "env.num_envs=2"]
+      "eval.sample=false", "logger=none", "train.progress=false", "policy.num_cells=[16]", "env.num_envs=2",
+      # In the run's process, where the counter of random policies built sees them.
+      "eval.background=never"]
 
 
 def _metrics(out) -> dict:
