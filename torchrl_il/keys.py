@@ -27,6 +27,11 @@ ROUND = "round"
 ACTION_SPREAD = "action_spread"
 # Causal confusion: the action executed at the previous step, a nuisance the learner may see.
 PREV_ACTION = "prev_action"
+# Action chunks: the k actions a chunked head predicts, the k labels it is trained on,
+# and where those labels run past the end of their episode.
+ACTION_CHUNK = "action_chunk"
+EXPERT_ACTION_CHUNK = "expert_action_chunk"
+CHUNK_IS_PAD = "chunk_is_pad"
 
 __all__ = [
     "OBSERVATION",
@@ -49,4 +54,7 @@ __all__ = [
     "ROUND",
     "ACTION_SPREAD",
     "PREV_ACTION",
+    "ACTION_CHUNK",
+    "EXPERT_ACTION_CHUNK",
+    "CHUNK_IS_PAD",
 ]

@@ -3,6 +3,7 @@
 from torchrl_il.objectives.autoregressive import AutoregressiveLoss
 from torchrl_il.objectives.backbone import BackboneLoss
 from torchrl_il.objectives.bc import BehaviorCloningLoss, shrink_into_bounds
+from torchrl_il.objectives.chunking import ActionChunkLoss, chunk_targets
 from torchrl_il.objectives.cvae import CVAELoss
 from torchrl_il.objectives.diffusion import DiffusionLoss
 from torchrl_il.objectives.ensemble import EnsembleBCLoss
@@ -16,6 +17,7 @@ from torchrl_il.objectives.svgd import SVGDLoss
 __all__ = [
     "HEAD_LOSSES",
     "LOSS_OPTIONS",
+    "ActionChunkLoss",
     "AutoregressiveLoss",
     "BackboneLoss",
     "BehaviorCloningLoss",
@@ -28,6 +30,7 @@ __all__ = [
     "RealNVPLoss",
     "SVGDLoss",
     "build_learner",
+    "chunk_targets",
     "loss_options",
     "make_loss",
     "shrink_into_bounds",

@@ -64,17 +64,22 @@ class BackboneLoss(LossModule):
 
     @property
     def in_keys(self):
+        # A head of action chunks stands for its label by the chunk of labels and its mask.
+        targets = list(getattr(self.head_loss, "target_keys", [keys.EXPERT_ACTION]))
         if not self.recurrent:
-            return [keys.EXPERT_ACTION, FEATURES]
+            return [*targets, FEATURES]
         inputs = self.actor_network.backbone.inputs.in_keys
-        return list(dict.fromkeys([keys.EXPERT_ACTION, *inputs, keys.IS_INIT, keys.EPISODE, keys.STEP_COUNT]))
+        return list(dict.fromkeys([*targets, *inputs, keys.IS_INIT, keys.EPISODE, keys.STEP_COUNT]))
 
     def _forward_value_estimator_keys(self, **kwargs) -> None:
         pass
 
     def prepare(self, data: TensorDictBase) -> TensorDictBase:
-        """Adds the entries the loss reads to flat transitions ordered by episode and time."""
-        return self.actor_network.backbone.prepare(data)
+        """Adds the entries the loss reads to flat transitions ordered by episode and time
+        (the backbone's, then the chunks of labels of a head of action chunks)."""
+        data = self.actor_network.backbone.prepare(data)
+        head_prepare = getattr(self.head_loss, "prepare", None)
+        return head_prepare(data) if head_prepare is not None else data
 
     def fit_normalizers(self, data: TensorDictBase) -> None:
         self.actor_network.fit_normalizers(data)

@@ -109,6 +109,10 @@ class BehaviorCloningLoss(LossModule):
         ``"loss_bc"`` (differentiable) and the detached diagnostic ``"action_error"``
         (mean absolute error of the actor's deterministic action, or of its prediction).
 
+    An actor of action chunks (built with ``chunk=k``) predicts ``[*B, k, d]`` and is
+    scored against ``[*B, k, d]`` labels: each step of a chunk is one term, the steps
+    where ``"chunk_is_pad"`` is True add nothing, and the mean is over the others.
+
     Example:
         >>> import torch
         >>> from tensordict import TensorDict
@@ -129,10 +133,14 @@ class BehaviorCloningLoss(LossModule):
         Attributes:
             expert_action: the label. Defaults to ``"expert_action"``.
             action: where the actor writes its action. Defaults to ``"action"``.
+            chunk_is_pad: for an actor of action chunks, ``[*B, k]``, True on the
+                steps whose label ran past the end of its episode; read only where
+                present. Defaults to ``"chunk_is_pad"``.
         """
 
         expert_action: NestedKey = keys.EXPERT_ACTION
         action: NestedKey = keys.ACTION
+        chunk_is_pad: NestedKey = keys.CHUNK_IS_PAD
 
     default_keys = _AcceptedKeys
     tensor_keys: _AcceptedKeys
@@ -153,7 +161,13 @@ class BehaviorCloningLoss(LossModule):
         self.reduction = reduction
         spec = actor_network.spec if self.probabilistic else None
         if spec is not None and self.label_margin > 0:
-            action_spec = spec[self.tensor_keys.action] if hasattr(spec, "keys") else spec
+            if hasattr(spec, "keys"):
+                action_spec = spec.get(self.tensor_keys.action, None)
+                if action_spec is None:
+                    # A chunk-predicting actor writes an entry of its own ("action_chunk").
+                    (action_spec,) = [leaf for leaf in spec.values(True, True) if leaf is not None]
+            else:
+                action_spec = spec
             self.register_buffer("low", action_spec.space.low.clone().float(), persistent=False)
             self.register_buffer("high", action_spec.space.high.clone().float(), persistent=False)
         else:
@@ -182,12 +196,23 @@ class BehaviorCloningLoss(LossModule):
     def _forward_value_estimator_keys(self, **kwargs) -> None:
         pass
 
-    def _reduce(self, loss: torch.Tensor) -> torch.Tensor:
+    def _reduce(self, loss: torch.Tensor, valid: torch.Tensor | None = None) -> torch.Tensor:
+        if valid is not None:
+            loss = torch.where(valid, loss, torch.zeros((), dtype=loss.dtype))
+            if self.reduction == "mean":
+                return loss.sum() / valid.sum()
         if self.reduction == "mean":
             return loss.mean()
         if self.reduction == "sum":
             return loss.sum()
         return loss
+
+    @staticmethod
+    def _error(gap: torch.Tensor, valid: torch.Tensor | None) -> torch.Tensor:
+        """The mean of ``|gap|``, over the steps of a chunk that are ``valid`` where given."""
+        if valid is None:
+            return gap.abs().mean()
+        return (gap.abs().mean(-1) * valid).sum() / valid.sum()
 
     def _shrink(self, target: torch.Tensor) -> torch.Tensor:
         if self.low is None:
@@ -196,6 +221,8 @@ class BehaviorCloningLoss(LossModule):
 
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
         target = tensordict.get(self.tensor_keys.expert_action)
+        pad = tensordict.get(self.tensor_keys.chunk_is_pad, None)
+        valid = None if pad is None else ~pad
         if self.probabilistic and self._direct_net is not None:
             loc, scale = self._direct_net(tensordict.get(self._direct_in_key))[:2]
             target = self._shrink(target)
@@ -203,18 +230,18 @@ class BehaviorCloningLoss(LossModule):
             with torch.no_grad():
                 center = (self.dist_high + self.dist_low) / 2
                 mode = center + (self.dist_high - self.dist_low) / 2 * loc.tanh()
-                error = (mode - target).abs().mean()
+                error = self._error(mode - target, valid)
         elif self.probabilistic:
             dist = self.actor_network.get_dist(tensordict.copy())
             target = self._shrink(target)
             loss = -dist.log_prob(target)
             with torch.no_grad():
-                error = (dist.deterministic_sample - target).abs().mean()
+                error = self._error(dist.deterministic_sample - target, valid)
         else:
             if self._direct_net is not None:
                 prediction = self._direct_net(tensordict.get(self._direct_in_key))
             else:
                 prediction = self.actor_network(tensordict.copy()).get(self.tensor_keys.action)
             loss = (prediction - target).pow(2).sum(-1)
-            error = (prediction.detach() - target).abs().mean()
-        return TensorDict({"loss_bc": self._reduce(loss), "action_error": error.detach()})
+            error = self._error(prediction.detach() - target, valid)
+        return TensorDict({"loss_bc": self._reduce(loss, valid), "action_error": error.detach()})

@@ -60,3 +60,14 @@ class DiffusionLoss(HeadLoss):
         with torch.no_grad():
             sampled_error = (policy.sample(observation) - action).abs().mean()
         return {"loss_bc": loss, "action_error": sampled_error}
+
+    def chunk_terms(self, observation: torch.Tensor, action: torch.Tensor, pad: torch.Tensor) -> dict[str, torch.Tensor]:
+        """As :meth:`terms` for a head of ``k``-action chunks: both terms are averaged over the
+        steps of each chunk whose label lies inside its episode (``pad`` False)."""
+        policy = self.actor_network
+        loss, clean_error = policy.denoising_terms(observation, action, pad=pad)
+        if self.training:
+            return {"loss_bc": loss, "action_error": clean_error}
+        with torch.no_grad():
+            sampled_error = policy.masked_mean((policy.sample(observation) - action).abs(), pad)
+        return {"loss_bc": loss, "action_error": sampled_error}

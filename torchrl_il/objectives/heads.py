@@ -19,6 +19,7 @@ from torchrl.objectives import LossModule
 
 from torchrl_il import keys
 from torchrl_il.objectives.bc import shrink_into_bounds
+from torchrl_il.policies.chunking import CHUNK_HEADS
 from torchrl_il.policies.multimodal.base import MultimodalPolicy
 
 __all__ = ["HeadLoss", "MaximumLikelihoodLoss"]
@@ -45,10 +46,14 @@ class HeadLoss(LossModule):
         Attributes:
             expert_action: the label. Defaults to ``"expert_action"``.
             observation: the policy's input. Defaults to ``"observation"``.
+            chunk_is_pad: for a head of action chunks, ``[*B, k]``, True on the steps
+                whose label ran past the end of its episode; read only where present
+                (:meth:`HeadLoss.chunk_terms`). Defaults to ``"chunk_is_pad"``.
         """
 
         expert_action: NestedKey = keys.EXPERT_ACTION
         observation: NestedKey = keys.OBSERVATION
+        chunk_is_pad: NestedKey = keys.CHUNK_IS_PAD
 
     default_keys = _AcceptedKeys
     tensor_keys: _AcceptedKeys
@@ -72,14 +77,21 @@ class HeadLoss(LossModule):
         """The loss terms (scalars) for a batch of observations and labels."""
         raise NotImplementedError
 
+    def chunk_terms(self, observation: torch.Tensor, action: torch.Tensor, pad: torch.Tensor) -> dict[str, torch.Tensor]:
+        """The loss terms of a head of action chunks: labels ``[*B, k * d]``, the steps where
+        ``pad [*B, k]`` is True adding nothing (heads that take chunks only)."""
+        raise ValueError(f"{type(self).__name__} does not train action chunks; the heads that take them: "
+                         f"{', '.join(CHUNK_HEADS)}")
+
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
         policy = self.actor_network
         observation = tensordict.get(self.tensor_keys.observation)
         target = tensordict.get(self.tensor_keys.expert_action)
+        pad = tensordict.get(self.tensor_keys.chunk_is_pad, None)
         if self.label_margin > 0:
             low, high = policy.center - policy.half_width, policy.center + policy.half_width
             target = shrink_into_bounds(target, low, high, self.label_margin)
-        out = self.terms(observation, target)
+        out = self.terms(observation, target) if pad is None else self.chunk_terms(observation, target, pad)
         if "action_error" not in out:
             with torch.no_grad():
                 out["action_error"] = (policy.sample(observation) - target).abs().mean()

@@ -21,6 +21,7 @@ from torchrl.objectives import LossModule
 from torchrl_il.objectives.autoregressive import AutoregressiveLoss
 from torchrl_il.objectives.backbone import BackboneLoss
 from torchrl_il.objectives.bc import BehaviorCloningLoss
+from torchrl_il.objectives.chunking import ActionChunkLoss
 from torchrl_il.objectives.cvae import CVAELoss
 from torchrl_il.objectives.diffusion import DiffusionLoss
 from torchrl_il.objectives.ensemble import EnsembleBCLoss
@@ -28,7 +29,7 @@ from torchrl_il.objectives.heads import HeadLoss
 from torchrl_il.objectives.mog import MoGLoss
 from torchrl_il.objectives.realnvp import RealNVPLoss
 from torchrl_il.objectives.svgd import SVGDLoss
-from torchrl_il.policies import EnsemblePolicy
+from torchrl_il.policies import ActionChunkPolicy, EnsemblePolicy
 from torchrl_il.policies.backbones import BackbonePolicy, policy_from_config
 from torchrl_il.policies.multimodal import (
     AutoregressivePolicy,
@@ -84,7 +85,9 @@ def make_loss(policy: TensorDictModuleBase, *, label_margin: float = 1e-3, actio
     A multimodal head gets its loss from :data:`HEAD_LOSSES`, with ``head_options``
     (a CVAE's ``kl_weight``, SVGD's ``bandwidth``, the autoregressive head's
     ``label_smoothing``); an :class:`~torchrl_il.policies.EnsemblePolicy` gets one
-    loss per member; a :class:`~torchrl_il.policies.backbones.BackbonePolicy` gets its
+    loss per member; an :class:`~torchrl_il.policies.ActionChunkPolicy` gets its head's
+    loss on chunks of labels (:class:`~torchrl_il.objectives.ActionChunkLoss`); a
+    :class:`~torchrl_il.policies.backbones.BackbonePolicy` gets its
     head's loss on the backbone's features (with ``action_dropout``, see
     :class:`~torchrl_il.objectives.backbone.BackboneLoss`).
 
@@ -119,6 +122,8 @@ def make_loss(policy: TensorDictModuleBase, *, label_margin: float = 1e-3, actio
     if isinstance(policy, EnsemblePolicy):
         members = [make_loss(m, label_margin=label_margin, **head_options) for m in policy.members]
         return EnsembleBCLoss(policy, members)
+    if isinstance(policy, ActionChunkPolicy):
+        return ActionChunkLoss(policy, make_loss(policy.head, label_margin=label_margin, **head_options))
     if isinstance(policy, MultimodalPolicy):
         loss_class = _head_loss_class(policy)
         return loss_class(policy, label_margin=label_margin, **_head_options(loss_class, head_options))

@@ -11,6 +11,7 @@ from torch import nn
 from torchrl.data import TensorSpec
 
 from torchrl_il import keys
+from torchrl_il.envs.registry import action_bounds
 from torchrl_il.policies.networks import make_mlp
 
 __all__ = ["BoundedTanh", "make_deterministic_policy"]
@@ -34,10 +35,24 @@ def make_deterministic_policy(
     *,
     num_cells: Sequence[int] = (256, 256),
     activation: Literal["relu", "tanh", "elu", "gelu"] = "relu",
+    chunk: int = 1,
     observation_key: str = keys.OBSERVATION,
     action_key: str = keys.ACTION,
 ) -> TensorDictModule:
     """An MLP whose tanh output is rescaled to the action bounds, trained by regression.
+
+    Args:
+        observation_spec: spec of the flat observation (its last dim is the input size).
+        action_spec: the bounded action spec.
+
+    Keyword Args:
+        num_cells: hidden layer widths.
+        activation: hidden activation.
+        chunk: the actions predicted at once; above 1 the MLP outputs ``chunk *
+            action_dim`` values and the module writes ``[*B, chunk, action_dim]`` (an
+            action chunk, which :class:`~torchrl_il.policies.ActionChunkPolicy` executes).
+        observation_key: the entry read.
+        action_key: the entry written.
 
     Example:
         >>> import torch
@@ -47,9 +62,13 @@ def make_deterministic_policy(
         >>> policy(TensorDict({"observation": torch.zeros(2, 5)}, [2]))["action"].shape
         torch.Size([2, 1])
     """
+    if chunk < 1:
+        raise ValueError(f"chunk must be at least 1, got {chunk}")
+    act_dim = action_spec.shape[-1]
     low, high = action_spec.space.low.clone(), action_spec.space.high.clone()
-    net = nn.Sequential(
-        make_mlp(observation_spec.shape[-1], action_spec.shape[-1], num_cells=num_cells, activation=activation),
-        BoundedTanh(low, high),
-    )
+    layers = [make_mlp(observation_spec.shape[-1], chunk * act_dim, num_cells=num_cells, activation=activation)]
+    if chunk > 1:
+        layers.append(nn.Unflatten(-1, (chunk, act_dim)))
+        low, high = action_bounds(action_spec)
+    net = nn.Sequential(*layers, BoundedTanh(low, high))
     return TensorDictModule(net, in_keys=[observation_key], out_keys=[action_key])

@@ -44,6 +44,7 @@ from torchrl.modules import MLP
 
 from torchrl_il import keys
 from torchrl_il.envs.registry import action_bounds
+from torchrl_il.policies.chunking import ActionChunkPolicy
 from torchrl_il.policies.deterministic import BoundedTanh
 from torchrl_il.policies.networks import InputNormalizer
 
@@ -380,6 +381,9 @@ class EnsemblePolicy(TensorDictModuleBase):
         super().__init__()
         if len(members) < 2:
             raise ValueError(f"an ensemble needs at least 2 members, got {len(members)}")
+        if any(isinstance(m, ActionChunkPolicy) for member in members for m in member.modules()):
+            # The members act on copies of the step, so a chunk held across steps would not be carried.
+            raise ValueError("an ensemble's members cannot execute action chunks (policy.chunk > 1); use chunk=1")
         self.members = nn.ModuleList(members)
         self.in_keys = list(dict.fromkeys(k for m in members for k in m.in_keys))
         self.out_keys = [keys.ACTION, keys.ACTION_SPREAD]

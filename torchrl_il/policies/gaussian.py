@@ -16,10 +16,11 @@ from tensordict.nn import (
 )
 from tensordict.utils import NestedKey
 from torch import nn
-from torchrl.data import TensorSpec
+from torchrl.data import Bounded, TensorSpec
 from torchrl.modules import ProbabilisticActor, TanhNormal
 
 from torchrl_il import keys
+from torchrl_il.envs.registry import action_bounds
 from torchrl_il.policies.networks import make_mlp
 
 __all__ = ["make_gaussian_policy", "tanh_normal_parts"]
@@ -32,6 +33,7 @@ def make_gaussian_policy(
     num_cells: Sequence[int] = (256, 256),
     activation: Literal["relu", "tanh", "elu", "gelu"] = "relu",
     scale_lb: float = 0.3,
+    chunk: int = 1,
     observation_key: str = keys.OBSERVATION,
     action_key: str = keys.ACTION,
 ) -> ProbabilisticActor:
@@ -54,6 +56,9 @@ def make_gaussian_policy(
             default 0.3 keeps the likelihood from concentrating on the many
             near-stationary labels of a demonstration at the expense of the rare moving
             ones (the head rows of ``docs/defaults.md``).
+        chunk: the actions predicted at once; above 1 the MLP outputs ``2 * chunk *
+            action_dim`` values and the actor writes ``[*B, chunk, action_dim]`` (an
+            action chunk, which :class:`~torchrl_il.policies.ActionChunkPolicy` executes).
         observation_key: the entry read.
         action_key: the entry written.
 
@@ -68,9 +73,19 @@ def make_gaussian_policy(
         >>> policy(TensorDict({"observation": torch.zeros(2, 5)}, [2]))["action"].shape
         torch.Size([2, 1])
     """
+    if chunk < 1:
+        raise ValueError(f"chunk must be at least 1, got {chunk}")
     act_dim = action_spec.shape[-1]
+    low, high = action_spec.space.low.clone(), action_spec.space.high.clone()
+    layers = [make_mlp(observation_spec.shape[-1], 2 * chunk * act_dim, num_cells=num_cells, activation=activation)]
+    if chunk > 1:
+        # [*B, 2 k d] -> [*B, k, 2 d]: each step of the chunk its own (loc, scale).
+        layers.append(nn.Unflatten(-1, (chunk, 2 * act_dim)))
+        low, high = action_bounds(action_spec)
+        action_spec = Bounded(low.expand(chunk, act_dim).clone(), high.expand(chunk, act_dim).clone(),
+                              shape=(chunk, act_dim), dtype=action_spec.dtype)
     net = nn.Sequential(
-        make_mlp(observation_spec.shape[-1], 2 * act_dim, num_cells=num_cells, activation=activation),
+        *layers,
         NormalParamExtractor(scale_mapping="biased_softplus_1.0", scale_lb=scale_lb),
     )
     module = TensorDictModule(net, in_keys=[observation_key], out_keys=[keys.LOC, keys.SCALE])
@@ -81,8 +96,8 @@ def make_gaussian_policy(
         spec=action_spec,
         distribution_class=TanhNormal,
         distribution_kwargs={
-            "low": action_spec.space.low.clone(),
-            "high": action_spec.space.high.clone(),
+            "low": low,
+            "high": high,
             "safe_tanh": False,
         },
         default_interaction_type=InteractionType.DETERMINISTIC,

@@ -25,6 +25,7 @@ from tqdm.auto import tqdm
 from torchrl_il import keys
 from torchrl_il.loggers import MetricLogger
 from torchrl_il.objectives.backbone import BackboneLoss
+from torchrl_il.objectives.chunking import ActionChunkLoss
 from torchrl_il.objectives.ensemble import EnsembleBCLoss
 from torchrl_il.policies.networks import fit_input_normalizers
 from torchrl_il.runs import DivergenceError, nonfinite_value
@@ -47,15 +48,17 @@ class LossData:
     gives a :class:`~torchrl_il.objectives.BackboneLoss` its backbone's needs, an
     :class:`~torchrl_il.objectives.EnsembleBCLoss` its members' (and, once fitted,
     whether their losses run as one vmapped call:
-    :meth:`~torchrl_il.objectives.EnsembleBCLoss.check_vectorized`) and any
+    :meth:`~torchrl_il.objectives.EnsembleBCLoss.check_vectorized`), an
+    :class:`~torchrl_il.objectives.ActionChunkLoss` the chunks of labels it trains on
+    (precomputed columns, so a minibatch gathers them like any other) and any
     other loss the plain ones (no preparation, independent transitions, the actor's
     input normalizers fitted on the observations). A loss of another shape passes its
     own ``LossData`` to both.
 
     Attributes:
         prepare: adds the entries the loss reads that are functions of whole episodes
-            (a history window, the previous action) to flat transitions ordered by
-            episode and time; ``None``: none.
+            (a history window, the previous action, the chunk of the next labels) to
+            flat transitions ordered by episode and time; ``None``: none.
         sequence_length: steps per training slice for a loss that trains on sequences
             (a recurrent backbone); ``None``: independent transitions.
         slice_from: where slices start: ``"random"`` (TorchRL's ``SliceSampler``) or
@@ -101,6 +104,8 @@ class LossData:
         def fit(data: TensorDictBase) -> None:
             fit_input_normalizers(loss.actor_network, data.get(keys.OBSERVATION))
 
+        if isinstance(loss, ActionChunkLoss):
+            return cls(fit_normalizers=fit, prepare=loss.prepare)
         return cls(fit_normalizers=fit)
 
     def prepared(self, data: TensorDictBase) -> TensorDictBase:

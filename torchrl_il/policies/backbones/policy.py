@@ -12,6 +12,7 @@ from torchrl.data import TensorSpec, Unbounded
 
 from torchrl_il.envs.registry import angle_dims, velocity_dims
 from torchrl_il.instantiate import instantiate
+from torchrl_il.policies.chunking import CHUNK_OPTIONS, make_chunked_policy
 from torchrl_il.policies.backbones.inputs import LearnerInputs
 from torchrl_il.policies.backbones.recurrent import RecurrentBackbone
 from torchrl_il.policies.backbones.window import FEATURES, WindowBackbone
@@ -132,6 +133,11 @@ def build_policy(
             observation, builds the head alone.
         task: the task name (to find its velocity dims).
 
+    The head node's ``chunk``, ``execute`` and ``temporal_ensemble`` (where set) are
+    not its factory's: with ``chunk > 1`` the head predicts action chunks and an
+    :class:`~torchrl_il.policies.ActionChunkPolicy` executes them
+    (:func:`~torchrl_il.policies.make_chunked_policy`).
+
     Example:
         >>> from omegaconf import OmegaConf
         >>> from torchrl_il.envs import make_env
@@ -144,13 +150,23 @@ def build_policy(
     """
     if not isinstance(head, DictConfig):
         head = OmegaConf.create(dict(head))
+    # The chunking options configure the wrapper around the head, not the head's factory.
+    chunking = {key: head[key] for key in CHUNK_OPTIONS if head.get(key) is not None}
+    if chunking:
+        head = OmegaConf.create({key: value for key, value in OmegaConf.to_container(head, resolve=True).items()
+                                 if key not in CHUNK_OPTIONS})
+
+    def factory(observation_spec: TensorSpec, action_spec: TensorSpec, **options: Any) -> TensorDictModuleBase:
+        return instantiate(head, observation_spec=observation_spec, action_spec=action_spec, **options)
+
     options = dict(backbone or {"name": "mlp"})
     name = options.pop("name", "mlp")
     module = make_backbone(name, observation_spec, action_spec, task=task, **options)
     if module is None:
-        return instantiate(head, observation_spec=observation_spec, action_spec=action_spec)
+        return make_chunked_policy(factory, observation_spec, action_spec, name=head.get("name"), **chunking)
     feature_spec = Unbounded(shape=(module.feature_dim,))
-    head_module = instantiate(head, observation_spec=feature_spec, action_spec=action_spec, observation_key=FEATURES)
+    head_module = make_chunked_policy(factory, feature_spec, action_spec, name=head.get("name"),
+                                      observation_key=FEATURES, **chunking)
     return BackbonePolicy(module, head_module)
 
 

@@ -167,6 +167,16 @@ class DiffusionPolicy(MultimodalPolicy):
       noise, would land between the modes;
     * sampling, a fresh ``x_T`` every step.
 
+    With ``chunk = k > 1`` the head is over the next ``k`` actions at once, flattened
+    (``[*B, k * d]``, the step-major layout of ``[*B, k, d]``), as Diffusion Policy
+    denoises action sequences: the noise held per episode and the DDIM map are over
+    the whole chunk, which :class:`~torchrl_il.policies.ActionChunkPolicy` executes.
+
+    The held noise comes from the head's generator, which keeps advancing from episode
+    to episode; :meth:`reseed` restarts it, and evaluation (from the evaluation seed)
+    and each round's collection (from the round's seed) call it, so that the same
+    weights on the same seeds act the same.
+
     The moving average (decay ``ema``) is :attr:`ema_network`, a copy of the network
     whose parameters are buffers: the state dict, so every checkpoint, holds it, and
     no optimizer sees it. :meth:`after_optimizer_step` updates it, and
@@ -188,6 +198,8 @@ class DiffusionPolicy(MultimodalPolicy):
         ema: the decay of the weights' moving average, in ``[0, 1)`` (0 acts with the
             trained weights themselves).
         seed: seeds the generator of the noise held per episode.
+        chunk: the actions predicted at once (the network's action input and output
+            are ``chunk * action_dim`` wide).
         observation_key: the entry read.
         action_key: the entry written.
 
@@ -213,10 +225,19 @@ class DiffusionPolicy(MultimodalPolicy):
         ddim_steps: int = 10,
         ema: float = 0.995,
         seed: int = 0,
+        chunk: int = 1,
         observation_key: str = keys.OBSERVATION,
         action_key: str = keys.ACTION,
     ) -> None:
         super().__init__(observation_spec, action_spec, observation_key=observation_key, action_key=action_key)
+        if chunk < 1:
+            raise ValueError(f"chunk must be at least 1, got {chunk}")
+        self.chunk = chunk
+        if chunk > 1:
+            # One diffusion over the whole chunk: the bounds repeat step by step.
+            self.act_dim *= chunk
+            self.register_buffer("center", self.center.repeat(chunk), persistent=False)
+            self.register_buffer("half_width", self.half_width.repeat(chunk), persistent=False)
         if diffusion_steps < 1:
             raise ValueError(f"diffusion_steps must be at least 1, got {diffusion_steps}")
         timesteps = ddim_timesteps(diffusion_steps, ddim_steps)
@@ -254,15 +275,19 @@ class DiffusionPolicy(MultimodalPolicy):
         action: torch.Tensor,
         timestep: torch.Tensor | None = None,
         noise: torch.Tensor | None = None,
+        pad: torch.Tensor | None = None,
     ) -> tuple[torch.Tensor, torch.Tensor]:
         """The noise-prediction error and, detached, the error of the clean action it implies.
 
         Args:
             observation: ``[*B, obs_dim]``, in the task's units.
-            action: ``[*B, d]``, in the bounds.
+            action: ``[*B, d]``, in the bounds (``d`` is ``chunk * action_dim``).
             timestep: ``[*B]`` integers in ``[0, diffusion_steps)``; drawn uniformly if ``None``.
             noise: ``[*B, d]``; drawn from ``N(0, I)`` if ``None`` (after the timesteps,
                 the order of ``DiffusionBCLoss``'s draws).
+            pad: ``[*B, chunk]``, True on the steps of a chunk whose label ran past the
+                end of its episode: they add nothing, and both terms are averaged over
+                the other steps; ``None``: every step counts.
 
         Returns:
             Two scalars: ``mean |eps - eps_theta(x_t, o, t)|^2`` over the batch and the
@@ -279,8 +304,17 @@ class DiffusionPolicy(MultimodalPolicy):
         predicted = self.predict_noise(noisy, obs, timestep)
         with torch.no_grad():
             clean = ((noisy - (1 - alpha_bar).sqrt() * predicted) / alpha_bar.sqrt()).clamp(-1.0, 1.0)
-            clean_error = ((clean - u).abs() * self.half_width).mean()
-        return (predicted - noise).pow(2).mean(), clean_error
+            clean_error = (clean - u).abs() * self.half_width
+        error = (predicted - noise).pow(2)
+        if pad is None:
+            return error.mean(), clean_error.mean()
+        return self.masked_mean(error, pad), self.masked_mean(clean_error, pad)
+
+    def masked_mean(self, values: torch.Tensor, pad: torch.Tensor) -> torch.Tensor:
+        """The mean of ``values [*B, chunk * action_dim]`` over the steps where ``pad [*B, chunk]`` is False."""
+        per_step = values.unflatten(-1, (self.chunk, -1)).mean(-1)
+        valid = ~pad
+        return torch.where(valid, per_step, torch.zeros((), dtype=per_step.dtype)).sum() / valid.sum()
 
     def ddim(self, obs: torch.Tensor, noise: torch.Tensor) -> torch.Tensor:
         """The unit-box action DDIM denoises from ``noise [*N, *B, d]`` at normalized ``obs [*B, obs_dim]``."""
@@ -306,6 +340,10 @@ class DiffusionPolicy(MultimodalPolicy):
         """
         return torch.randn(*obs.shape[:-1], self.act_dim, generator=self.generator).to(obs.device)
 
+    def reseed(self, seed: int) -> None:
+        """Restarts the generator of the held noise from ``seed``."""
+        self.generator.manual_seed(seed)
+
     # -- the moving average of the weights -----------------------------------------
     @torch.no_grad()
     def after_optimizer_step(self) -> None:
@@ -319,7 +357,7 @@ class DiffusionPolicy(MultimodalPolicy):
 
     def extra_repr(self) -> str:
         return (f"{super().extra_repr()}, diffusion_steps={self.diffusion_steps}, ddim_steps={self.ddim_steps}, "
-                f"ema={self.ema}")
+                f"ema={self.ema}" + (f", chunk={self.chunk}" if self.chunk > 1 else ""))
 
 
 def make_diffusion_policy(
@@ -332,6 +370,7 @@ def make_diffusion_policy(
     ddim_steps: int = 10,
     ema: float = 0.995,
     seed: int = 0,
+    chunk: int = 1,
     observation_key: str = keys.OBSERVATION,
     action_key: str = keys.ACTION,
 ) -> DiffusionPolicy:
@@ -348,6 +387,7 @@ def make_diffusion_policy(
         ddim_steps: the DDIM steps of acting, at most ``diffusion_steps``.
         ema: the decay of the acting weights' moving average, in ``[0, 1)``.
         seed: seeds the generator of the noise held per episode.
+        chunk: the actions predicted at once (see :class:`DiffusionPolicy`).
         observation_key: the entry read.
         action_key: the entry written.
 
@@ -363,7 +403,7 @@ def make_diffusion_policy(
         torch.Size([4, 2])
     """
     obs_dim, act_dim = int(observation_spec.shape[-1]), int(action_spec.shape[-1])
-    network = NoisePredictionNetwork(obs_dim, act_dim, num_cells=num_cells, activation=activation)
+    network = NoisePredictionNetwork(obs_dim, chunk * act_dim, num_cells=num_cells, activation=activation)
     return DiffusionPolicy(
         observation_spec,
         action_spec,
@@ -372,6 +412,7 @@ def make_diffusion_policy(
         ddim_steps=ddim_steps,
         ema=ema,
         seed=seed,
+        chunk=chunk,
         observation_key=observation_key,
         action_key=action_key,
     )
