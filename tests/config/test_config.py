@@ -35,7 +35,10 @@ def test_schema_fields_match_target_signature(schema):
     node = OmegaConf.structured(schema)
     target = hydra.utils.get_method(node._target_)
     params = inspect.signature(target).parameters
-    fields = {k: v for k, v in OmegaConf.to_container(node).items() if k not in ("_target_", "name")}
+    # The chunking options (chunk, execute, temporal_ensemble) configure the wrapper around
+    # the head: tests/config/test_schema_defaults.py checks them against make_chunked_policy.
+    bookkeeping = ("_target_", "name", "execute", "temporal_ensemble")
+    fields = {k: v for k, v in OmegaConf.to_container(node).items() if k not in bookkeeping}
     for name, default in fields.items():
         assert name in params, f"{schema.__name__}.{name} is not an argument of {node._target_}"
         expected = params[name].default
@@ -82,8 +85,15 @@ def test_validation_messages(override, message):
 def test_instantiate_policy(policy):
     cfg = _compose(f"policy={policy}", "policy.num_cells=[32]")
     env = make_env("cartpole_swingup")
-    actor = instantiate(cfg.policy, observation_spec=env.observation_spec["observation"], action_spec=env.action_spec)
+    # The policy node also holds the chunking options, which the one builder of a run's
+    # policy (build_policy) takes off before it instantiates the head's factory.
+    from torchrl_il.policies.backbones import build_policy
+
+    actor = build_policy(cfg.policy, env.observation_spec["observation"], env.action_spec)
     assert sum(p.numel() for p in actor.parameters()) > 0
+    assert type(actor) is type(instantiate(OmegaConf.masked_copy(cfg.policy, ["_target_", "name", "num_cells"]),
+                                           observation_spec=env.observation_spec["observation"],
+                                           action_spec=env.action_spec))
 
 
 @pytest.mark.parametrize("experiment", ["interactive", "imperfect", "compounding"])

@@ -42,9 +42,15 @@ def test_every_head_has_a_schema():
 
 @pytest.mark.parametrize("schema", POLICY_SCHEMAS, ids=lambda s: s.__name__)
 def test_policy_schema_defaults_are_the_factory_defaults(schema):
+    from torchrl_il.policies import make_chunked_policy
+    from torchrl_il.policies.chunking import CHUNK_OPTIONS
+
     defaults = _defaults(schema)
     factory = resolve_target(defaults.pop("_target_"))
     defaults.pop("name")
+    # The chunking options are the wrapper's (make_chunked_policy's), with its defaults.
+    chunking = {k: defaults.pop(k) for k in CHUNK_OPTIONS}
+    assert chunking == {k: _signature_defaults(make_chunked_policy)[k] for k in CHUNK_OPTIONS}
     taken = _signature_defaults(factory)
     missing = sorted(set(defaults) - set(taken))
     assert not missing, f"{schema.__name__} sets options its factory does not take: {missing}"

@@ -23,6 +23,7 @@ from torchrl_il import keys
 from torchrl_il.collectors.gates import Gate
 from torchrl_il.envs.registry import action_bounds
 from torchrl_il.policies.mode_function import deterministic_action_fn
+from torchrl_il.policies.seeding import reseed_hooks
 
 __all__ = ["MIXTURE_STATE", "MixturePolicy", "add_primers"]
 
@@ -61,7 +62,9 @@ class MixturePolicy(TensorDictModuleBase):
     ``"learner_action"``, the executed ``"action"`` and a boolean ``"expert_acted"``.
     The learner steps on every observation, also when the expert acts, so that a
     recurrent learner's hidden state follows the whole trajectory; a stateful
-    expert likewise keeps its own state per environment.
+    expert likewise keeps its own state per environment. A learner that executes
+    action chunks (:class:`~torchrl_il.policies.ActionChunkPolicy`) has its stored
+    chunk marked stale wherever the expert acted, so it plans afresh at its next step.
 
     Who acts:
 
@@ -143,6 +146,9 @@ class MixturePolicy(TensorDictModuleBase):
         self.register_buffer("high", high, persistent=False)
         self.register_buffer("expert_noise", torch.as_tensor(expert_noise, dtype=torch.float32).clone(),
                              persistent=False)
+        # A learner that executes action chunks plans afresh after a step someone else acted on.
+        self._replan_where = [module.replan_where for module in learner.modules()
+                              if callable(getattr(module, "replan_where", None))]
         learner_in = [k for k in learner.in_keys if k not in (keys.ACTION,)]
         self.in_keys = list(dict.fromkeys([*expert.in_keys, *learner_in, keys.IS_INIT, *self._state_keys()]))
         learner_out = [k for k in learner.out_keys if k != keys.ACTION]
@@ -156,9 +162,10 @@ class MixturePolicy(TensorDictModuleBase):
 
     @property
     def draws_random(self) -> bool:
-        """Whether a step draws random numbers (the coin, DART's noise or a sampling learner)."""
+        """Whether a step draws random numbers (the coin, DART's noise, a sampling learner, or a
+        learner with a generator of its own, as the diffusion head's held noise)."""
         return (self.gate is None or bool((self.expert_noise > 0).any())
-                or self._interaction != InteractionType.DETERMINISTIC)
+                or self._interaction != InteractionType.DETERMINISTIC or bool(reseed_hooks(self.learner)))
 
     def _state_keys(self) -> list[tuple[str, str]]:
         if self.gate is not None:
@@ -220,5 +227,7 @@ class MixturePolicy(TensorDictModuleBase):
         action = torch.where(expert_acts, executed_expert, learner_action)
         tensordict.set(keys.ACTION, action)
         tensordict.set(keys.EXPERT_ACTED, expert_acts)
+        for replan_where in self._replan_where:
+            replan_where(tensordict, expert_acts)
         return tensordict
 

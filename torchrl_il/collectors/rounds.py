@@ -22,11 +22,13 @@ from torchrl_il import keys
 from torchrl_il.collectors.mixture import MixturePolicy, add_primers
 from torchrl_il.collectors.rollouts import collect_rollouts
 from torchrl_il.envs import EnvPool
+from torchrl_il.policies.seeding import reseed
 
 __all__ = [
     "CORRECTIVE_STREAM",
     "HELD_OUT_SEED",
     "HELD_OUT_STREAM",
+    "LEARNER_STREAM",
     "LabellingStrategy",
     "MIXTURE_STREAM",
     "RoundContext",
@@ -52,6 +54,9 @@ HELD_OUT_STREAM = 5
 #: Held-out episodes of a round run on task seeds from the round's seed plus this, far
 #: from its batches (a round's seeds span 10000).
 HELD_OUT_SEED = 5000
+#: The learner's own generators (the diffusion head's held noise), restarted for each
+#: batch of episodes from the batch's first task seed plus this.
+LEARNER_STREAM = 6
 
 
 @dataclass
@@ -143,8 +148,14 @@ class RoundContext:
                              **kwargs)
 
     def rollouts(self, policy: TensorDictModuleBase, batch: int = 0) -> TensorDictBase:
-        """Batch ``batch`` of the round's episodes: :func:`collect_rollouts` of ``policy``."""
+        """Batch ``batch`` of the round's episodes: :func:`collect_rollouts` of ``policy``.
+
+        The generators the policy keeps of its own (a diffusion learner's held noise)
+        restart from the batch's seed (:data:`LEARNER_STREAM`), so a resumed round draws
+        what the killed one drew.
+        """
         seed = self.batch_seed(batch)
+        reseed(policy, seed + LEARNER_STREAM)
         env = self._env(seed, min(self.num_envs, self.episodes)) if self.workers == 0 else self.task
         with torch.no_grad():
             return collect_rollouts(
@@ -159,6 +170,7 @@ class RoundContext:
         round uses, so they can measure a learner on states it was not trained on.
         """
         seed = self.seed + HELD_OUT_SEED
+        reseed(policy, seed + LEARNER_STREAM)
         with torch.no_grad():
             return collect_rollouts(self._env(seed, min(self.num_envs, episodes)), policy, episodes,
                                     episode_steps=self.episode_steps, seed=seed, num_envs=self.num_envs)

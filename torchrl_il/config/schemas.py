@@ -140,12 +140,35 @@ class ExpertConfig:
 
 @dataclass
 class PolicyConfig:
-    """A policy head over an MLP; ``_target_`` is its factory."""
+    """A policy head over an MLP; ``_target_`` is its factory.
+
+    ``chunk``, ``execute`` and ``temporal_ensemble`` are not the factory's: they
+    configure the action chunks (:func:`~torchrl_il.policies.make_chunked_policy`).
+    ``chunk = k > 1`` (``gaussian``, ``deterministic``, ``diffusion``) makes the head
+    predict the next ``k`` actions; they are executed by receding horizon, ``execute``
+    of them before planning again (unset: all ``k``), or, with ``temporal_ensemble =
+    m``, by ACT's temporal ensembling (a chunk planned at every step; never beside
+    ``execute``).
+    """
 
     _target_: str = MISSING
     name: str = MISSING
     num_cells: list[int] = field(default_factory=lambda: [256, 256])
     activation: str = "relu"
+    chunk: int = 1
+    execute: int | None = None
+    temporal_ensemble: float | None = None
+
+    @staticmethod
+    def check(node: Any) -> None:
+        """Refuses chunking options that do not go together, and chunks for a head that cannot predict them."""
+        from torchrl_il.policies.chunking import check_chunking  # the stack loads when a config is checked
+
+        try:
+            check_chunking(node.get("name"), node.get("chunk", 1), node.get("execute"), node.get("temporal_ensemble"),
+                           prefix="policy.")
+        except ValueError as err:
+            raise ConfigError(str(err)) from None
 
 
 @dataclass
@@ -226,7 +249,9 @@ class DiffusionPolicyConfig(PolicyConfig):
 
     @staticmethod
     def check(node: Any) -> None:
-        """Refuses fewer than one diffusion step, DDIM steps outside [1, diffusion_steps], a decay outside [0, 1)."""
+        """Refuses fewer than one diffusion step, DDIM steps outside [1, diffusion_steps], a decay outside [0, 1),
+        and what :meth:`PolicyConfig.check` refuses."""
+        PolicyConfig.check(node)
         steps = node.get("diffusion_steps")
         if steps is not None and steps < 1:
             raise ConfigError(f"policy.diffusion_steps must be at least 1, got {steps}")

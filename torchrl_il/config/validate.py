@@ -182,7 +182,7 @@ def _check_groups(cfg: DictConfig) -> None:
 
 
 def _check_across_groups(cfg: DictConfig) -> None:
-    """The rules that tie two groups together: what a backbone needs of the algorithm and the loss."""
+    """The rules that tie two groups together: what a backbone or action chunks need of the algorithm and the loss."""
     backbone = OmegaConf.select(cfg, "backbone.name")
     if OmegaConf.select(cfg, "loss.action_dropout") and not OmegaConf.select(cfg, "backbone.previous_action"):
         raise ConfigError("loss.action_dropout needs backbone.previous_action=true")
@@ -195,6 +195,13 @@ def _check_across_groups(cfg: DictConfig) -> None:
             f"backbone={backbone} (history, recurrence or the previous action) needs whole episodes in the "
             f"dataset, and algo={cfg.algo.name} stores single labelled steps; use algo=bc, dagger or dart"
         )
+    chunk = OmegaConf.select(cfg, "policy.chunk", default=1) or 1
+    if chunk > 1 and gate in ("ensemble", "ensemble_dagger"):
+        raise ConfigError(f"policy.chunk={chunk} is not available with algo.gate={gate} (an ensemble's members "
+                          "do not carry a chunk from step to step); use policy.chunk=1")
+    if chunk > 1 and cfg.algo.name == "gail":
+        raise ConfigError(f"policy.chunk={chunk} is not available with algo=gail (its actor is a one-step "
+                          "Gaussian); use policy.chunk=1")
     if cfg.algo.name == "gail" and cfg.algo.frames_per_batch % cfg.env.num_envs:
         raise ConfigError(f"algo.frames_per_batch ({cfg.algo.frames_per_batch}) must be a multiple of "
                           f"env.num_envs ({cfg.env.num_envs})")

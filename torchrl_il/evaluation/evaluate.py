@@ -19,6 +19,7 @@ from torchrl.envs import EnvBase
 from torchrl_il import keys
 from torchrl_il.envs import EnvSource, action_bounds, as_env, get_task
 from torchrl_il.policies.mode_function import deterministic_action_fn
+from torchrl_il.policies.seeding import reseed
 
 __all__ = [
     "INTERACTIONS",
@@ -217,6 +218,9 @@ def labelled_rollout(
     if episodes is not None and episodes != _episodes_of(env):
         raise ValueError(f"episodes={episodes}, but the environment runs {_episodes_of(env)} side by side "
                          "(one episode per environment of its batch)")
+    # A policy's own generators (the diffusion head's held noise) restart from the evaluation
+    # seed: the same weights on the same seeds give the same episodes.
+    reseed(policy, seed)
     modules = [policy] if expert is None else [policy, expert]
     for module in modules:
         primer = getattr(module, "make_primer", lambda: None)()
@@ -285,7 +289,10 @@ def evaluate(
             and ``outcomes`` are ``None``).
         episodes: how many episodes: 10 by default with a task name; an environment
             runs one per environment of its batch (``episodes``, if given, must agree).
-        seed: with a task name, the first seed.
+        seed: with a task name, the first seed; also the seed every generator the
+            policy keeps of its own restarts from (:func:`~torchrl_il.policies.reseed`:
+            the diffusion head's held noise), so that two evaluations of the same
+            weights on the same seeds are the same.
         expert: the expert to compare against, or ``None``.
         tolerance: the disagreement threshold, a fraction of the action range.
         max_steps: the episode length cap.
