@@ -243,3 +243,43 @@ def test_ensemble_dagger_gate_fires_on_spread_or_discrepancy():
     # gaps 0.05, 0.05, 0.25, 0.25 of the range; spreads under and over 0.05
     fires = EnsembleDAggerGate(threshold=0.1, spread_threshold=0.05)(td, low, high).squeeze(-1)
     assert fires.tolist() == [False, True, True, True]
+
+
+@pytest.mark.parametrize("rule", [{"execute": 3}, {"temporal_ensemble": 0.3}])
+def test_a_chunked_learner_replans_after_the_expert_acted(parts, rule):
+    """Wherever the expert's action was executed, the learner's next step plans a new chunk."""
+    from torchrl_il.policies.chunking import CHUNK_COUNT, CHUNK_STEP
+
+    spec, expert, _ = parts
+    torch.manual_seed(0)
+    learner = make_policy("deterministic", Unbounded(shape=(5,)), spec, num_cells=[16], chunk=4, **rule)
+    policy = MixturePolicy(expert, learner, action_spec=spec, beta=0.3, generator=torch.Generator().manual_seed(2))
+    td = _rollout(policy, num_envs=4, steps=60, episode_steps=25)
+    acted = td.get(keys.EXPERT_ACTED).squeeze(-1)
+    is_init = td.get(keys.IS_INIT).squeeze(-1)
+    assert 0 < int(acted.sum()) < acted.numel()
+    if "execute" in rule:
+        # The index of the next action to execute, after each step: 1 right after a plan.
+        after = td.get((keys.NEXT, *CHUNK_STEP)).squeeze(-1)
+        before = torch.cat([torch.zeros_like(after[:, :1]), after[:, :-1]], 1)
+        # After an expert step the stored chunk counts as executed (the next step must plan).
+        assert bool((after[acted] == 3).all())
+        planned = is_init | (before >= 3)
+        learner_after = after[~acted]
+        assert torch.equal(learner_after, torch.where(planned, 1, before + 1)[~acted])
+        # A step after an expert step plans: its learner action is the new chunk's first.
+        follows_expert = torch.zeros_like(acted)
+        follows_expert[:, 1:] = acted[:, :-1] & ~is_init[:, 1:]
+        assert bool(follows_expert.any()) and bool(planned[follows_expert].all())
+    else:
+        count = td.get((keys.NEXT, *CHUNK_COUNT)).squeeze(-1)
+        assert bool((count[acted] == 0).all())  # the past predictions are dropped
+        previous = torch.cat([torch.zeros_like(count[:, :1]), count[:, :-1]], 1)
+        expected = torch.where(is_init, 1, (previous + 1).clamp(max=4))
+        assert torch.equal(count[~acted], expected[~acted])
+    # The learner's action after an expert step is its fresh plan's first action.
+    with torch.no_grad():
+        fresh = learner.head(td.select(keys.OBSERVATION).clone()).get(keys.ACTION_CHUNK)[..., 0, :]
+    follows_expert = torch.zeros_like(acted)
+    follows_expert[:, 1:] = acted[:, :-1]
+    torch.testing.assert_close(td.get(keys.LEARNER_ACTION)[follows_expert], fresh[follows_expert])

@@ -6,7 +6,7 @@ from tensordict import TensorDict
 from torchrl.data import Unbounded
 
 from torchrl_il import keys
-from torchrl_il.collectors import EnsembleGate, ExpertGate, GatedTakeovers, RoundContext
+from torchrl_il.collectors import EnsembleGate, ExpertGate, GatedTakeovers, RoundContext, collect_rollouts
 from torchrl_il.envs import EnvPool, make_env
 from torchrl_il.experts import make_expert
 from torchrl_il.policies import EnsemblePolicy, make_policy
@@ -104,3 +104,22 @@ def test_the_probe_tells_rows_apart(parts):
         keys.EXPERT_ACTION], in_keys=[keys.OBSERVATION], out_keys=[keys.ACTION])
     assert acts_block_by_block(RoundContext(**{**context.__dict__, "learner": alone}).mixture(
         gate=ExpertGate(0.3)), env, 2)
+
+
+def test_a_diffusion_learner_draws_the_same_noise_in_a_repeated_round(parts):
+    """Its held noise restarts from the batch's seed: a resumed round replays the killed one."""
+    spec, expert, _ = parts
+    torch.manual_seed(0)
+    learner = make_policy("diffusion", Unbounded(shape=(5,)), spec, num_cells=[16], ddim_steps=2)
+    context = RoundContext(index=0, seed=20, task=TASK, expert=expert, learner=learner, action_spec=spec,
+                           labels=60, episode_steps=30, episodes=2, num_envs=2)
+    policy = context.mixture(gate=ExpertGate(0.3))
+    assert context.side_by_side(policy) == 1  # the learner draws from its own generator
+    first = context.rollouts(policy, 0)
+    learner.initial_latent(torch.zeros(7, 5))  # the generator moves on, as another episode would
+    _same(context.rollouts(policy, 0), first)
+    # The noise matters: the same batch from other noise acts otherwise.
+    learner.reseed(99)
+    with torch.no_grad():
+        moved = collect_rollouts(TASK, policy, 2, episode_steps=30, seed=20, num_envs=2)
+    assert not torch.equal(moved.get(keys.LEARNER_ACTION), first.get(keys.LEARNER_ACTION))

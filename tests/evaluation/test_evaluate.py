@@ -121,3 +121,34 @@ def test_a_generator_policy_draws_as_in_env_rollout(with_expert):
                         max_steps=40)
     for key in (keys.ACTION, (keys.NEXT, keys.OBSERVATION)) + ((keys.EXPERT_ACTION,) if with_expert else ()):
         assert torch.equal(data.get(key), reference.get(key)), key
+
+
+def test_two_evaluations_of_a_diffusion_policy_are_the_same():
+    """Its held noise restarts from the evaluation seed: the same weights on the same seeds, the same returns."""
+    from torchrl_il.evaluation import labelled_rollout
+    from torchrl_il.policies import make_policy, reseed
+
+    task = "point_mass_obstacle"
+    env = make_env(task)
+    torch.manual_seed(0)
+    policy = make_policy("diffusion", env.observation_spec[keys.OBSERVATION], env.action_spec, num_cells=[16],
+                         ddim_steps=2)
+    first = evaluate(policy, task, episodes=3, seed=2, max_steps=60)
+    # The generator went on drawing for those episodes; the next evaluation restarts it.
+    second = evaluate(policy, task, episodes=3, seed=2, max_steps=60)
+    assert second.returns == first.returns
+    chunked = make_policy("diffusion", env.observation_spec[keys.OBSERVATION], env.action_spec, num_cells=[16],
+                          ddim_steps=2, chunk=3)
+    a, _ = labelled_rollout(chunked, task, episodes=2, seed=2, max_steps=20)
+    b, _ = labelled_rollout(chunked, task, episodes=2, seed=2, max_steps=20)
+    assert torch.equal(a.get(keys.ACTION), b.get(keys.ACTION))
+    # And the noise matters: the same episodes from another noise act otherwise.
+    from torchrl_il.evaluation.evaluate import LabelledPolicy, _side_by_side
+
+    def episodes(seed):
+        reseed(policy, seed)
+        batch = make_env(task, seed=2, num_envs=3).append_transform(policy.make_primer())
+        return _side_by_side(batch, LabelledPolicy(policy), 60).get(keys.ACTION)
+
+    assert torch.equal(episodes(2), labelled_rollout(policy, task, episodes=3, seed=2, max_steps=60)[0][keys.ACTION])
+    assert not torch.equal(episodes(7), episodes(2))
