@@ -19,7 +19,7 @@ from torchrl_il.data.sources import CORRECTIVE, DEMONSTRATION, ROLLOUT, TAKEOVER
 from torchrl_il.experiment import run
 from torchrl_il.experts import make_expert
 from torchrl_il.envs import make_env
-from torchrl_il.policies import POLICIES
+from torchrl_il.policies import CHUNK_HEADS, POLICIES
 from torchrl_il.runs import IDENTITY_FILE, RunIdentityError
 
 register_configs()
@@ -164,7 +164,20 @@ def test_ensemble_dagger_labels_every_step_and_gates_on_spread_or_discrepancy(tm
 
 @pytest.mark.parametrize("policy", sorted(POLICIES))
 def test_one_round_dagger_contract(tmp_path, policy):
-    res = run(_cfg("env=point_mass_easy", "algo=dagger", f"policy={policy}", "algo.rounds=1"), tmp_path)
+    _one_round_dagger(tmp_path, policy)
+
+
+@pytest.mark.parametrize("rule", ["policy.execute=2", "policy.temporal_ensemble=0.2"])
+@pytest.mark.parametrize("policy", CHUNK_HEADS)
+def test_one_round_dagger_contract_with_action_chunks(tmp_path, policy, rule):
+    res = _one_round_dagger(tmp_path, policy, "policy.chunk=4", rule)
+    assert res["config"]["policy"]["chunk"] == 4
+    state = torch.load(tmp_path / "checkpoint.pt", weights_only=True)["policy"]
+    assert all(name.startswith("head.") for name in state)  # the ActionChunkPolicy's head was trained
+
+
+def _one_round_dagger(tmp_path, policy, *overrides):
+    res = run(_cfg("env=point_mass_easy", "algo=dagger", f"policy={policy}", "algo.rounds=1", *overrides), tmp_path)
     saved = json.loads((tmp_path / "results.json").read_text())
     assert saved["algo"] == "dagger" and saved["policy"] == policy
     assert len(saved["rounds"]) == 1
@@ -177,6 +190,7 @@ def test_one_round_dagger_contract(tmp_path, policy):
     assert saved_policy.keys() == final_policy.keys()
     assert all(torch.equal(saved_policy[k], final_policy[k]) for k in saved_policy)
     assert res["eval"] == saved["eval"]
+    return saved
 
 
 def _train(run_dir: Path, *args):
