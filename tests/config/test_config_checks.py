@@ -162,3 +162,38 @@ def test_sac_settings_refuse_non_finite_floats(name):
 
     with pytest.raises(ValueError, match=f"^sac.{name} must be a finite number, got nan$"):
         SACSettings(**{name: float("nan")})
+
+
+@pytest.mark.parametrize("overrides, message", [
+    (["policy=mog", "policy.chunk=4"], "policy.chunk=4 is not available with policy=mog; the heads that take "
+                                       "action chunks: gaussian, deterministic, diffusion"),
+    (["policy.chunk=0"], "policy.chunk must be an integer of at least 1, got 0"),
+    (["policy.chunk=4", "policy.execute=5"], "policy.execute must be in [1, policy.chunk=4], got 5"),
+    (["policy.execute=2"], "policy.execute must be in [1, policy.chunk=1], got 2"),
+    (["policy=diffusion", "policy.chunk=4", "policy.execute=2", "policy.temporal_ensemble=0.1"],
+     "policy.temporal_ensemble plans at every step; it cannot be set beside policy.execute=2 (unset one of them)"),
+    (["policy.chunk=4", "policy.temporal_ensemble=-0.5"], "policy.temporal_ensemble must be at least 0, got -0.5"),
+    (["policy.temporal_ensemble=0.1"], "policy.temporal_ensemble needs policy.chunk above 1 (a chunk of one "
+                                       "action has nothing to ensemble)"),
+    (["algo=hg_dagger_ensemble", "algo.ensemble_size=2", "policy.chunk=4"],
+     "policy.chunk=4 is not available with algo.gate=ensemble (an ensemble's members do not carry a chunk from "
+     "step to step); use policy.chunk=1"),
+    (["algo=gail", "policy.chunk=4"], "policy.chunk=4 is not available with algo=gail (its actor is a one-step "
+                                      "Gaussian); use policy.chunk=1"),
+])
+def test_chunking_options_are_checked_in_one_line(overrides, message):
+    with pytest.raises(ConfigError) as err:
+        validate(_compose(*overrides))
+    assert str(err.value) == message
+
+
+@pytest.mark.parametrize("overrides", [
+    [],
+    ["policy.chunk=4"],
+    ["policy=deterministic", "policy.chunk=8", "policy.execute=1"],
+    ["policy=diffusion", "policy.chunk=4", "policy.temporal_ensemble=0.0"],
+    ["policy=mog", "policy.chunk=1", "policy.execute=1"],
+    ["algo=dagger", "policy.chunk=4", "backbone=history"],
+])
+def test_chunking_options_that_go_together_pass(overrides):
+    validate(_compose(*overrides))

@@ -215,3 +215,11 @@ def test_bad_chunking_options_are_refused_in_one_line(args, message):
     with pytest.raises(ValueError, match=message):
         make_policy(args[0], OBS, ACT, chunk=args[1], execute=(args + (None,))[2],
                     temporal_ensemble=(args + (None, None))[3])
+
+
+def test_an_ensemble_of_chunked_members_is_refused():
+    from torchrl_il.policies import EnsemblePolicy
+
+    members = [make_policy("deterministic", OBS, ACT, chunk=2, num_cells=(8,)) for _ in range(2)]
+    with pytest.raises(ValueError, match=r"an ensemble's members cannot execute action chunks \(policy.chunk > 1\)"):
+        EnsemblePolicy(members, action_spec=ACT)
