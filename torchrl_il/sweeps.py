@@ -39,6 +39,7 @@ from torchrl_il.run_dir import CONFIG_FILE, RESULTS_FILE, STATUS_FILE, RunDir, r
 
 __all__ = [
     "IGNORED_KEYS",
+    "NEUTRAL_KEYS",
     "Job",
     "NoFinishedRunError",
     "BUDGET_KEYS",
@@ -64,6 +65,10 @@ log = logging.getLogger(__name__)
 
 #: config keys that do not change a run's results: left out of its ``config_hash``
 IGNORED_KEYS = ("logger", "train.progress", "train.threads")
+#: config keys added after runs were recorded, with the value at which a run is what it was
+#: before the key existed: left out at that value, so that a sweep started before they were
+#: added still skips its finished jobs (the action chunks, ``docs/policies.md``)
+NEUTRAL_KEYS = {"policy.chunk": 1, "policy.execute": None, "policy.temporal_ensemble": None}
 #: budget keys an algorithm that resumes may raise on a finished run: it continues from its saved state
 BUDGET_KEYS = ("algo.rounds", "algo.env_steps")
 #: the saved state from which interactive runs (rounds) and GAIL runs (checkpoint) resume
@@ -92,12 +97,25 @@ def _drop(tree: dict, dotted: str) -> None:
     tree.pop(last, None)
 
 
+def _drop_if(tree: dict, dotted: str, value: Any) -> None:
+    *parents, last = dotted.split(".")
+    for part in parents:
+        tree = tree.get(part)
+        if not isinstance(tree, dict):
+            return
+    if last in tree and tree[last] == value:
+        del tree[last]
+
+
 def result_config(cfg: DictConfig | dict) -> dict:
-    """The resolved config, as plain JSON values, without :data:`IGNORED_KEYS`."""
+    """The resolved config, as plain JSON values, without :data:`IGNORED_KEYS` nor the
+    :data:`NEUTRAL_KEYS` at their neutral value."""
     tree = OmegaConf.to_container(cfg, resolve=True) if isinstance(cfg, DictConfig) else cfg
     tree = json.loads(json.dumps(json_safe(tree)))  # a fresh copy, in the form results.json holds
     for dotted in IGNORED_KEYS:
         _drop(tree, dotted)
+    for dotted, value in NEUTRAL_KEYS.items():
+        _drop_if(tree, dotted, value)
     return tree
 
 

@@ -180,6 +180,9 @@ def test_sac_settings_refuse_non_finite_floats(name):
      "step to step); use policy.chunk=1"),
     (["algo=gail", "policy.chunk=4"], "policy.chunk=4 is not available with algo=gail (its actor is a one-step "
                                       "Gaussian); use policy.chunk=1"),
+    (["algo=bc_corrective", "policy.chunk=4"], "policy.chunk=4 needs the steps that follow each labelled state, "
+                                               "and algo=bc_corrective labels perturbed states that no trajectory "
+                                               "continues; use policy.chunk=1"),
 ])
 def test_chunking_options_are_checked_in_one_line(overrides, message):
     with pytest.raises(ConfigError) as err:

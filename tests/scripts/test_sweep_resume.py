@@ -146,6 +146,16 @@ def test_config_hash_leaves_out_what_does_not_change_the_result():
     assert differing_keys(base, OmegaConf.merge(base, {"seed": 1, "train": {"lr": 2e-3}})) == ["seed", "train.lr"]
 
 
+def test_keys_added_at_their_neutral_value_leave_the_hash_of_older_runs():
+    """A run recorded before the chunking options existed is the same config as one at chunk=1."""
+    before = OmegaConf.merge(_cfg(), {"policy": {"name": "gaussian", "num_cells": [32]}})
+    now = OmegaConf.merge(before, {"policy": {"chunk": 1, "execute": None, "temporal_ensemble": None}})
+    assert config_hash(now) == config_hash(before) and differing_keys(before, now) == []
+    chunked = OmegaConf.merge(now, {"policy": {"chunk": 4, "temporal_ensemble": 0.1}})
+    assert config_hash(chunked) != config_hash(before)
+    assert differing_keys(before, chunked) == ["policy.chunk", "policy.temporal_ensemble"]
+
+
 def test_a_folder_with_another_configs_results_is_refused(tmp_path):
     cfg = _cfg()
     (tmp_path / "results.json").write_text(json.dumps({"config_hash": config_hash(cfg),

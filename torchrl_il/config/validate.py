@@ -199,6 +199,10 @@ def _check_across_groups(cfg: DictConfig) -> None:
     if chunk > 1 and gate in ("ensemble", "ensemble_dagger"):
         raise ConfigError(f"policy.chunk={chunk} is not available with algo.gate={gate} (an ensemble's members "
                           "do not carry a chunk from step to step); use policy.chunk=1")
+    if chunk > 1 and cfg.algo.name == "bc_corrective":
+        raise ConfigError(f"policy.chunk={chunk} needs the steps that follow each labelled state, and "
+                          "algo=bc_corrective labels perturbed states that no trajectory continues; use "
+                          "policy.chunk=1")
     if chunk > 1 and cfg.algo.name == "gail":
         raise ConfigError(f"policy.chunk={chunk} is not available with algo=gail (its actor is a one-step "
                           "Gaussian); use policy.chunk=1")
