@@ -12,10 +12,10 @@ from torchrl.data import TensorSpec, Unbounded
 
 from torchrl_il.envs.registry import angle_dims, velocity_dims
 from torchrl_il.instantiate import instantiate
-from torchrl_il.policies.chunking import CHUNK_OPTIONS, make_chunked_policy
 from torchrl_il.policies.backbones.inputs import LearnerInputs
 from torchrl_il.policies.backbones.recurrent import RecurrentBackbone
 from torchrl_il.policies.backbones.window import FEATURES, WindowBackbone
+from torchrl_il.policies.chunking import CHUNK_OPTIONS, make_chunked_policy
 from torchrl_il.policies.networks import fit_input_normalizers
 
 __all__ = ["ANGLES", "BACKBONES", "OBSERVATIONS", "BackbonePolicy", "build_policy", "make_backbone", "policy_from_config"]
@@ -152,7 +152,7 @@ def build_policy(
         head = OmegaConf.create(dict(head))
     # The chunking options configure the wrapper around the head, not the head's factory.
     chunking = {key: head[key] for key in CHUNK_OPTIONS if head.get(key) is not None}
-    if chunking:
+    if any(key in head for key in CHUNK_OPTIONS):
         head = OmegaConf.create({key: value for key, value in OmegaConf.to_container(head, resolve=True).items()
                                  if key not in CHUNK_OPTIONS})
 
