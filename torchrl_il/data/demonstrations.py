@@ -173,17 +173,26 @@ def read_metadata(path: str | Path, *, required: tuple[str, ...] = REQUIRED_FIEL
 
 
 def check_fits(metadata: dict, path: Path, *, task: str | None = None, env: EnvBase | None = None) -> None:
-    """Refuses a dataset from another task, or whose specs differ from ``env``'s."""
-    if task is not None and metadata.get("task") != task:
+    """Refuses a dataset from another task, or whose specs differ from ``env``'s.
+
+    A dataset converted from another format (``"converted_from"``) that does not name
+    its task, or lacks a spec (a LeRobot dataset has no action bounds), is checked on
+    what it has.
+    """
+    converted = "converted_from" in metadata
+    source = metadata["converted_from"].get("path", path) if converted else path
+    if task is not None and metadata.get("task") != task and not (converted and metadata.get("task") is None):
         raise DatasetMismatchError(
-            f"dataset {path} was collected on task {metadata.get('task')!r}, not {task!r}"
+            f"dataset {source} was collected on task {metadata.get('task')!r}, not {task!r}"
         )
     if env is not None:
         expected = spec_summary(env)
         for name, value in expected.items():
+            if converted and name not in metadata.get("specs", {}):
+                continue
             if metadata.get("specs", {}).get(name) != value:
                 raise DatasetMismatchError(
-                    f"dataset {path} has {name}={metadata.get('specs', {}).get(name)}, "
+                    f"dataset {source} has {name}={metadata.get('specs', {}).get(name)}, "
                     f"the task has {value}"
                 )
 
@@ -292,18 +301,23 @@ def _check_episodes(episode: torch.Tensor, count: int, file: Path, first: int | 
         raise DatasetError(f"{where}: episode ids run from {low} to {high}, expected {start} to {start + count - 1}")
 
 
-def load_demonstrations(path: str | Path, *, task: str | None = None, env: EnvBase | None = None) -> DemoDataset:
+def load_demonstrations(path: str | Path, *, task: str | None = None, env: EnvBase | None = None,
+                        format: str = "auto") -> DemoDataset:  # noqa: A002 - the data.format option
     """Reads a dataset folder, checks that it is intact and that it fits the task.
 
     Nothing in the folder is unpickled: format 2 holds raw tensor files and JSON,
     and a format-1 folder (TorchRL's replay-buffer layout) is read from its
     memory-mapped files and JSON, leaving its pickles unopened. Files are opened
-    read-only and never changed.
+    read-only and never changed. A Minari dataset or LeRobot v3 folder is converted
+    once into this form (cached, :mod:`~torchrl_il.data.interchange`) and checked
+    the same way.
 
     Args:
-        path: a folder written by :func:`save_demonstrations` (``scripts/collect_demos.py``).
+        path: a folder written by :func:`save_demonstrations` (``scripts/collect_demos.py``),
+            a Minari dataset folder or a LeRobot v3 folder.
         task: refuse the dataset unless it was collected on this task.
         env: refuse the dataset unless its observation and action specs match this env's.
+        format: ``"auto"`` (recognise the folder), ``"native"``, ``"minari"`` or ``"lerobot"``.
 
     Raises:
         DatasetMismatchError: the dataset's task or specs differ, with both named.
@@ -311,7 +325,17 @@ def load_demonstrations(path: str | Path, *, task: str | None = None, env: EnvBa
             metadata (one line naming the file, the key and the cause).
         FileNotFoundError: not a dataset folder.
     """
+    from torchrl_il.data.interchange import FORMATS, detect_format, load_converted
+
     path = Path(path)
+    if format not in FORMATS:
+        raise ValueError(f"data.format={format!r} is not one of {', '.join(FORMATS)}")
+    if format == "auto":
+        format = detect_format(path)
+    if format != "native":
+        if not path.is_dir():
+            raise FileNotFoundError(f"{format} dataset {path} does not exist or is not a folder")
+        return load_converted(path, format, task=task, env=env)
     metadata = read_metadata(path)
     check_fits(metadata, path, task=task, env=env)
     if metadata["transitions"] == 0:
