@@ -15,7 +15,7 @@ from omegaconf import DictConfig
 # runs (torch, TorchRL, dm-control) is imported when a job starts.
 from torchrl_il.config import register_configs
 
-__all__ = ["collect_entry", "error_line", "fail", "hydra_entry", "register_configs", "train_expert_entry"]
+__all__ = ["collect_entry", "error_line", "export_entry", "fail", "hydra_entry", "register_configs", "train_expert_entry"]
 
 log = logging.getLogger("torchrl_il")
 
@@ -140,6 +140,27 @@ def collect_entry(cfg: DictConfig) -> None:
         "wrote %s: %d episodes, %d transitions, expert return %.1f",
         path, dataset.num_episodes, len(dataset), dataset.metadata["return_mean"],
     )
+
+
+def export_entry(src: str | Path, fmt: str, out: str | Path) -> Path:
+    """Writes the project dataset ``src`` as a Minari or LeRobot v3 dataset ``out`` (``scripts/export_dataset.py``).
+
+    Errors of the input are one line on stderr and exit status 2.
+    """
+    from torchrl_il.data.interchange import export_dataset
+    from torchrl_il.runs import check_output_dir
+
+    try:
+        if Path(out).exists():
+            raise FileExistsError(f"{out} already exists; remove it or choose another --out")
+        check_output_dir(out, label="--out ")
+        path = export_dataset(src, fmt, out)
+    except EXPLAINED_ERRORS as err:
+        if _full_error():
+            raise
+        fail(error_line(err))
+    log.info("wrote %s (%s) from %s", path, fmt, src)
+    return path
 
 
 def train_expert_entry(cfg: DictConfig) -> None:

@@ -64,6 +64,9 @@ log = logging.getLogger(__name__)
 
 #: config keys that do not change a run's results: left out of its ``config_hash``
 IGNORED_KEYS = ("logger", "train.progress", "train.threads")
+#: keys added after runs were recorded, left out of ``config_hash`` at these defaults, so that
+#: the runs recorded before them keep their hash (and a sweep started again skips them)
+LATER_KEYS = {"data.format": "auto", "data.id": None}
 #: budget keys an algorithm that resumes may raise on a finished run: it continues from its saved state
 BUDGET_KEYS = ("algo.rounds", "algo.env_steps")
 #: the saved state from which interactive runs (rounds) and GAIL runs (checkpoint) resume
@@ -98,6 +101,9 @@ def result_config(cfg: DictConfig | dict) -> dict:
     tree = json.loads(json.dumps(json_safe(tree)))  # a fresh copy, in the form results.json holds
     for dotted in IGNORED_KEYS:
         _drop(tree, dotted)
+    for dotted, default in LATER_KEYS.items():
+        if _flatten(tree).get(dotted, default) == default:
+            _drop(tree, dotted)
     return tree
 
 

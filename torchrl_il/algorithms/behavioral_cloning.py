@@ -11,6 +11,7 @@ from torchrl_il.algorithms.interactive import run_interactive
 from torchrl_il.algorithms.result import AlgorithmResult
 from torchrl_il.collectors import ExpertDemonstrations, collect_demonstrations
 from torchrl_il.data import DemoDataset, load_demonstrations, split_by_episode
+from torchrl_il.data.minari_format import minari_dataset_path
 from torchrl_il.instantiate import ConfigError
 from torchrl_il.objectives import build_learner
 from torchrl_il.trainers import BCTrainer, make_replay_buffer, resolve_lr_schedule
@@ -19,17 +20,21 @@ __all__ = ["run_bc", "get_demonstrations"]
 
 
 def get_demonstrations(ctx: RunContext) -> DemoDataset:
-    """Loads ``data.path`` (checked against the task) or collects the demonstrations.
+    """Loads ``data.path`` or the local Minari dataset ``data.id``, or collects the demonstrations.
+
+    A loaded dataset may be in any format :func:`~torchrl_il.data.load_demonstrations`
+    reads (``data.format``), checked against the task.
 
     ``data.num_demos`` training episodes plus ``data.val_episodes`` held-out ones.
     """
     cfg = ctx.cfg
     wanted = cfg.data.num_demos + cfg.data.val_episodes
-    if cfg.data.path:
-        dataset = load_demonstrations(cfg.data.path, task=cfg.env.name, env=ctx.env)
+    path = cfg.data.path or (minari_dataset_path(cfg.data.id) if cfg.data.get("id") else None)
+    if path:
+        dataset = load_demonstrations(path, task=cfg.env.name, env=ctx.env, format=cfg.data.get("format", "auto"))
         if dataset.num_episodes < wanted:
             raise ValueError(
-                f"dataset {cfg.data.path} has {dataset.num_episodes} episodes, the run needs "
+                f"dataset {path} has {dataset.num_episodes} episodes, the run needs "
                 f"{wanted} (data.num_demos={cfg.data.num_demos} + data.val_episodes={cfg.data.val_episodes})"
             )
         if dataset.num_episodes > wanted:

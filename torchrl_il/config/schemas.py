@@ -9,7 +9,7 @@ with (see :func:`torchrl_il.config.instantiate`).
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, ClassVar
 from hydra.core.config_store import ConfigStore
 from omegaconf import II, MISSING
 
@@ -601,16 +601,33 @@ class LoggerConfig:
 
 @dataclass
 class DataConfig:
-    """Demonstrations: collected on the fly, or read from ``path``."""
+    """Demonstrations: collected on the fly, or read from ``path`` (or the local Minari dataset ``id``).
+
+    ``format``: ``auto`` recognises a project, Minari or LeRobot v3 folder
+    (docs/datasets.md); ``id`` names a dataset under ``MINARI_DATASETS_PATH`` and
+    needs ``format=minari``.
+    """
 
     num_demos: int = 10
     val_episodes: int = 2
     path: str | None = None
+    format: str = "auto"
+    id: str | None = None
     seed: int = 100_000
+
+    #: ``torchrl_il.data.interchange.FORMATS``, spelled here so that checking a config loads no torch.
+    FORMATS: ClassVar[tuple[str, ...]] = ("auto", "native", "minari", "lerobot")
 
     @staticmethod
     def check(node: Any) -> None:
         _at_least(node, "data", {"num_demos": 1, "val_episodes": 0})
+        _one_of(node, "data", {"format": DataConfig.FORMATS})
+        if node.get("id") is not None:
+            if node.get("format") != "minari":
+                raise ConfigError(f"data.id names a local Minari dataset and needs data.format=minari, "
+                                  f"got data.format={node.get('format')!r}")
+            if node.get("path"):
+                raise ConfigError("data.path and data.id both name a dataset; give one of them")
 
 
 @dataclass
