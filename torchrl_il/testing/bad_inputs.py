@@ -785,6 +785,78 @@ _LOCK = ("lock", "another run", "in use", "already running", "busy")
 _NON_FINITE = ("nan", "non-finite", "not finite", "finite", "diverg")
 
 
+def _exported(fmt: str, damage: Callable[[Path], None] | None = None) -> Callable[[Workspace], None]:
+    """Exports the clean dataset as ``fmt`` (Minari or LeRobot v3) into ``data/``, then damages it."""
+    def setup(ws: Workspace) -> None:
+        from torchrl_il.data.interchange import export_dataset
+
+        stage = export_dataset(ws.fixtures.dataset(), fmt, ws.root / "stage" / "cartpole_balance-expert-v0")
+        stage.rename(ws.data)
+        shutil.rmtree(ws.root / "stage")
+        if damage is not None:
+            damage(ws.data)
+    return setup
+
+
+def _h5_edit(edit: Callable) -> Callable[[Path], None]:
+    def damage(folder: Path) -> None:
+        import h5py
+
+        with h5py.File(folder / "data" / "main_data.hdf5", "r+") as f:
+            edit(f["episode_0"])
+    return damage
+
+
+def _h5_nan(group) -> None:
+    group["observations"][3, 0] = float("nan")
+
+
+def _h5_strings(group) -> None:
+    del group["actions"]
+    group.create_dataset("actions", data=["left"] * (group["observations"].shape[0] - 1))
+
+
+def _minari_task(folder: Path) -> None:
+    meta_file = folder / "data" / "metadata.json"
+    meta = json.loads(meta_file.read_text())
+    meta["torchrl_il"]["task"] = "reacher_easy"
+    meta_file.write_text(json.dumps(meta))
+
+
+def _parquet_edit(edit: Callable) -> Callable[[Path], None]:
+    def damage(folder: Path) -> None:
+        import pyarrow.parquet as pq
+
+        file = folder / "data" / "chunk-000" / "file-000.parquet"
+        pq.write_table(edit(pq.read_table(file)), file)
+    return damage
+
+
+def _parquet_nan_label(table):
+    import pyarrow as pa
+
+    values = table.column("action").combine_chunks()
+    flat = values.flatten().to_numpy().copy()
+    flat[5] = float("nan")
+    column = pa.FixedSizeListArray.from_arrays(pa.array(flat), values.type.list_size)
+    return table.set_column(table.column_names.index("action"), "action", column)
+
+
+def _parquet_strings(table):
+    import pyarrow as pa
+
+    index = table.column_names.index("observation.state")
+    return table.set_column(index, "observation.state", pa.array(["x"] * table.num_rows))
+
+
+def _truncate_file(*parts: str) -> Callable[[Path], None]:
+    def damage(folder: Path) -> None:
+        path = folder.joinpath(*parts)
+        with open(path, "r+b") as f:
+            f.truncate(path.stat().st_size // 2)
+    return damage
+
+
 def _config(name, *args, fragments, accept=("refused",), cheap=False, **kw) -> Case:
     return Case("Config", name, "train.py", tuple(args), tuple(fragments), accept=accept, cheap=cheap, **kw)
 
@@ -863,6 +935,23 @@ CASES: list[Case] = [
           "expert_action", "label", cheap=True),
     _data("inf in labels, checksum updated", _non_finite("expert_action", float("-inf"), resign=True),
           "expert_action", "label"),
+    _data("Minari export of another task", _exported("minari", _minari_task), "reacher_easy", cheap=True),
+    Case("Data", "Minari export, observation size of another task", "train.py", (_DATA, "env=point_mass_easy"),
+         ("observation_shape",), setup=_exported("minari"), unchanged=("data",)),
+    _data("Minari export without actions", _exported("minari", _h5_edit(lambda g: g.__delitem__("actions"))),
+          "actions"),
+    _data("Minari export with string actions", _exported("minari", _h5_edit(_h5_strings)), "actions"),
+    _data("truncated Minari file", _exported("minari", _truncate_file("data", "main_data.hdf5")),
+          "main_data.hdf5", cheap=True),
+    _data("NaN in Minari observations", _exported("minari", _h5_edit(_h5_nan)), "observation"),
+    _data("LeRobot export without the action column",
+          _exported("lerobot", _parquet_edit(lambda t: t.drop_columns(["action"]))), "action"),
+    _data("LeRobot export with a string state column",
+          _exported("lerobot", _parquet_edit(_parquet_strings)), "observation.state"),
+    _data("truncated LeRobot data file", _exported("lerobot", _truncate_file("data", "chunk-000", "file-000.parquet")),
+          "file-000.parquet"),
+    _data("NaN in LeRobot labels", _exported("lerobot", _parquet_edit(_parquet_nan_label)), "expert_action",
+          cheap=True),
     Case("Data", "a planted prefetch.pkl payload", "train.py", (_DATA,), ("prefetch.pkl",),
          accept=("proceeded", "refused"), setup=_prefetch, cheap=False),
     # Checkpoints and experts
