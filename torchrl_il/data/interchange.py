@@ -14,6 +14,7 @@ plain numeric arrays.
 
 from __future__ import annotations
 
+import contextlib
 import tempfile
 from pathlib import Path
 from typing import Literal
@@ -123,10 +124,14 @@ def load_converted(path: str | Path, fmt: Literal["minari", "lerobot"], **check)
         check: ``task`` and ``env``, as :func:`load_demonstrations` takes them.
     """
     path = Path(path)
-    if cache_dir(CACHE_PART) is None:
-        with tempfile.TemporaryDirectory() as scratch:
-            return load_demonstrations(converted_folder(path, fmt, scratch=Path(scratch)), format="native", **check)
-    return load_demonstrations(converted_folder(path, fmt), format="native", **check)
+    with contextlib.ExitStack() as stack:
+        scratch = None if cache_dir(CACHE_PART) is not None else Path(stack.enter_context(tempfile.TemporaryDirectory()))
+        folder = converted_folder(path, fmt, scratch=scratch)
+        try:
+            return load_demonstrations(folder, format="native", **check)
+        except DatasetError as err:
+            # Name the source the user gave, and where its converted form lies.
+            raise DatasetError(f"{fmt} dataset {path} (converted to {folder}): {err}") from None
 
 
 def _rounds_root(path: Path) -> Path | None:

@@ -220,6 +220,6 @@ def read_lerobot(path: str | Path) -> tuple[dict[str, np.ndarray], dict]:
              "action_shape": list(columns["action"].shape[1:])}
     if not isinstance(features.get("action"), dict):
         raise DatasetError(f"LeRobot info {path / INFO_FILE} has no 'action' feature")
-    metadata = {"task": own.get("task"), "expert": own.get("expert"),
+    metadata = {**own, "task": own.get("task"), "expert": own.get("expert"),
                 "specs": own.get("specs") if isinstance(own.get("specs"), dict) else specs}
     return columns, metadata

@@ -231,6 +231,6 @@ def read_minari(path: str | Path) -> tuple[dict[str, np.ndarray], dict]:
     low, high = _bounds(act_space.get("low")), _bounds(act_space.get("high"))
     if low is not None and high is not None:
         specs.update(action_low=low, action_high=high)
-    metadata = {"task": own.get("task"), "expert": own.get("expert"),
+    metadata = {**own, "task": own.get("task"), "expert": own.get("expert"),
                 "specs": own.get("specs") if isinstance(own.get("specs"), dict) else specs}
     return columns, metadata
