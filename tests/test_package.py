@@ -57,7 +57,7 @@ def _loaded_after(script: str, *args: str) -> list[str]:
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("script", ["train.py", "collect_demos.py", "train_expert.py"])
+@pytest.mark.parametrize("script", ["train.py", "collect_demos.py", "train_expert.py", "export_dataset.py"])
 def test_help_loads_none_of_the_stack(script):
     assert _loaded_after(script, "--help") == []
 
