@@ -124,7 +124,7 @@ def write_minari(columns: dict[str, np.ndarray], out: str | Path, *, metadata: d
             truncations=columns["truncated"][steps], infos=infos))
     with atomic_folder(out) as tmp:
         stage = tmp / ".stage"
-        with _datasets_root(stage), warnings.catch_warnings():
+        with _datasets_root(stage.absolute()), warnings.catch_warnings():
             # Minari asks for an author, a code link and a Gymnasium env spec, which a
             # dm-control task has none of; the dataset's metadata names the task instead.
             warnings.filterwarnings("ignore", category=UserWarning, module=r"minari\.")
