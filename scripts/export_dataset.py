@@ -20,8 +20,10 @@ def main() -> None:
     # The library's own lines only: the simulator's start-up lines are not the user's concern.
     handler = logging.StreamHandler()
     handler.setFormatter(logging.Formatter("%(message)s"))
-    logging.getLogger("torchrl_il").addHandler(handler)
-    logging.getLogger("torchrl_il").setLevel(logging.INFO)
+    log = logging.getLogger("torchrl_il")
+    log.addHandler(handler)
+    log.setLevel(logging.INFO)
+    log.propagate = False  # absl's root handler, which dm-control installs, would print it again
     from torchrl_il.cli import export_entry
 
     export_entry(args.src, args.format, args.out)

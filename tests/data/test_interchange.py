@@ -302,3 +302,12 @@ def test_bc_trains_end_to_end_on_an_exported_minari_dataset(native, tmp_path):
     results = json.loads((tmp_path / "run" / "results.json").read_text())
     assert results["data"]["expert_labels"] == 2000  # two demonstrations of 1000 steps
     assert results["config"]["data"]["path"] == str(out)
+
+
+def test_minari_export_to_a_relative_folder(native, tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    out = export_dataset(native, "minari", Path("relative") / MINARI_ID)
+    assert (tmp_path / "relative" / MINARI_ID / "data" / "main_data.hdf5").is_file()
+    assert load_demonstrations(out, task=TASK).num_episodes == 3
+    with pytest.raises(ValueError, match="named by its id, name-v<version>"):
+        export_dataset(native, "minari", Path("relative") / "no_version")
