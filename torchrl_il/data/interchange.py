@@ -89,7 +89,13 @@ def _convert(path: Path, fmt: str, out: Path) -> Path:
     episodes = int(torch.unique(data.get(keys.EPISODE)).numel())
     metadata = {**metadata, "format_version": FORMAT_VERSION, "episodes": episodes,
                 "transitions": data.shape[0], "converted_from": {"format": fmt, "path": str(path)}}
-    return save_demonstrations(DemoDataset(data, metadata), out, replace=True)
+    try:
+        return save_demonstrations(DemoDataset(data, metadata), out)
+    except OSError:
+        # Another process (a sweep's other job) converted the same source meanwhile: the same bytes.
+        if (out / METADATA_FILE).is_file():
+            return out
+        raise
 
 
 def converted_folder(path: str | Path, fmt: Literal["minari", "lerobot"], *, scratch: Path | None = None) -> Path:
