@@ -311,3 +311,12 @@ def test_minari_export_to_a_relative_folder(native, tmp_path, monkeypatch):
     assert load_demonstrations(out, task=TASK).num_episodes == 3
     with pytest.raises(ValueError, match="named by its id, name-v<version>"):
         export_dataset(native, "minari", Path("relative") / "no_version")
+
+
+def test_the_new_data_keys_keep_older_runs_config_hash():
+    from torchrl_il.sweeps import config_hash
+
+    before = {"data": {"num_demos": 10, "path": None}, "seed": 0}
+    assert config_hash({"data": {**before["data"], "format": "auto", "id": None}, "seed": 0}) == config_hash(before)
+    assert config_hash({"data": {**before["data"], "format": "minari", "id": MINARI_ID}, "seed": 0}) \
+        != config_hash(before)
