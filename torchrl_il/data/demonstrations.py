@@ -179,7 +179,7 @@ def check_fits(metadata: dict, path: Path, *, task: str | None = None, env: EnvB
     its task, or lacks a spec (a LeRobot dataset has no action bounds), is checked on
     what it has.
     """
-    converted = "converted_from" in metadata
+    converted = isinstance(metadata.get("converted_from"), dict)
     source = metadata["converted_from"].get("path", path) if converted else path
     if task is not None and metadata.get("task") != task and not (converted and metadata.get("task") is None):
         raise DatasetMismatchError(

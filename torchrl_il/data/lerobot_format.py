@@ -96,6 +96,8 @@ def write_lerobot(columns: dict[str, np.ndarray], out: str | Path, *, metadata: 
     import pyarrow as pa
     import pyarrow.parquet as pq
 
+    fps = round(float(fps), 9)
+    fps = int(fps) if fps.is_integer() else fps  # LeRobot's datasets record whole rates
     n = len(columns["observation"])
     starts = segment_starts(columns["episode"])
     lengths = np.diff(np.append(starts, n))
