@@ -67,8 +67,10 @@ log = logging.getLogger(__name__)
 IGNORED_KEYS = ("logger", "train.progress", "train.threads")
 #: config keys added after runs were recorded, with the value at which a run is what it was
 #: before the key existed: left out at that value, so that a sweep started before they were
-#: added still skips its finished jobs (the action chunks, ``docs/policies.md``)
-NEUTRAL_KEYS = {"policy.chunk": 1, "policy.execute": None, "policy.temporal_ensemble": None}
+#: added still skips its finished jobs (the action chunks, ``docs/policies.md``; the
+#: dataset formats, ``docs/datasets.md``)
+NEUTRAL_KEYS = {"policy.chunk": 1, "policy.execute": None, "policy.temporal_ensemble": None,
+                "data.format": "auto", "data.id": None}
 #: budget keys an algorithm that resumes may raise on a finished run: it continues from its saved state
 BUDGET_KEYS = ("algo.rounds", "algo.env_steps")
 #: the saved state from which interactive runs (rounds) and GAIL runs (checkpoint) resume
