@@ -40,7 +40,7 @@ def main() -> None:
     rep.add_argument("--summaries", type=Path, default=ROOT / "docs" / "defaults")
     rep.add_argument("--doc", type=Path, default=None, help="also write the table as a section of this page")
     acc = sub.add_parser("acceptance", help="run the defaults on the acceptance seeds and judge them")
-    acc.add_argument("--checks", default=None, help="comma-separated: dagger, dagger_locomotion, bc (default: all)")
+    acc.add_argument("--checks", default=None, help="comma-separated: dagger, dagger_locomotion, bc, labels (default: all)")
     acc.add_argument("--root", type=Path, default=Path("multirun/acceptance"))
     acc.add_argument("--report-only", action="store_true", help="judge the finished runs; run nothing")
     acc.add_argument("--doc", type=Path, default=None, help="also write the verdicts as a section of this page")

@@ -72,3 +72,10 @@ def test_labels_compares_median_holds_and_never_credits_censoring(tmp_path):
     assert "| 3000 | 6000 | 2.0 | FAIL |" in text
     assert "| reacher_hard | 4 of 5 seeds of both |" in text
     assert "2 of 4 tasks with DAgger at a third of BC's labels or less (pass)" in text
+
+
+def test_a_check_not_run_yet_reports_its_missing_runs(tmp_path):
+    text = acceptance_report(CHECKS["dagger_locomotion"], tmp_path)
+    assert "| cheetah_run | 0 of 10 runs | | |" in text and "0 of 2 tasks pass (FAIL)" in text
+    (tmp_path / "labels" / "cartpole_swingup_s0").mkdir(parents=True)  # started, nothing finished
+    assert "| cartpole_swingup | 0 of 5 seeds of both |" in acceptance_report(CHECKS["labels"], tmp_path)

@@ -91,7 +91,9 @@ def run_check(check: Check, root: Path, cwd: Path | None = None) -> None:
 
 def _runs(check: Check, root: Path) -> dict[str, dict[int, dict]]:
     runs: dict[str, dict[int, dict]] = defaultdict(dict)
-    for run in read_sweep(root / check.name).run_dirs:
+    if not (root / check.name).is_dir():
+        return runs  # not started: every row says how many runs it lacks
+    for run in read_sweep(root / check.name, require=False).run_dirs:
         r = run.results
         runs[r["task"]][int(r["seed"])] = r
     return runs
