@@ -3,7 +3,7 @@
     python scripts/sweep_defaults.py run --factors head              # resumable
     python scripts/sweep_defaults.py run --base policy=deterministic --factors activation,width,lr --algos bc
     python scripts/sweep_defaults.py report --doc docs/defaults.md
-    python scripts/sweep_defaults.py acceptance --checks dagger,bc,labels --doc docs/defaults.md
+    python scripts/sweep_defaults.py acceptance --checks dagger,bc,labels --doc docs/defaults.md   # keeps docs/defaults/acceptance/<check>.json once a check is complete
 
 ``acceptance`` runs the defaults with no preset on the acceptance seeds 0-9
 (:mod:`torchrl_il.analysis.acceptance`, resumable; ``--report-only`` reads finished runs)
@@ -17,7 +17,7 @@ import argparse
 import sys
 from pathlib import Path
 
-from torchrl_il.analysis.acceptance import acceptance_report, check_names, run_check
+from torchrl_il.analysis.acceptance import acceptance_report, check_names, run_check, summarize_check
 from torchrl_il.analysis.defaults import LOCOMOTION, SCRIPTED, plan, report, run_variant, summarize_variant
 from torchrl_il.io import write_doc_section
 
@@ -57,10 +57,12 @@ def main() -> None:
                 print(f"{variant.name}: {summarize_variant(variant, args.root.resolve(), args.summaries, base)}")
         elif args.command == "acceptance":
             sections = []
+            kept = ROOT / "docs" / "defaults" / "acceptance"
             for check in check_names(args.checks):
                 if not args.report_only:
                     run_check(check, args.root.resolve(), cwd=ROOT)
-                sections.append(acceptance_report(check, args.root))
+                summarize_check(check, args.root, kept)
+                sections.append(acceptance_report(check, args.root, kept))
             text = "\n".join(sections)
             print(text)
             if args.doc:

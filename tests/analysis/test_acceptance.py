@@ -5,7 +5,7 @@ from pathlib import Path
 
 import pytest
 
-from torchrl_il.analysis.acceptance import CHECKS, acceptance_command, acceptance_report, check_names
+from torchrl_il.analysis.acceptance import CHECKS, acceptance_command, acceptance_report, check_names, summarize_check
 
 
 def _write(root: Path, check: str, task: str, seed: int, final: float, rounds: list[float]) -> None:
@@ -79,3 +79,18 @@ def test_a_check_not_run_yet_reports_its_missing_runs(tmp_path):
     assert "| cheetah_run | 0 of 10 runs | | |" in text and "0 of 2 tasks pass (FAIL)" in text
     (tmp_path / "labels" / "cartpole_swingup_s0").mkdir(parents=True)  # started, nothing finished
     assert "| cartpole_swingup | 0 of 5 seeds of both |" in acceptance_report(CHECKS["labels"], tmp_path)
+
+
+def test_a_complete_check_is_kept_and_read_back_without_its_runs(tmp_path):
+    check, kept = CHECKS["dagger_locomotion"], tmp_path / "kept"
+    for task in check.tasks:
+        for seed in range(9):
+            _write(tmp_path / "runs", check.name, task, seed, 0.97, [0.5, 0.97])
+    assert summarize_check(check, tmp_path / "runs", kept) is None  # 18 of 20 runs: nothing kept
+    for task in check.tasks:
+        _write(tmp_path / "runs", check.name, task, 9, 0.99, [0.5, 0.99])
+    path = summarize_check(check, tmp_path / "runs", kept)
+    assert path == kept / "dagger_locomotion.json"
+    # The runs gone, the kept summary gives the same verdicts.
+    assert acceptance_report(check, tmp_path / "elsewhere", kept) == acceptance_report(check, tmp_path / "runs")
+    assert "| cheetah_run | 0.972 [0.970, 0.990] |" in acceptance_report(check, tmp_path / "elsewhere", kept)

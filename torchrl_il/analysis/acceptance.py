@@ -24,6 +24,7 @@ under ``multirun/acceptance/<check>``) and prints the verdicts.
 
 from __future__ import annotations
 
+import json
 import math
 import subprocess
 import sys
@@ -32,10 +33,11 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from torchrl_il.evaluation.aggregate import confidence_interval
+from torchrl_il.io import atomic_write_json
 from torchrl_il.evaluation.rounds import labels_to_reach
 from torchrl_il.sweeps import read_sweep
 
-__all__ = ["CHECKS", "Check", "acceptance_command", "acceptance_report", "check_names", "run_check"]
+__all__ = ["CHECKS", "Check", "acceptance_command", "acceptance_report", "check_names", "run_check", "summarize_check"]
 
 ACCEPTANCE_SEEDS = tuple(range(10))
 HALVES = ((0, 1, 2, 3, 4), (5, 6, 7, 8, 9))
@@ -89,28 +91,58 @@ def run_check(check: Check, root: Path, cwd: Path | None = None) -> None:
         raise RuntimeError(f"the acceptance runs of {check.name} failed (exit {done.returncode})")
 
 
-def _runs(check: Check, root: Path) -> dict[str, dict[int, dict]]:
+def _summary_of(results: dict) -> dict:
+    """What the verdicts read of one run's ``results.json``."""
+    out = {"task": results["task"], "seed": int(results["seed"]),
+           "eval": {"normalized_return": results["eval"]["normalized_return"]}}
+    if "rounds" in results:
+        out["rounds"] = [{"eval": {"normalized_return": r["eval"]["normalized_return"]},
+                          "data": {"expert_labels": r["data"]["expert_labels"]}} for r in results["rounds"]]
+    return out
+
+
+def _runs(check: Check, root: Path, summaries: Path | None = None) -> dict[str, dict[int, dict]]:
+    """Each task's runs by seed: the check's summary in ``summaries`` where kept, then the
+    finished runs under ``root`` (which replace the summary's)."""
     runs: dict[str, dict[int, dict]] = defaultdict(dict)
+    kept = summaries / f"{check.name}.json" if summaries is not None else None
+    if kept is not None and kept.is_file():
+        for r in json.loads(kept.read_text())["runs"]:
+            runs[r["task"]][int(r["seed"])] = r
     if not (root / check.name).is_dir():
         return runs  # not started: every row says how many runs it lacks
     for run in read_sweep(root / check.name, require=False).run_dirs:
         r = run.results
-        runs[r["task"]][int(r["seed"])] = r
+        runs[r["task"]][int(r["seed"])] = _summary_of(r)
     return runs
+
+
+def summarize_check(check: Check, root: Path, summaries: Path) -> Path | None:
+    """Keeps what the verdicts read of a check's runs as ``summaries/<check>.json``, once every
+    run of the check has finished (a partial sweep never replaces a complete summary)."""
+    if not (root / check.name).is_dir():
+        return None
+    runs = [_summary_of(run.results) for run in read_sweep(root / check.name, require=False).run_dirs]
+    if len(runs) < len(check.tasks) * len(_seeds(check)):
+        return None
+    path = summaries / f"{check.name}.json"
+    atomic_write_json({"check": check.name, "runs": sorted(runs, key=lambda r: (r["task"], r["seed"]))}, path)
+    return path
 
 
 def _verdict(ok: bool) -> str:
     return "pass" if ok else "FAIL"
 
 
-def acceptance_report(check: Check, root: Path) -> str:
-    """Markdown: per task and seed what the rule reads, and whether the check passes."""
-    runs = _runs(check, root)
+def acceptance_report(check: Check, root: Path, summaries: Path | None = None) -> str:
+    """Markdown: per task and seed what the rule reads, and whether the check passes (from the
+    runs under ``root``, and the kept summaries in ``summaries`` where a run is not there)."""
+    runs = _runs(check, root, summaries)
     lines = [f"### `{check.name}`: {check.rule}", "",
              "$ python " + " ".join(a for a in acceptance_command(check, Path("multirun/acceptance"), _seeds(check))[1:]
                                     if not a.startswith(("train.progress", "train.threads", "hydra"))), ""]
     if check.name == "labels":
-        return "\n".join(lines + _labels_report(check, runs, _runs(CHECKS["dagger"], root))) + "\n"
+        return "\n".join(lines + _labels_report(check, runs, _runs(CHECKS["dagger"], root, summaries))) + "\n"
     if check.name == "bc":
         header = ["task", *(f"seeds {h[0]}-{h[-1]}: mean [95% CI]" for h in HALVES)]
         lines += ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
