@@ -67,9 +67,10 @@ def _is_figure(cell: str) -> bool:
     return bool(_FIGURE.fullmatch(bare))
 
 
-def _tables(section: str) -> dict[tuple[str, str], float]:
-    """Figures of every table in a section, keyed by (row key, column header)."""
-    figures: dict[tuple[str, str], float] = {}
+def _tables(section: str) -> dict[tuple[str, str], tuple[float, bool]]:
+    """Figures of every table in a section, keyed by (row key, column header): the number
+    and whether it is a percentage."""
+    figures: dict[tuple[str, str], tuple[float, bool]] = {}
     lines = section.splitlines()
     i = 0
     while i < len(lines):
@@ -82,7 +83,7 @@ def _tables(section: str) -> dict[tuple[str, str], float]:
                 key = " / ".join(c for c in cells[:first] if c)
                 for column, cell in zip(header, cells):
                     if _is_figure(cell):
-                        figures[(key, column)] = float(_NUMBER.search(cell.replace(",", "")).group())
+                        figures[(key, column)] = (float(_NUMBER.search(cell.replace(",", "")).group()), "%" in cell)
                 i += 1
         else:
             i += 1
@@ -109,11 +110,10 @@ def compare(old: str, new: str, threshold: float = 0.05,
     changes: list[VerdictChange] = []
     for name in (n for n in after if n in before):
         old_fig, new_fig = _tables(before[name]), _tables(after[name])
-        percent = {col for (_, col) in new_fig if "%" in after[name]}
         for key in (k for k in new_fig if k in old_fig):
-            limit = percent_threshold if key[1] in percent and abs(new_fig[key]) > 1.5 else threshold
-            if abs(new_fig[key] - old_fig[key]) >= limit:
-                moves.append(Move(name, key[0], key[1], old_fig[key], new_fig[key]))
+            (was, _), (now, percent) = old_fig[key], new_fig[key]
+            if abs(now - was) >= (percent_threshold if percent else threshold):
+                moves.append(Move(name, key[0], key[1], was, now))
         old_v, new_v = _verdicts(before[name]), _verdicts(after[name])
         for claim in sorted(set(old_v) | set(new_v)):
             if old_v.get(claim) != new_v.get(claim):
