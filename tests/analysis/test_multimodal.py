@@ -85,6 +85,20 @@ def test_unimodal_section_from_the_runs_results(tmp_path):
     assert text.endswith("- cartpole_swingup, bc: gaussian 0.900 (at least 0.8: yes); heads under 95% of it: mog.")
 
 
+def test_unimodal_section_describes_the_runs_own_settings(tmp_path):
+    config = {"algo": {"rounds": 10, "labels_per_round": 1000, "steps_per_round": 600, "warm_start": True,
+                       "episode_steps": 50},
+              "train": {"lr_schedule": "auto", "grad_clip": 0.0}, "policy": {"activation": "relu"},
+              "backbone": {"angles": "sincos"}}
+    results = [{**_result(p, 0, ([True], [1]), ([True], [1]), task="reacher_hard"), "config": config}
+               for p in ("gaussian", "mog")]
+    text = unimodal_section(_sweep(tmp_path / "runs", results), doc=Path("docs/results.md"))
+    assert ("10 rounds of 1000 expert labels, 600 gradient steps per round (warm start, learning-rate "
+            "schedule `auto`); on reacher_hard 50-step collection episodes, angles `sincos`, relu activations, "
+            "no gradient clipping") in text
+    assert "grad_clip=1.0" not in text and "activation=gelu" not in text
+
+
 def test_obstacle_section_needs_obstacle_runs(tmp_path):
     sweep = _sweep(tmp_path / "runs", [_result("mog", 0, ([True], [1]), ([True], [1]), task="cartpole_swingup")])
     with pytest.raises(NoRunsSelectedError, match=f"no point_mass_obstacle runs below {tmp_path / 'runs'}"):

@@ -41,7 +41,9 @@ EVAL_SEED = 10_000
 #: The first run seed of the sweep.
 RUN_SEED = 100
 
-#: factor -> level -> the overrides that set it (an empty list: the base point's level).
+#: factor -> level -> the overrides that set it (an empty list: the code's default, the
+#: base point's level; a level that was the default once names its setting, so its
+#: summary stays true after the default moves).
 FACTORS: dict[str, dict[str, tuple[str, ...]]] = {
     "head": {"gaussian_lb1e-4": ("policy=gaussian", "policy.scale_lb=1e-4"), "gaussian_lb0.3": ("policy=gaussian", "policy.scale_lb=0.3"),
              "deterministic": ("policy=deterministic",)},
@@ -49,8 +51,9 @@ FACTORS: dict[str, dict[str, tuple[str, ...]]] = {
     "width": {"2x256": (), "2x512": ("policy.num_cells=[512,512]",), "3x256": ("policy.num_cells=[256,256,256]",)},
     "lr": {"1e-3": (), "3e-4": ("train.lr=3e-4",), "3e-3": ("train.lr=3e-3",)},
     "grad_clip": {"none": (), "1.0": ("train.grad_clip=1.0",)},
-    "lr_schedule": {"constant": (), "cosine": ("train.lr_schedule=cosine",)},
-    "steps_per_round": {"300": (), "600": ("algo.steps_per_round=600",), "1000": ("algo.steps_per_round=1000",)},
+    "batch_size": {"256": (), "512": ("train.batch_size=512",)},
+    "lr_schedule": {"auto": (), "constant": ("train.lr_schedule=constant",), "cosine": ("train.lr_schedule=cosine",)},
+    "steps_per_round": {"600": (), "300": ("algo.steps_per_round=300",), "1000": ("algo.steps_per_round=1000",)},
     "warm_start": {"warm": (), "cold": ("algo.warm_start=false",)},
     "normalizers": {"frozen": (), "refit": ("algo.refit_normalizers=true",)},
     "bc_steps": {"3000": (), "10000": ("train.steps=10000",)},

@@ -436,6 +436,42 @@ def reevaluate(runs: list, episodes: int, jobs: int = 1) -> list[dict]:
         ]
 
 
+def _unimodal_settings(results: list[dict]) -> str:
+    """What the runs behind the unimodal table did, read from their configs (not assumed)."""
+    per_task: dict[str, set[tuple]] = {}
+    shared: set[tuple] = set()
+    for res in results:
+        cfg = res.get("config") or {}
+        algo, train, policy = cfg.get("algo", {}), cfg.get("train", {}), cfg.get("policy", {})
+        shared.add((algo.get("rounds"), algo.get("labels_per_round"), algo.get("steps_per_round"),
+                    algo.get("warm_start"), train.get("lr_schedule")))
+        per_task.setdefault(res["task"], set()).add(
+            (algo.get("episode_steps"), (cfg.get("backbone") or {}).get("angles"), policy.get("activation"),
+             train.get("grad_clip")))
+    if len(shared) != 1 or None in next(iter(shared))[:3]:
+        budget = "Each head inside the algorithm of its row, with each run's own budget"
+    else:
+        rounds, labels, steps, warm, schedule = next(iter(shared))
+        budget = (f"Each head inside the algorithm of its row: {rounds} rounds of {labels} expert labels, "
+                  f"{steps} gradient steps per round ({'warm start' if warm else 'trained from scratch'}, "
+                  f"learning-rate schedule `{schedule}`)")
+    tasks = []
+    for task, settings in sorted(per_task.items()):
+        if len(settings) != 1:
+            tasks.append(f"on {task} the runs' settings differ")
+            continue
+        steps, angles, activation, clip = next(iter(settings))
+        if steps is None:
+            continue
+        clip_text = "no gradient clipping" if not clip else f"gradients clipped to a global norm of {clip}"
+        tasks.append(f"on {task} {steps}-step collection episodes, angles `{angles}`, {activation} "
+                     f"activations, {clip_text}")
+    return (budget + ("; " + "; ".join(tasks) if tasks else "") + ": the library's defaults apart from the "
+            "preset's budget. The final normalized return with the deterministic rule (mean ± 95% CI over "
+            "seeds) and its ratio to the Gaussian head's with the same algorithm.")
+
+
+
 def unimodal_section(sweep: SweepContents, *, doc: Path | None = None, episodes: int = 0, jobs: int = 1) -> str:
     """The results page's section on unimodal tasks (runs of ``+experiment=multimodal_unimodal``).
 
@@ -448,12 +484,13 @@ def unimodal_section(sweep: SweepContents, *, doc: Path | None = None, episodes:
     """
     runs = sweep.runs
     results = reevaluate(runs, episodes, jobs) if episodes else [res for _, res in runs]
+    run_episodes = sorted({res["eval"].get("episodes") for _, res in runs} - {None})
     rows = unimodal_rows(results)
     groups = {(r["task"], r["algo"]) for r in rows}
     # The sweeps behind the groups present, in the order the Makefile runs them.
     sweeps = {
         ("reacher_hard", "dagger"): "OMP_NUM_THREADS=1 python scripts/train.py -m +experiment=multimodal_unimodal "
-        "env=reacher_hard algo.episode_steps=50 seed=0,1,2,3,4 train.grad_clip=1.0 policy.activation=gelu",
+        "env=reacher_hard",
         ("cartpole_swingup", "bc_corrective"): "OMP_NUM_THREADS=1 python scripts/train.py -m "
         "+experiment=multimodal_unimodal algo=bc_corrective "
         "hydra.sweep.dir=multirun/multimodal_unimodal/cartpole_swingup_bc_corrective",
@@ -474,22 +511,11 @@ def unimodal_section(sweep: SweepContents, *, doc: Path | None = None, episodes:
          "The preset's own sweep, DAgger on cartpole_swingup (`python scripts/train.py -m "
          "+experiment=multimodal_unimodal`), is not in this table; cartpole_swingup is checked with "
          "corrective BC. ")
-        + "Each head inside DAgger (and, on cartpole_swingup, corrective BC): 10 rounds of 1000 expert "
-        "labels, 300 gradient steps per round (warm start), 250-step collection episodes on "
-        "cartpole_swingup and 50-step ones on reacher_hard; the final normalized return with the "
-        "deterministic rule (mean ± 95% CI over seeds) and its ratio to the Gaussian head's with the "
-        "same algorithm. Every head sees reacher's two joint angles as their cosine and sine "
-        "(`backbone.angles=sincos`, set by the preset; on cartpole_swingup, whose observation already "
-        "holds the pole angle's cosine and sine, the option builds the same policy as without it). "
-        "On reacher_hard every head's hidden activation is GELU (`policy.activation=gelu`; ReLU, the "
-        "default, on cartpole_swingup). "
-        "The reacher runs rescale each gradient step to a global norm of at most 1 (`train.grad_clip=1.0`): "
-        "without it, one of the five `realnvp` runs lost its fit in its last round, from near the "
-        "expert's return to near the random policy's."
+        + _unimodal_settings(results)
         + (f" Each run's final policy is evaluated again on {episodes} episodes (task seeds "
-           f"0-{episodes - 1}; the runs themselves evaluated 10), normalized by the expert and the "
-           "random policy on the same episodes: the 10-episode figure of one run moves by 0.1 with "
-           "a single episode." if episodes else ""),
+           f"0-{episodes - 1}; the runs themselves evaluated "
+           f"{', '.join(map(str, run_episodes)) or 'their own number'}), normalized by the expert and the "
+           "random policy on the same episodes." if episodes else ""),
         "",
         "| task | algo | policy | seeds | normalized return | / gaussian |",
         "|---|---|---|---|---|---|",
