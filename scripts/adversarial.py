@@ -4,7 +4,9 @@ Reads the ``results.json`` of the runs below the given directories (the sweeps o
 ``+experiment=adversarial``, ``adversarial_bc``, ``adversarial_dagger``,
 ``adversarial_bcinit``), prints the table of final normalized return with the expert
 labels and environment steps each algorithm used (:mod:`torchrl_il.analysis.adversarial`).
-With ``--doc`` it writes its section of the results page, with ``--png`` the figure.
+With ``--doc`` it writes its section of the results page, with ``--png`` the figure;
+``--carry`` keeps the rows of the page's section whose algorithm and task have no
+runs here, in a table of their own (a regeneration that reruns some sweeps only).
 """
 
 import argparse
@@ -13,13 +15,14 @@ from pathlib import Path
 
 from torchrl_il.analysis.adversarial import (
     adversarial_section,
+    carried_rows,
     comparison_rows,
     comparison_table,
     comparison_verdicts,
     load_comparison,
     plot_comparison,
 )
-from torchrl_il.io import write_doc_section
+from torchrl_il.io import read_doc_section, write_doc_section
 
 
 def main() -> None:
@@ -27,6 +30,8 @@ def main() -> None:
     parser.add_argument("dirs", nargs="+", type=Path)
     parser.add_argument("--doc", type=Path, default=None)
     parser.add_argument("--png", type=Path, default=None)
+    parser.add_argument("--carry", action="store_true",
+                        help="keep the --doc section's rows of the algorithms and tasks without runs here")
     args = parser.parse_args()
     try:
         results, missing = load_comparison(args.dirs)
@@ -40,7 +45,11 @@ def main() -> None:
     if args.png is not None:
         plot_comparison(results, rows, args.png)
     if args.doc is not None:
-        write_doc_section(args.doc, "adversarial", adversarial_section(results, png=args.png))
+        carried = []
+        if args.carry and args.doc.exists():
+            carried = carried_rows(read_doc_section(args.doc, "adversarial"), rows)
+        write_doc_section(args.doc, "adversarial", adversarial_section(results, png=args.png, carried=carried,
+                                                                         dirs=args.dirs, doc=args.doc, carry=args.carry))
 
 
 if __name__ == "__main__":

@@ -24,6 +24,7 @@ __all__ = [
     "atomic_write_json",
     "json_safe",
     "load_torch_file",
+    "read_doc_section",
     "user_mode",
     "write_doc_section",
 ]
@@ -122,6 +123,15 @@ def load_torch_file(path: str | Path, *, what: str = "checkpoint") -> Any:
             detail = str(err).strip().splitlines()[0] if str(err).strip() else type(err).__name__
             reason = f"it is not a file written by torch.save ({detail})"
         raise CheckpointError(f"{what} {path} cannot be read safely: {reason}") from None
+
+
+def read_doc_section(path: str | Path, name: str) -> str:
+    """The text between ``<!-- name -->`` and ``<!-- /name -->`` in a page (``""`` if it has none)."""
+    text = Path(path).read_text()
+    begin, end = f"<!-- {name} -->", f"<!-- /{name} -->"
+    if begin not in text or end not in text:
+        return ""
+    return text.split(begin, 1)[1].split(end, 1)[0]
 
 
 def write_doc_section(path: str | Path, name: str, body: str) -> Path:

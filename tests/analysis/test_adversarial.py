@@ -7,6 +7,7 @@ import pytest
 from torchrl_il.analysis.adversarial import (
     adversarial_section,
     algo_label,
+    carried_rows,
     comparison_rows,
     comparison_table,
     comparison_verdicts,
@@ -86,3 +87,16 @@ def test_load_comparison_reads_every_folder(tmp_path):
     (tmp_path / "c").mkdir()
     with pytest.raises(FileNotFoundError, match="no results.json below .*c: no run there completed"):
         load_comparison([tmp_path / "c"])
+
+
+def test_a_partial_regeneration_carries_the_other_rows_apart():
+    old = adversarial_section(_bc_and_gail())
+    new_rows = comparison_rows([_run("bc", 0, 0.9)])
+    carried = carried_rows(old, new_rows)
+    assert len(carried) == 1 and carried[0].startswith("| cartpole_swingup | gail | 0.600 ± ")
+    text = adversarial_section([_run("bc", 0, 0.9)], carried=carried)
+    new_table, _, rest = text.partition("Not rerun on this code")
+    assert "| gail |" not in new_table and "| bc | 0.900 |" in new_table
+    assert carried[0] in rest and "| bc |" not in rest
+    # Carried once more, the same row stays, once.
+    assert carried_rows(text, new_rows) == carried

@@ -23,6 +23,7 @@ __all__ = [
     "COMMANDS",
     "adversarial_section",
     "algo_label",
+    "carried_rows",
     "comparison_rows",
     "comparison_table",
     "comparison_verdicts",
@@ -191,13 +192,43 @@ python scripts/adversarial.py multirun/adversarial multirun/adversarial_bc multi
 multirun/adversarial_bcinit --doc docs/results.md --png docs/adversarial.png"""
 
 
-def adversarial_section(results: list[dict], *, png: str | Path | None = None) -> str:
+def carried_rows(previous_section: str, rows: list[dict]) -> list[str]:
+    """The table lines of a previous version of the section whose (task, algo) the runs do not hold.
+
+    What a partial regeneration keeps (the sweeps of some algorithms rerun, the others
+    not), shown apart from the new rows, so that no figure of old code passes for new.
+    """
+    have = {(r["task"], r["algo"]) for r in rows}
+    kept = []
+    for line in previous_section.splitlines():
+        cells = [c.strip() for c in line.strip().strip("|").split("|")]
+        if (line.startswith("| ") and len(cells) >= 3 and cells[0] not in ("task", "---")
+                and not set(cells[0]) <= {"-"} and (cells[0], cells[1]) not in have):
+            kept.append(line.rstrip())
+    return kept
+
+
+def _commands(dirs: list[Path], doc: Path, png: Path | None, carry: bool) -> str:
+    """The sweeps of ``dirs`` (each the folder of its preset) and the line that writes the section."""
+    sweeps = [f"OMP_NUM_THREADS=1 python scripts/train.py -m +experiment={Path(d).name}" for d in dirs]
+    line = (f"python scripts/adversarial.py {' '.join(str(d) for d in dirs)}" + (" --carry" if carry else "")
+            + f" --doc {doc}" + (f" --png {png}" if png is not None else ""))
+    return "\n".join([*sweeps, line])
+
+
+def adversarial_section(results: list[dict], *, png: str | Path | None = None, carried: list[str] = (),
+                        dirs: list[Path] | None = None, doc: Path = Path("docs/results.md"),
+                        carry: bool = False) -> str:
     """The results page's section: the commands, the table of :func:`comparison_rows`, the verdicts,
-    and the figure's link when ``png`` is given."""
+    and the figure's link when ``png`` is given; ``carried``: rows of a previous version of the
+    section (:func:`carried_rows`) in a table of their own. ``dirs`` (with ``doc`` and ``carry``)
+    are the sweep folders the section is written from: its commands are theirs; without them,
+    the whole study's (:data:`COMMANDS`)."""
     rows = comparison_rows(results)
+    commands = COMMANDS if dirs is None else _commands(dirs, doc, None if png is None else Path(png), carry)
     body = (
         "## Adversarial imitation (GAIL with a SAC learner) against BC and DAgger\n\nProduced by:\n\n```bash\n"
-        f"{COMMANDS}\n```\n\n{len(results)} runs. Each cell is the final normalized return, mean ± the half-width "
+        f"{commands}\n```\n\n{len(results)} runs. Each cell is the final normalized return, mean ± the half-width "
         "of the 95% Student-t confidence interval over seeds. Environment steps count every step taken in the task "
         "to produce a run's data: BC's are its demonstrations (each one expert label), DAgger's its "
         "demonstrations and labelled rollouts (every visited state is one label), GAIL's the demonstrations "
@@ -205,6 +236,10 @@ def adversarial_section(results: list[dict], *, png: str | Path | None = None) -
         "two to four jobs sharing the 2 cores, so it is an upper bound.\n\n"
         + comparison_table(rows) + "\n" + "\n".join(comparison_verdicts(rows)) + "\n"
     )
+    if carried:
+        body += ("\nNot rerun on this code (the rows of the section's previous version, whose runs this "
+                 "regeneration did not repeat; they are not compared with the rows above):\n\n"
+                 + comparison_table([]) + "\n".join(carried) + "\n")
     if png is not None:
         body += f"\n![Normalized return against environment steps]({Path(png).name})\n"
     return body
