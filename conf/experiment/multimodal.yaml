@@ -1,8 +1,8 @@
 # @package _global_
 # Every policy head cloned from the same 20 demonstrations of the bimodal obstacle task
-# (5000 expert labels, 3000 gradient steps), 5 seeds, 20 evaluation episodes each,
-# acting by the head's deterministic rule and by sampling; 2 jobs at a time, one thread
-# each.
+# (5000 expert labels, 3000 gradient steps), 5 seeds, the default 30 evaluation episodes
+# each, acting by the head's deterministic rule and by sampling (eval.sample, on by
+# default); 2 jobs at a time, one thread each.
 #
 #   python scripts/train.py -m +experiment=multimodal
 #   python scripts/multimodal.py obstacle multirun/multimodal --doc docs/results.md
@@ -12,10 +12,6 @@ defaults:
 
 data:
   num_demos: 20
-
-eval:
-  episodes: 20
-  sample: true
 
 train:
   progress: false
