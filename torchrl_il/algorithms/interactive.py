@@ -45,6 +45,7 @@ from torchrl_il import keys
 from torchrl_il.algorithms.context import RunContext
 from torchrl_il.algorithms.result import AlgorithmResult
 from torchrl_il.collectors import LabellingStrategy, RoundContext
+from torchrl_il.collectors.chunk_labels import chunk_length
 from torchrl_il.collectors.rounds import TRAINER_STREAM
 from torchrl_il.instantiate import ConfigError
 from torchrl_il.data import RoundStore, spec_summary
@@ -138,6 +139,21 @@ def _add_counts(totals: dict, data, transitions: TensorDictBase) -> dict:
     demo = transitions.get(keys.EPISODE)[sources == DEMONSTRATION]
     totals["demo_episodes"] += int(demo.unique().numel())
     return {SOURCE_NAMES[int(s)]: int((sources == s).sum()) for s in sources.unique()}
+
+
+def _chunk_counts(run: InteractiveRun, totals: dict) -> dict:
+    """A chunked learner's label counts: the visited states labelled and the expert actions computed.
+
+    A learner of chunks of ``k`` actions is labelled with ``k`` expert actions per
+    visited state where it drove (fewer at an episode's end); these are counted in
+    ``"expert_queries"`` and reported again as ``"expert_actions"``, beside
+    ``"labelled_states"`` (``"expert_labels"``), so that runs of chunked and unchunked
+    learners compare at equal expert actions computed. A learner of single actions has
+    neither: its expert actions are its ``"expert_queries"``.
+    """
+    if chunk_length(run.policy) == 1:
+        return {}
+    return {"labelled_states": totals["expert_labels"], "expert_actions": totals["expert_queries"]}
 
 
 def _log_data(ctx: RunContext, r: int, totals: dict) -> None:
@@ -266,7 +282,8 @@ def run_interactive(ctx: RunContext, collector: LabellingStrategy) -> AlgorithmR
             # The last round's evaluation is the run's final one, on all the evaluation episodes.
             later = ctx.evaluate_soon(run.policy, final=r == algo.rounds - 1)
             sources = _add_counts(totals, data, transitions)
-            record = {"round": r, "eval": None, "data": {**totals, "round_labels": data.labels, "sources": sources},
+            record = {"round": r, "eval": None, "data": {**totals, **_chunk_counts(run, totals),
+                                                         "round_labels": data.labels, "sources": sources},
                       **{k: float(v) for k, v in data.info.items()}, "gradient_steps": trainer.step}
             records.append(record)
             evaluations.add(record, later)
@@ -283,5 +300,6 @@ def run_interactive(ctx: RunContext, collector: LabellingStrategy) -> AlgorithmR
             store.commit(committed or {**state, "records": records})
         data = {key: totals[key] for key in ("demo_episodes", "expert_labels", "expert_queries", "env_steps",
                                             "takeovers")} | {"transitions": len(trainer.buffer)}
+        data |= _chunk_counts(run, totals)
         return AlgorithmResult(eval=dict(records[-1]["eval"]), data=data, policy=run.policy, train_s=train_s,
                                collect_s=collect_s, step=trainer.step, rounds=records)

@@ -1,6 +1,8 @@
 """Collection from environments: expert demonstrations, corrective labels, the expert/learner
-mixture and its gates, beta schedules, and the labelling strategies of interactive imitation."""
+mixture and its gates, beta schedules, chunk labels from the expert's own rollouts, and the
+labelling strategies of interactive imitation."""
 
+from torchrl_il.collectors.chunk_labels import ChunkLabeller, chunk_length
 from torchrl_il.collectors.corrective import collect_corrective
 from torchrl_il.collectors.demonstrations import collect_demonstrations, collect_episodes, episodes_from_batch
 from torchrl_il.collectors.gates import (
@@ -38,6 +40,7 @@ __all__ = [
     "BETA_SCHEDULES",
     "BetaMixtureRollouts",
     "BetaSchedule",
+    "ChunkLabeller",
     "ConstantBeta",
     "CorrectiveLabels",
     "ENSEMBLE_GATES",
@@ -60,6 +63,7 @@ __all__ = [
     "RoundData",
     "TRANSITION_KEYS",
     "add_primers",
+    "chunk_length",
     "collect_corrective",
     "collect_demonstrations",
     "collect_episodes",

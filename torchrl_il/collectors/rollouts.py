@@ -46,6 +46,9 @@ TRANSITION_KEYS = (
     (keys.NEXT, keys.TERMINATED),
     (keys.NEXT, keys.TRUNCATED),
     (keys.NEXT, keys.EPISODE_REWARD),
+    # Chunk labels from the expert's own rollouts (:class:`~torchrl_il.collectors.ChunkLabeller`), where made.
+    keys.EXPERT_ACTION_CHUNK,
+    keys.CHUNK_IS_PAD,
 )
 
 

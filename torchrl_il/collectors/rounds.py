@@ -19,9 +19,10 @@ from torchrl.data import TensorSpec
 from torchrl.envs import EnvBase
 
 from torchrl_il import keys
+from torchrl_il.collectors.chunk_labels import ChunkLabeller
 from torchrl_il.collectors.mixture import MixturePolicy, add_primers
 from torchrl_il.collectors.rollouts import collect_rollouts
-from torchrl_il.envs import EnvPool
+from torchrl_il.envs import EnvPool, make_env
 from torchrl_il.policies.seeding import reseed
 
 __all__ = [
@@ -147,15 +148,37 @@ class RoundContext:
         return MixturePolicy(self.expert, self.learner, action_spec=self.action_spec, generator=generator,
                              **kwargs)
 
-    def rollouts(self, policy: TensorDictModuleBase, batch: int = 0) -> TensorDictBase:
+    def rollouts(self, policy: TensorDictModuleBase, batch: int = 0, *,
+                 labeller: ChunkLabeller | None = None) -> TensorDictBase:
         """Batch ``batch`` of the round's episodes: :func:`collect_rollouts` of ``policy``.
 
         The generators the policy keeps of its own (a diffusion learner's held noise)
         restart from the batch's seed (:data:`LEARNER_STREAM`), so a resumed round draws
-        what the killed one drew.
+        what the killed one drew. With a ``labeller``, each visited state also gets the
+        expert's own chunk of labels from it (:class:`ChunkLabeller`), in this process
+        only, where the environments' physics can be copied.
+
+        Raises:
+            ValueError: a ``labeller`` with collection workers.
         """
         seed = self.batch_seed(batch)
         reseed(policy, seed + LEARNER_STREAM)
+        if labeller is not None:
+            if self.workers != 0:
+                raise ValueError(f"chunk labels are made in the collecting process; set algo.workers=0 "
+                                 f"(got {self.workers}) with policy.chunk={labeller.chunk}")
+            num_envs = min(self.num_envs, self.episodes)
+            env = self._env(seed, num_envs)
+            built = isinstance(env, str)
+            if built:
+                env = make_env(self.task, seed=seed, num_envs=num_envs, max_episode_steps=self.episode_steps)
+            try:
+                with torch.no_grad():
+                    return collect_rollouts(env, labeller.labelling(policy, env), self.episodes,
+                                            episode_steps=self.episode_steps, seed=seed, num_envs=self.num_envs)
+            finally:
+                if built:
+                    env.close()
         env = self._env(seed, min(self.num_envs, self.episodes)) if self.workers == 0 else self.task
         with torch.no_grad():
             return collect_rollouts(

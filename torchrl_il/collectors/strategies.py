@@ -25,6 +25,7 @@ import torch
 from tensordict.nn import InteractionType, set_interaction_type
 
 from torchrl_il import keys
+from torchrl_il.collectors.chunk_labels import ChunkLabeller, chunk_length
 from torchrl_il.collectors.corrective import collect_corrective
 from torchrl_il.collectors.gates import Gate
 from torchrl_il.collectors.mixture import MixturePolicy
@@ -38,6 +39,7 @@ from torchrl_il.collectors.rounds import (
 )
 from torchrl_il.collectors.schedules import BetaSchedule, ConstantBeta
 from torchrl_il.data.sources import DEMONSTRATION, ROLLOUT, TAKEOVER, set_source
+from torchrl_il.objectives.chunking import chunk_targets
 
 __all__ = [
     "BetaMixtureRollouts",
@@ -65,6 +67,13 @@ class BetaMixtureRollouts(LabellingStrategy):
     same coins whether the run was resumed or not. A round with ``beta >= 1`` is
     recorded as demonstrations, any other as rollouts.
 
+    A learner that predicts chunks of ``k`` actions gets, at each visited state, the
+    expert's own chunk from it: where the learner may have driven (``beta < 1``), the
+    expert is rolled forward ``k - 1`` more steps from the state on a copy of the
+    environment (:class:`~torchrl_il.collectors.ChunkLabeller`), and the round's
+    expert queries count every expert action so computed; where the expert drove, the
+    next ``k`` labels of its episode are that chunk already, one query per state.
+
     Args:
         schedule: ``schedule(round) -> beta``.
         mode: draw who acts per ``"step"`` or per ``"episode"``.
@@ -79,6 +88,8 @@ class BetaMixtureRollouts(LabellingStrategy):
         self.schedule = schedule
         self.mode = mode
         self._mixture: MixturePolicy | None = None
+        self._labeller: ChunkLabeller | None = None
+        self._labeller_of = None
 
     def _mixture_for(self, context: RoundContext, beta: float) -> MixturePolicy:
         if self._mixture is None or self._mixture.learner is not context.learner:
@@ -87,12 +98,28 @@ class BetaMixtureRollouts(LabellingStrategy):
         self._mixture.generator.manual_seed(context.seed + MIXTURE_STREAM)
         return self._mixture
 
+    def _labeller_for(self, context: RoundContext, chunk: int) -> ChunkLabeller:
+        if self._labeller is None or self._labeller_of is not context.expert or self._labeller.chunk != chunk:
+            self._labeller, self._labeller_of = ChunkLabeller(context.expert, chunk), context.expert
+        return self._labeller
+
     def collect(self, context: RoundContext) -> RoundData:
         beta = float(self.schedule(context.index))
-        data = context.rollouts(self._mixture_for(context, beta))
+        chunk = chunk_length(context.learner)
+        mixture = self._mixture_for(context, beta)
+        if chunk == 1:
+            data = context.rollouts(mixture)
+        elif beta >= 1.0:
+            # The expert drove: the next labels of its episode are its own chunk.
+            data = chunk_targets(context.rollouts(mixture), chunk)
+        else:
+            data = context.rollouts(mixture, labeller=self._labeller_for(context, chunk))
         expert_fraction = data.get(keys.EXPERT_ACTED).float().mean().item()
-        return _all_labelled(context, data, DEMONSTRATION if beta >= 1.0 else ROLLOUT,
-                             {"beta": beta, "expert_acted_fraction": expert_fraction})
+        round_data = _all_labelled(context, data, DEMONSTRATION if beta >= 1.0 else ROLLOUT,
+                                   {"beta": beta, "expert_acted_fraction": expert_fraction})
+        if chunk > 1 and beta < 1.0:
+            round_data.expert_queries = ChunkLabeller.expert_actions(data)
+        return round_data
 
 
 class ExpertDemonstrations(BetaMixtureRollouts):

@@ -1,4 +1,4 @@
-"""The loss of a policy of action chunks: its head's own loss on the next k labels of each episode.
+"""The loss of a policy of action chunks: its head's own loss on chunks of k labels.
 
 A chunked head (:class:`~torchrl_il.policies.ActionChunkPolicy`) is trained to predict,
 at each visited state, the expert's labels of that step and of the ``k - 1`` steps
@@ -9,7 +9,8 @@ enter the replay buffer (:func:`chunk_targets`, through the loss's data hook
 there repeats the episode's last one, as TorchRL's ``ActionChunkTransform`` pads). A
 minibatch then gathers them like any other column, so the compiled whole-step fast
 path still applies, and the head's loss adds nothing for the padded steps and averages
-over the others.
+over the others. Transitions that come with their own chunk labels (DAgger's, the
+expert's own rollout from each state the learner visited) keep them.
 """
 
 from __future__ import annotations
@@ -169,7 +170,22 @@ class ActionChunkLoss(LossModule):
         return list(dict.fromkeys([*self.head_loss.in_keys, *self.target_keys]))
 
     def prepare(self, data: TensorDictBase) -> TensorDictBase:
-        """Adds the chunk targets to flat transitions ordered by episode and time (:func:`chunk_targets`)."""
+        """Adds the chunk targets to flat transitions ordered by episode and time (:func:`chunk_targets`).
+
+        Transitions that already carry their chunk labels and padding mask (DAgger's,
+        the expert's own rollout from each visited state, see
+        :class:`~torchrl_il.collectors.ChunkLabeller`) keep them.
+
+        Raises:
+            ValueError: the stored chunks are not of this loss's length.
+        """
+        chunk_key, pad_key = self.tensor_keys.expert_action_chunk, self.tensor_keys.chunk_is_pad
+        if chunk_key in data.keys(True) and pad_key in data.keys(True):
+            stored = data.get(chunk_key).shape[1]
+            if stored != self.chunk:
+                raise ValueError(f"the transitions carry chunk labels of {stored} steps; the policy predicts "
+                                 f"chunks of {self.chunk}")
+            return data
         return chunk_targets(data, self.chunk, label_key=self.tensor_keys.expert_action,
                              chunk_key=self.tensor_keys.expert_action_chunk, pad_key=self.tensor_keys.chunk_is_pad)
 
