@@ -176,6 +176,32 @@ def test_one_round_dagger_contract_with_action_chunks(tmp_path, policy, rule):
     assert all(name.startswith("head.") for name in state)  # the ActionChunkPolicy's head was trained
 
 
+def test_dagger_with_chunks_reports_labelled_states_and_expert_actions(tmp_path):
+    """The learner's rounds label each visited state with the expert's own chunk: k actions each,
+    fewer at an episode's end; the expert's round holds its chunks already."""
+    with initialize(version_base=None, config_path="../../conf"):
+        cfg = compose("config", overrides=[
+            "algo=dagger", "policy=deterministic", "policy.chunk=4", "env=cartpole_swingup", "algo.rounds=2",
+            "algo.labels_per_round=200", "algo.steps_per_round=20", "eval.episodes=2", "eval.round_episodes=2",
+            "logger=none", "train.progress=false"])
+    run(cfg, tmp_path)
+    saved = json.loads((tmp_path / "results.json").read_text())
+    # One episode of 200 steps per round; the last three states of the learner's are padded 1, 2, 3 steps.
+    assert saved["data"]["labelled_states"] == saved["data"]["expert_labels"] == 400
+    assert saved["data"]["expert_actions"] == saved["data"]["expert_queries"] == 200 + 200 * 4 - 6
+    assert [r["data"]["expert_actions"] for r in saved["rounds"]] == [200, 200 + 200 * 4 - 6]
+    data = _dataset(tmp_path, 2)
+    assert data.get(keys.EXPERT_ACTION_CHUNK).shape == (400, 4, 1)
+    assert int(data.get(keys.CHUNK_IS_PAD).sum()) == 2 * 6
+
+
+def test_unchunked_dagger_reports_no_chunk_counts(tmp_path):
+    res = run(_cfg("env=point_mass_easy", "algo=dagger", "algo.rounds=2"), tmp_path)
+    assert "expert_actions" not in res["data"] and "labelled_states" not in res["data"]
+    assert all("expert_actions" not in r["data"] for r in res["rounds"])
+    assert keys.EXPERT_ACTION_CHUNK not in _dataset(tmp_path, 2).keys()
+
+
 def _one_round_dagger(tmp_path, policy, *overrides):
     res = run(_cfg("env=point_mass_easy", "algo=dagger", f"policy={policy}", "algo.rounds=1", *overrides), tmp_path)
     saved = json.loads((tmp_path / "results.json").read_text())

@@ -183,6 +183,9 @@ def test_sac_settings_refuse_non_finite_floats(name):
     (["algo=bc_corrective", "policy.chunk=4"], "policy.chunk=4 needs the steps that follow each labelled state, "
                                                "and algo=bc_corrective labels perturbed states that no trajectory "
                                                "continues; use policy.chunk=1"),
+    (["algo=dagger", "algo.workers=2", "policy.chunk=4"],
+     "policy.chunk=4 with algo=dagger labels each state with the expert's own rollout from a copy of its "
+     "environment, made in the collecting process; use algo.workers=0"),
 ])
 def test_chunking_options_are_checked_in_one_line(overrides, message):
     with pytest.raises(ConfigError) as err:

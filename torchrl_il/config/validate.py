@@ -206,6 +206,10 @@ def _check_across_groups(cfg: DictConfig) -> None:
     if chunk > 1 and cfg.algo.name == "gail":
         raise ConfigError(f"policy.chunk={chunk} is not available with algo=gail (its actor is a one-step "
                           "Gaussian); use policy.chunk=1")
+    if chunk > 1 and cfg.algo.name == "dagger" and (OmegaConf.select(cfg, "algo.workers") or 0) > 0:
+        raise ConfigError(f"policy.chunk={chunk} with algo=dagger labels each state with the expert's own "
+                          "rollout from a copy of its environment, made in the collecting process; use "
+                          "algo.workers=0")
     if cfg.algo.name == "gail" and cfg.algo.frames_per_batch % cfg.env.num_envs:
         raise ConfigError(f"algo.frames_per_batch ({cfg.algo.frames_per_batch}) must be a multiple of "
                           f"env.num_envs ({cfg.env.num_envs})")
