@@ -185,3 +185,23 @@ def test_chunk_labels_need_the_collecting_process():
         context.rollouts(context.mixture(beta=0.0), labeller=ChunkLabeller(expert, CHUNK))
     with pytest.raises(ValueError, match="chunk of at least 2"):
         ChunkLabeller(expert, 1)
+
+
+@pytest.mark.parametrize("kind", ["noisy", "smoothed"])
+def test_labelling_leaves_the_collection_as_it_was(kind):
+    def collect(label):
+        env = make_env(TASK, seed=5, num_envs=2, max_episode_steps=15)
+        expert = make_expert(TASK, kind, action_spec=env.action_spec, seed=2)
+        torch.manual_seed(0)
+        learner = make_policy("deterministic", env.observation_spec[keys.OBSERVATION], env.action_spec,
+                              chunk=CHUNK, num_cells=(16,))
+        policy = MixturePolicy(expert, learner, action_spec=env.action_spec, beta=0.5,
+                               generator=torch.Generator().manual_seed(1))
+        if label:
+            policy = ChunkLabeller(expert, CHUNK).labelling(policy, env)
+        with torch.no_grad():
+            return add_primers(env, policy).rollout(15, policy, break_when_any_done=False)
+
+    plain, labelled = collect(False), collect(True)
+    for key in plain.keys(True, True):
+        assert torch.equal(plain.get(key), labelled.get(key)), key

@@ -12,7 +12,7 @@ expert's queue of past actions or a smoothed expert's previous output) are copie
 copy of the environment, and the expert is rolled forward ``k - 1`` more steps there.
 The running collection is not touched: its physics is only read, and the rollouts run
 a copy of the expert (a noisy expert's generator in the collection draws what it would
-draw without them).
+draw without them; the copy's restarts for each batch of a round, see :meth:`ChunkLabeller.reseed`).
 """
 
 from __future__ import annotations
@@ -31,6 +31,7 @@ from torchrl_il import keys
 from torchrl_il.envs import BatchedDMControlEnv
 from torchrl_il.experts.base import EXPERT_STATE
 from torchrl_il.policies.chunking import ActionChunkPolicy
+from torchrl_il.policies.seeding import reseed
 
 __all__ = ["PHYSICS_STATE", "ChunkLabeller", "chunk_length"]
 
@@ -134,6 +135,14 @@ class ChunkLabeller:
         self.expert = copy.deepcopy(expert)
         self.chunk = chunk
         self.action_key = getattr(expert, "action_key", keys.EXPERT_ACTION)
+
+    def reseed(self, seed: int) -> None:
+        """Restarts the generators the rollouts' expert draws from (a noisy expert's noise) from ``seed``."""
+        for module in self.expert.modules():
+            generator = getattr(module, "generator", None)
+            if isinstance(generator, torch.Generator):
+                generator.manual_seed(seed)
+        reseed(self.expert, seed)
 
     @staticmethod
     def expert_actions(data: TensorDictBase) -> int:

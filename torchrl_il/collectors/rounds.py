@@ -26,6 +26,7 @@ from torchrl_il.envs import EnvPool, make_env
 from torchrl_il.policies.seeding import reseed
 
 __all__ = [
+    "CHUNK_LABEL_STREAM",
     "CORRECTIVE_STREAM",
     "HELD_OUT_SEED",
     "HELD_OUT_STREAM",
@@ -58,6 +59,9 @@ HELD_OUT_SEED = 5000
 #: The learner's own generators (the diffusion head's held noise), restarted for each
 #: batch of episodes from the batch's first task seed plus this.
 LEARNER_STREAM = 6
+#: The generators of the expert that rolls out chunk labels (a noisy expert's), restarted
+#: for each batch of episodes from the batch's first task seed plus this.
+CHUNK_LABEL_STREAM = 7
 
 
 @dataclass
@@ -167,6 +171,7 @@ class RoundContext:
             if self.workers != 0:
                 raise ValueError(f"chunk labels are made in the collecting process; set algo.workers=0 "
                                  f"(got {self.workers}) with policy.chunk={labeller.chunk}")
+            labeller.reseed(seed + CHUNK_LABEL_STREAM)
             num_envs = min(self.num_envs, self.episodes)
             env = self._env(seed, num_envs)
             built = isinstance(env, str)
