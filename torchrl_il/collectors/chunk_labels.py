@@ -80,6 +80,15 @@ class _EnvCopy:
         self.physics.set_state(state, PHYSICS_STATE)
         self.physics.forward()
 
+    def observe(self, layout: list) -> np.ndarray:
+        """The task's observation, flat and laid out as the batched environment's (``layout``)."""
+        row = np.zeros(layout[-1][1].stop if layout else 0)
+        values = self.task.get_observation(self.physics)
+        for key, columns, ravel in layout:
+            value = values[key]
+            row[columns] = value.ravel() if ravel else value
+        return row
+
     def step(self, action: np.ndarray) -> bool:
         """One control step, as ``control.Environment.step`` takes it; whether the task ended the episode."""
         self.task.before_step(action, self.physics)
@@ -182,7 +191,8 @@ class ChunkLabeller:
                 if alive[i]:
                     ended = copies[i].step(executed[i])
                     alive[i] = not ended and steps[i] + j < limits[i]
-            observation = torch.from_numpy(np.stack([self._observe(env, c) for c in copies]).astype(np.float32))
+            layout = env._obs_layout  # noqa: SLF001
+            observation = torch.from_numpy(np.stack([c.observe(layout) for c in copies]).astype(np.float32))
             rollout = TensorDict({keys.OBSERVATION: observation,
                                   keys.IS_INIT: torch.zeros(n, 1, dtype=torch.bool)}, [n])
             if state is not None:
@@ -200,19 +210,6 @@ class ChunkLabeller:
         tensordict.set(keys.EXPERT_ACTION_CHUNK, torch.stack(labels, -2))
         tensordict.set(keys.CHUNK_IS_PAD, pad)
         return tensordict
-
-    @staticmethod
-    def _observe(env: BatchedDMControlEnv, copy_: _EnvCopy | None) -> np.ndarray:
-        """The flat observation of a copy, laid out as ``env``'s (zeros for an environment not started)."""
-        layout = env._obs_layout  # noqa: SLF001
-        row = np.zeros(layout[-1][1].stop if layout else 0)
-        if copy_ is None:
-            return row
-        values = copy_.task.get_observation(copy_.physics)
-        for key, columns, ravel in layout:
-            value = values[key]
-            row[columns] = value.ravel() if ravel else value
-        return row
 
 
 class _Labelling(TensorDictModuleBase):
