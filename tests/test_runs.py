@@ -202,6 +202,15 @@ def test_identity_differences_name_each_key_with_both_values():
     ]
 
 
+def test_a_key_added_since_at_its_neutral_value_is_no_difference():
+    saved = {"task": "cartpole_swingup", "policy": {"name": "gaussian"}, "data": {"num_demos": 10}}
+    now = {"task": "cartpole_swingup", "policy": {"name": "gaussian", "chunk": 1, "execute": None},
+           "data": {"num_demos": 10, "format": "auto"}}
+    assert identity_differences(saved, now) == []
+    assert identity_differences(saved, {**now, "policy": {"name": "gaussian", "chunk": 4}}) == [
+        "policy.chunk (unset saved, 4 now)"]
+
+
 def test_check_identity_writes_then_refuses_another(tmp_path):
     identity = {"task": "cartpole_balance", "seed": 0, "train": {"lr": 1e-3}}
     check_identity(tmp_path, identity, resuming=False)

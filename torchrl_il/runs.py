@@ -33,6 +33,7 @@ from torchrl_il.io import atomic_write_json, json_safe
 
 __all__ = [
     "IDENTITY_FILE",
+    "NEUTRAL_KEYS",
     "held_lock_fds",
     "LOCK_FILE",
     "UNCHECKED_ON_RESUME",
@@ -48,6 +49,13 @@ __all__ = [
     "nonfinite_value",
     "run_identity",
 ]
+
+#: config keys added after runs were recorded, with the value at which a run is what it was
+#: before the key existed: left out at that value, so that a sweep started before they were
+#: added still skips its finished jobs and resumes its saved rounds (the action chunks,
+#: ``docs/policies.md``; the dataset formats, ``docs/datasets.md``)
+NEUTRAL_KEYS = {"policy.chunk": 1, "policy.execute": None, "policy.temporal_ensemble": None,
+                "data.format": "auto", "data.id": None}
 
 LOCK_FILE = ".lock"
 IDENTITY_FILE = "identity.json"
@@ -197,13 +205,18 @@ def _flatten(obj: Any, prefix: str = "") -> dict[str, Any]:
 
 
 def identity_differences(saved: Mapping, current: Mapping) -> list[str]:
-    """``"key (saved saved, now now)"`` for each dotted key whose value differs, in ``current``'s order."""
+    """``"key (saved saved, now now)"`` for each dotted key whose value differs, in ``current``'s order
+    (a key of :data:`NEUTRAL_KEYS` unset on one side and at its neutral value on the other does not)."""
     a, b = _flatten(saved), _flatten(current)
     missing = object()
     keys = list(b) + [k for k in a if k not in b]
     out = []
     for key in keys:
         old, new = a.get(key, missing), b.get(key, missing)
+        # A key added since the folder was saved, at the value that changes nothing, is no difference.
+        neutral = NEUTRAL_KEYS.get(key, missing)
+        if neutral is not missing and missing in (old, new) and (old if new is missing else new) == neutral:
+            continue
         if old != new:
             old_text = "unset" if old is missing else repr(old)
             new_text = "unset" if new is missing else repr(new)

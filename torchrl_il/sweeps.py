@@ -35,6 +35,7 @@ from hydra.experimental.callback import Callback
 from omegaconf import DictConfig, OmegaConf
 
 from torchrl_il.io import atomic_write_json, json_safe
+from torchrl_il.runs import NEUTRAL_KEYS
 from torchrl_il.run_dir import CONFIG_FILE, RESULTS_FILE, STATUS_FILE, RunDir, read_json_object
 
 __all__ = [
@@ -65,12 +66,6 @@ log = logging.getLogger(__name__)
 
 #: config keys that do not change a run's results: left out of its ``config_hash``
 IGNORED_KEYS = ("logger", "train.progress", "train.threads")
-#: config keys added after runs were recorded, with the value at which a run is what it was
-#: before the key existed: left out at that value, so that a sweep started before they were
-#: added still skips its finished jobs (the action chunks, ``docs/policies.md``; the
-#: dataset formats, ``docs/datasets.md``)
-NEUTRAL_KEYS = {"policy.chunk": 1, "policy.execute": None, "policy.temporal_ensemble": None,
-                "data.format": "auto", "data.id": None}
 #: budget keys an algorithm that resumes may raise on a finished run: it continues from its saved state
 BUDGET_KEYS = ("algo.rounds", "algo.env_steps")
 #: the saved state from which interactive runs (rounds) and GAIL runs (checkpoint) resume
