@@ -50,7 +50,7 @@ def test_discriminator_separates_expert_from_random_transitions(tmp_path, grad_p
 
 def test_sac_learns_from_the_discriminator_reward_not_the_env_reward(tmp_path):
     trainer = _toy_trainer(tmp_path)
-    batch = trainer.buffer.sample(16)
+    batch = trainer.buffer.sample()[:16]
     batch.set((keys.NEXT, keys.REWARD), torch.full((16, 1), 123.0))
     relabelled = trainer.relabel(batch)
     torch.testing.assert_close(relabelled[keys.NEXT, keys.REWARD],

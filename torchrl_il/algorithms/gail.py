@@ -146,7 +146,7 @@ class GAILTrainer(SoftActorCritic):
         """
         n = self.settings.batch_size
         idx = torch.randint(self.expert_obs.shape[0], (n,))
-        learner = self.buffer.sample(n)
+        learner = self.buffer.sample()  # the buffer draws batches of settings.batch_size
         batch = TensorDict({
             keys.OBSERVATION: self.expert_obs[idx],
             keys.ACTION: self.expert_act[idx],
