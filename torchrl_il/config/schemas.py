@@ -17,6 +17,8 @@ from torchrl_il.instantiate import ConfigError
 from torchrl_il.trainers.settings import SACSettings
 
 __all__ = [
+    "ACTLossConfig",
+    "ACTPolicyConfig",
     "AlgoConfig",
     "AutoregressiveLossConfig",
     "BackboneConfig",
@@ -144,7 +146,7 @@ class PolicyConfig:
 
     ``chunk``, ``execute`` and ``temporal_ensemble`` are not the factory's: they
     configure the action chunks (:func:`~torchrl_il.policies.make_chunked_policy`).
-    ``chunk = k > 1`` (``gaussian``, ``deterministic``, ``diffusion``) makes the head
+    ``chunk = k > 1`` (``gaussian``, ``deterministic``, ``diffusion``, ``act``) makes the head
     predict the next ``k`` actions; they are executed by receding horizon, ``execute``
     of them before planning again (unset: all ``k``), or, with ``temporal_ensemble =
     m``, by ACT's temporal ensembling (a chunk planned at every step; never beside
@@ -267,6 +269,53 @@ class DiffusionPolicyConfig(PolicyConfig):
 
 
 @dataclass
+class ACTPolicyConfig(PolicyConfig):
+    """``policy=act``: Action Chunking with Transformers (:func:`~torchrl_il.policies.multimodal.make_act_policy`).
+
+    A CVAE over chunks of the next ``chunk`` actions (8 by default: the head predicts
+    chunks unless ``policy.chunk=1``), acting from the prior's mean. The observation's
+    features come from an MLP of ``num_cells``; the transformer has width
+    ``hidden_dim``, ``num_heads`` attention heads, ``encoder_layers`` layers in each of
+    its two encoders, ``decoder_layers`` in its decoder, feed-forward blocks of
+    ``feedforward_dim`` and ``dropout`` (in training only); the style latent has
+    ``latent_dim`` dimensions. Small by default, for CPU runs; ACT's own sizes are 512
+    wide, 8 heads, 4 and 7 layers, a latent of 32.
+    """
+
+    _target_: str = "torchrl_il.policies.multimodal.make_act_policy"
+    name: str = "act"
+    num_cells: list[int] = field(default_factory=lambda: [128])
+    chunk: int = 8
+    hidden_dim: int = 64
+    num_heads: int = 4
+    encoder_layers: int = 1
+    decoder_layers: int = 1
+    feedforward_dim: int = 256
+    latent_dim: int = 8
+    dropout: float = 0.1
+
+    @staticmethod
+    def check(node: Any) -> None:
+        """Refuses an odd or too small width, heads that do not divide it, sizes below one, a dropout
+        outside [0, 1), an unknown activation, and what :meth:`PolicyConfig.check` refuses."""
+        PolicyConfig.check(node)
+        width = node.get("hidden_dim")
+        if width is not None and (width < 2 or width % 2):
+            raise ConfigError(f"policy.hidden_dim must be an even number of at least 2, got {width}")
+        _at_least(node, "policy", {"num_heads": 1, "encoder_layers": 1, "decoder_layers": 1, "feedforward_dim": 1,
+                                   "latent_dim": 1})
+        heads = node.get("num_heads")
+        if width is not None and heads is not None and width % heads:
+            raise ConfigError(f"policy.num_heads must divide policy.hidden_dim={width}, got {heads}")
+        dropout = node.get("dropout")
+        if dropout is not None and not 0 <= dropout < 1:
+            raise ConfigError(f"policy.dropout must be in [0, 1), got {dropout}")
+        from torchrl_il.policies.networks import ACTIVATIONS
+
+        _one_of(node, "policy", {"activation": tuple(ACTIVATIONS)})
+
+
+@dataclass
 class LossConfig:
     """The loss's options (the ``loss`` node), the keyword arguments of :func:`torchrl_il.objectives.make_loss`.
 
@@ -308,8 +357,24 @@ class AutoregressiveLossConfig(LossConfig):
 
     label_smoothing: float = 2.0
 
+
+@dataclass
+class ACTLossConfig(LossConfig):
+    """``policy=act``: the KL weight of :class:`~torchrl_il.objectives.ACTLoss` (ACT's 10)."""
+
+    kl_weight: float = 10.0
+
+    @staticmethod
+    def check(node: Any) -> None:
+        """Refuses a negative KL weight, and what :meth:`LossConfig.check` refuses."""
+        LossConfig.check(node)
+        weight = node.get("kl_weight")
+        if weight is not None and not weight >= 0:
+            raise ConfigError(f"loss.kl_weight must be at least 0, got {weight}")
+
 #: The ``loss`` schema of each policy head (the heads left out take :class:`LossConfig`).
-HEAD_LOSS_CONFIGS = {"cvae": CVAELossConfig, "svgd": SVGDLossConfig, "autoregressive": AutoregressiveLossConfig}
+HEAD_LOSS_CONFIGS = {"cvae": CVAELossConfig, "svgd": SVGDLossConfig, "autoregressive": AutoregressiveLossConfig,
+                     "act": ACTLossConfig}
 
 
 @dataclass
@@ -764,11 +829,13 @@ def register_configs() -> None:
         ("schema_policy_svgd", SVGDPolicyConfig),
         ("schema_policy_autoregressive", AutoregressivePolicyConfig),
         ("schema_policy_diffusion", DiffusionPolicyConfig),
+        ("schema_policy_act", ACTPolicyConfig),
         ("schema_backbone", BackboneConfig),
         ("schema_loss", LossConfig),
         ("schema_loss_cvae", CVAELossConfig),
         ("schema_loss_svgd", SVGDLossConfig),
         ("schema_loss_autoregressive", AutoregressiveLossConfig),
+        ("schema_loss_act", ACTLossConfig),
         ("schema_algo", AlgoConfig),
         ("schema_algo_corrective", CorrectiveConfig),
         ("schema_algo_dagger", DAggerConfig),

@@ -1,5 +1,6 @@
 """Loss modules: what each policy family is trained to minimize, and the learner a run trains."""
 
+from torchrl_il.objectives.act import ACTLoss
 from torchrl_il.objectives.autoregressive import AutoregressiveLoss
 from torchrl_il.objectives.backbone import BackboneLoss
 from torchrl_il.objectives.bc import BehaviorCloningLoss, shrink_into_bounds
@@ -17,6 +18,7 @@ from torchrl_il.objectives.svgd import SVGDLoss
 __all__ = [
     "HEAD_LOSSES",
     "LOSS_OPTIONS",
+    "ACTLoss",
     "ActionChunkLoss",
     "AutoregressiveLoss",
     "BackboneLoss",

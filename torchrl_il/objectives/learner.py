@@ -18,6 +18,7 @@ from tensordict.nn import TensorDictModuleBase
 from torchrl.data import TensorSpec
 from torchrl.objectives import LossModule
 
+from torchrl_il.objectives.act import ACTLoss
 from torchrl_il.objectives.autoregressive import AutoregressiveLoss
 from torchrl_il.objectives.backbone import BackboneLoss
 from torchrl_il.objectives.bc import BehaviorCloningLoss
@@ -32,6 +33,7 @@ from torchrl_il.objectives.svgd import SVGDLoss
 from torchrl_il.policies import ActionChunkPolicy, EnsemblePolicy
 from torchrl_il.policies.backbones import BackbonePolicy, policy_from_config
 from torchrl_il.policies.multimodal import (
+    ACTPolicy,
     AutoregressivePolicy,
     CVAEPolicy,
     DiffusionPolicy,
@@ -52,6 +54,7 @@ HEAD_LOSSES: dict[type[MultimodalPolicy], type[HeadLoss]] = {
     SVGDPolicy: SVGDLoss,
     AutoregressivePolicy: AutoregressiveLoss,
     DiffusionPolicy: DiffusionLoss,
+    ACTPolicy: ACTLoss,
 }
 
 #: The options every policy's loss takes (the ``loss`` config node's common fields).

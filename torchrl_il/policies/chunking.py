@@ -1,7 +1,7 @@
 """Action chunks: a head predicts the next k actions, a wrapper executes them.
 
-With ``policy.chunk = k > 1`` the head (``gaussian``, ``deterministic`` or
-``diffusion``) is built to predict ``k`` actions at once, writing
+With ``policy.chunk = k > 1`` the head (``gaussian``, ``deterministic``, ``diffusion``
+or ``act``) is built to predict ``k`` actions at once, writing
 ``"action_chunk"`` (``k * action_dim`` outputs, reshaped to ``[*B, k, action_dim]``),
 and :class:`ActionChunkPolicy` turns the chunks into one action per step, in one of
 two ways:
@@ -49,7 +49,7 @@ __all__ = [
 ]
 
 #: The heads that can predict action chunks (``policy.chunk > 1``).
-CHUNK_HEADS = ("gaussian", "deterministic", "diffusion")
+CHUNK_HEADS = ("gaussian", "deterministic", "diffusion", "act")
 #: The policy options that configure chunking (the wrapper's, not the head's factory's).
 CHUNK_OPTIONS = ("chunk", "execute", "temporal_ensemble")
 
@@ -94,7 +94,7 @@ def check_chunking(
         >>> check_chunking("mog", 4)
         Traceback (most recent call last):
         ...
-        ValueError: chunk=4 is not available with policy=mog; the heads that take action chunks: gaussian, deterministic, diffusion
+        ValueError: chunk=4 is not available with policy=mog; the heads that take action chunks: gaussian, deterministic, diffusion, act
     """
     if isinstance(chunk, bool) or not isinstance(chunk, int) or chunk < 1:
         raise ValueError(f"{prefix}chunk must be an integer of at least 1, got {chunk}")
@@ -120,7 +120,7 @@ class ActionChunkPolicy(TensorDictModuleBase):
 
     The head reads the observation (or a backbone's features) and writes ``chunk_key``,
     ``[*B, k, action_dim]`` or the same flattened (``[*B, k * action_dim]``, the
-    diffusion head's layout). This module writes ``action_key``, one action per step:
+    diffusion and ACT heads' layout). This module writes ``action_key``, one action per step:
 
     * receding horizon (``temporal_ensemble=None``): where an episode starts, where the
       stored chunk has been executed ``execute`` times, or where it was marked stale

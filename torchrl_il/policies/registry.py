@@ -11,6 +11,7 @@ from torchrl_il.policies.chunking import make_chunked_policy
 from torchrl_il.policies.deterministic import make_deterministic_policy
 from torchrl_il.policies.gaussian import make_gaussian_policy
 from torchrl_il.policies.multimodal import (
+    make_act_policy,
     make_autoregressive_policy,
     CVAEPolicy,
     make_diffusion_policy,
@@ -31,6 +32,7 @@ POLICIES: dict[str, Callable[..., TensorDictModuleBase]] = {
     "svgd": SVGDPolicy,
     "autoregressive": make_autoregressive_policy,
     "diffusion": make_diffusion_policy,
+    "act": make_act_policy,
 }
 
 
@@ -54,7 +56,7 @@ def make_policy(
     Keyword Args:
         chunk: actions predicted at once; above 1 the head is wrapped in an
             :class:`~torchrl_il.policies.ActionChunkPolicy` (``gaussian``,
-            ``deterministic`` and ``diffusion`` only).
+            ``deterministic``, ``diffusion`` and ``act`` only).
         execute: receding horizon: actions executed before planning again (``None``: ``chunk``).
         temporal_ensemble: ACT's temporal ensembling rate (``None``: receding horizon).
         **options: the head's own options.
