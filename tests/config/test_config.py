@@ -189,6 +189,28 @@ def test_diffusion_options_are_checked_in_one_line(overrides, message):
     assert str(err.value) == message
 
 
+@pytest.mark.parametrize("overrides,message", [
+    (("policy.hidden_dim=15",), "policy.hidden_dim must be an even number of at least 2, got 15"),
+    (("policy.num_heads=3",), "policy.num_heads must divide policy.hidden_dim=64, got 3"),
+    (("policy.num_heads=0",), "policy.num_heads must be at least 1, got 0"),
+    (("policy.decoder_layers=0",), "policy.decoder_layers must be at least 1, got 0"),
+    (("policy.latent_dim=0",), "policy.latent_dim must be at least 1, got 0"),
+    (("policy.dropout=1.0",), "policy.dropout must be in [0, 1), got 1.0"),
+    (("policy.activation=swish",), "unknown policy.activation 'swish'; valid choices: relu, tanh, elu, gelu"),
+    (("loss.kl_weight=-1.0",), "loss.kl_weight must be at least 0, got -1.0"),
+    (("policy.chunk=4", "policy.execute=5"), "policy.execute must be in [1, policy.chunk=4], got 5"),
+    (("algo=bc_corrective",), "policy.chunk=8 needs the steps that follow each labelled state"),
+])
+def test_act_options_are_checked_in_one_line(overrides, message):
+    cfg = _compose("policy=act")
+    validate(cfg)
+    assert cfg.policy.chunk == 8 and cfg.loss.kl_weight == 10.0  # ACT predicts chunks by default
+    validate(_compose("policy=act", "policy.chunk=1", "algo=bc_corrective"))
+    with pytest.raises(ConfigError) as err:
+        validate(_compose("policy=act", *overrides))
+    assert str(err.value).startswith(message) and "\n" not in str(err.value)
+
+
 @pytest.mark.parametrize("experiment", ["memory", "nonmarkov", "nonmarkov_recurrent", "copycat", "copycat_mitigation"])
 def test_nonmarkov_presets_compose_and_validate(experiment):
     with initialize(version_base=None, config_path="../../conf"):

@@ -166,7 +166,7 @@ def test_sac_settings_refuse_non_finite_floats(name):
 
 @pytest.mark.parametrize("overrides, message", [
     (["policy=mog", "policy.chunk=4"], "policy.chunk=4 is not available with policy=mog; the heads that take "
-                                       "action chunks: gaussian, deterministic, diffusion"),
+                                       "action chunks: gaussian, deterministic, diffusion, act"),
     (["policy.chunk=0"], "policy.chunk must be an integer of at least 1, got 0"),
     (["policy.chunk=4", "policy.execute=5"], "policy.execute must be in [1, policy.chunk=4], got 5"),
     (["policy.execute=2"], "policy.execute must be in [1, policy.chunk=1], got 2"),

@@ -37,7 +37,7 @@ def _signature_defaults(fn) -> dict:
 
 def test_every_head_has_a_schema():
     assert sorted(_defaults(s)["name"] for s in POLICY_SCHEMAS) == sorted(
-        ["gaussian", "deterministic", "mog", "cvae", "realnvp", "svgd", "autoregressive", "diffusion"])
+        ["gaussian", "deterministic", "mog", "cvae", "realnvp", "svgd", "autoregressive", "diffusion", "act"])
 
 
 @pytest.mark.parametrize("schema", POLICY_SCHEMAS, ids=lambda s: s.__name__)
@@ -48,9 +48,13 @@ def test_policy_schema_defaults_are_the_factory_defaults(schema):
     defaults = _defaults(schema)
     factory = resolve_target(defaults.pop("_target_"))
     defaults.pop("name")
-    # The chunking options are the wrapper's (make_chunked_policy's), with its defaults.
+    # The chunking options are the wrapper's (make_chunked_policy's), with its defaults,
+    # but for the chunk of a head that predicts chunks by default (ACT).
     chunking = {k: defaults.pop(k) for k in CHUNK_OPTIONS}
-    assert chunking == {k: _signature_defaults(make_chunked_policy)[k] for k in CHUNK_OPTIONS}
+    expected = {k: _signature_defaults(make_chunked_policy)[k] for k in CHUNK_OPTIONS}
+    if schema is schemas.ACTPolicyConfig:
+        expected["chunk"] = 8
+    assert chunking == expected
     taken = _signature_defaults(factory)
     missing = sorted(set(defaults) - set(taken))
     assert not missing, f"{schema.__name__} sets options its factory does not take: {missing}"

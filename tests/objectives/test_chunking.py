@@ -159,5 +159,5 @@ def test_heads_without_chunks_refuse_chunked_labels():
     data = TensorDict({keys.OBSERVATION: torch.zeros(2, 3), keys.EXPERT_ACTION: torch.zeros(2, 2),
                        keys.CHUNK_IS_PAD: torch.zeros(2, 1, dtype=torch.bool)}, [2])
     with pytest.raises(ValueError, match="MoGLoss does not train action chunks; the heads that take them: "
-                                         "gaussian, deterministic, diffusion"):
+                                         "gaussian, deterministic, diffusion, act"):
         make_loss(policy)(data)

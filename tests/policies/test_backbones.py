@@ -200,7 +200,7 @@ def test_collected_transitions_hold_no_recurrent_state():
 
 
 @pytest.mark.parametrize("head", ["gaussian", "mog", "cvae", "realnvp", "svgd", "autoregressive", "diffusion",
-                                  "deterministic"])
+                                  "deterministic", "act"])
 @pytest.mark.parametrize("backbone", [{"name": "history", "length": 3}, {"name": "gru", "hidden_size": 8,
                                                                        "sequence_length": 4}])
 def test_every_head_trains_and_acts_behind_every_backbone(head, backbone):

@@ -206,7 +206,7 @@ def test_the_diffusion_head_holds_one_noise_for_the_whole_chunk_and_episode():
     (("gaussian", 4, None, -1.0), "temporal_ensemble must be at least 0, got -1.0"),
     (("gaussian", 1, None, 0.1), "temporal_ensemble needs chunk above 1"),
     (("mog", 4), "chunk=4 is not available with policy=mog; the heads that take action chunks: "
-                 "gaussian, deterministic, diffusion"),
+                 "gaussian, deterministic, diffusion, act"),
 ])
 def test_bad_chunking_options_are_refused_in_one_line(args, message):
     with pytest.raises(ValueError, match=message) as err:

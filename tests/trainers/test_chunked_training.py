@@ -64,7 +64,7 @@ def test_chunk_one_is_the_recorded_run():
     assert result.status == "same", result.line(case.name)
 
 
-@pytest.mark.parametrize("name", ["gaussian", "deterministic", "diffusion"])
+@pytest.mark.parametrize("name", ["gaussian", "deterministic", "diffusion", "act"])
 def test_a_chunked_head_learns_its_chunks(name):
     """The labels are a function of the state, so each step of the chunk is learnt; the error falls."""
     data = _episodes()

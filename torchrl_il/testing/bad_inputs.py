@@ -903,7 +903,7 @@ CASES: list[Case] = [
     _config("diffusion head with no DDIM step", "policy=diffusion", "policy.ddim_steps=0",
             fragments=("policy.ddim_steps",)),
     _config("action chunks for a head that cannot predict them", "policy=mog", "policy.chunk=4",
-            fragments=("policy.chunk=4", "gaussian, deterministic, diffusion")),
+            fragments=("policy.chunk=4", "gaussian, deterministic, diffusion, act")),
     _config("action chunks executed past their end", "policy.chunk=4", "policy.execute=5",
             fragments=("policy.execute",)),
     _config("evaluation tolerance NaN", "eval.tolerance=nan", fragments=("eval.tolerance",)),
