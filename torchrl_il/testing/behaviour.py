@@ -259,7 +259,7 @@ GAIL = (*QUIET, "env=pendulum_swingup", "algo=gail", "algo.env_steps=256", "algo
         "algo.frames_per_batch=32", "algo.eval_every=128", "algo.checkpoint_every=128", "data.num_demos=1",
         "data.val_episodes=1", "eval.sample=false", "train.batch_size=32", "algo.critic_num_cells=[32,32]",
         "algo.disc_num_cells=[32,32]", "algo.buffer_size=1000", "algo.bc_steps=20")
-HEADS = ("gaussian", "deterministic", "mog", "cvae", "realnvp", "svgd", "autoregressive", "diffusion")
+HEADS = ("gaussian", "deterministic", "mog", "cvae", "realnvp", "svgd", "autoregressive", "diffusion", "act")
 
 CASES: tuple[Case, ...] = (
     *(Case(f"bc_{head}", "train.py", (*BC, f"policy={head}")) for head in HEADS),
