@@ -902,6 +902,8 @@ CASES: list[Case] = [
     _config("policy scale bound NaN", "policy.scale_lb=nan", fragments=("policy.scale_lb",)),
     _config("diffusion head with no DDIM step", "policy=diffusion", "policy.ddim_steps=0",
             fragments=("policy.ddim_steps",)),
+    _config("ACT head whose attention heads do not divide its width", "policy=act", "policy.num_heads=3",
+            fragments=("policy.num_heads", "policy.hidden_dim=64")),
     _config("action chunks for a head that cannot predict them", "policy=mog", "policy.chunk=4",
             fragments=("policy.chunk=4", "gaussian, deterministic, diffusion, act")),
     _config("action chunks executed past their end", "policy.chunk=4", "policy.execute=5",
