@@ -234,10 +234,11 @@ def adversarial_section(results: list[dict], *, png: str | Path | None = None, c
         "demonstrations and labelled rollouts (every visited state is one label), GAIL's the demonstrations "
         "plus its own unlabelled steps. `minutes per run` is the wall time of one run on one CPU thread, with "
         "two to four jobs sharing the 2 cores, so it is an upper bound.\n\n"
-        + comparison_table(rows) + "\n" + "\n".join(comparison_verdicts(rows)) + "\n"
+        + comparison_table(rows)
+        + "".join(f"\n{line}" for line in comparison_verdicts(rows)) + "\n"
     )
     if carried:
-        body += ("\nNot rerun on this code (the rows of the section's previous version, whose runs this "
+        body += ("Not rerun on this code (the rows of the section's previous version, whose runs this "
                  "regeneration did not repeat; they are not compared with the rows above):\n\n"
                  + comparison_table([]) + "\n".join(carried) + "\n")
     if png is not None:
