@@ -1,4 +1,4 @@
-"""The compounding-error estimators, validated on the chain MDP where the theory is exact."""
+"""The compounding-error estimators, validated on the chain MDP where the theory is exact and on synthetic costs."""
 
 import math
 
@@ -10,7 +10,10 @@ from torchrl_il.analysis import (
     cumulative_cost,
     cumulative_cost_band,
     fit_exponent,
+    fit_range,
+    fit_up_to_one_over_eps,
     horizon_grid,
+    on_policy_eps,
     simulate_chain,
     survival_curve,
 )
@@ -66,6 +69,76 @@ def test_survival_is_one_minus_eps_to_the_t(chain_costs):
 def test_no_mistakes_is_not_estimable():
     fit = fit_exponent(torch.zeros(50, 100), horizon_grid(10, 100))
     assert not fit.estimable and str(fit) == "not estimable" and math.isnan(fit.exponent)
+
+
+def _quadratic_then_linear(eps, *, episodes=500, horizon=1000, seed=0):
+    """0/1 costs with ``E J(T) = eps T^2 / 2`` up to ``T = 1/eps`` and a mistake at every step after it."""
+    t = torch.arange(horizon, dtype=torch.float64)
+    rate = (eps * (2 * t + 1) / 2).clamp(max=1.0)
+    return (torch.rand(episodes, horizon, generator=torch.Generator().manual_seed(seed), dtype=torch.float64)
+            < rate).float()
+
+
+@pytest.mark.parametrize("eps, horizon, expected", [
+    (1 / 52, 1000, (10, 52)),  # cartpole's 1/eps
+    (1 / 74, 1000, (10, 74)),  # pendulum's
+    (0.05, 1000, (5, 20)),  # a short range starts below 10: a factor of four at least
+    (0.002, 200, (10, 200)),  # at most the episode
+    (0.0, 300, (10, 300)),  # no mistake: the whole episode
+])
+def test_fit_range_ends_at_one_over_eps(eps, horizon, expected):
+    assert fit_range(eps, horizon, min_reach=20) == expected
+
+
+def test_fit_ends_at_one_over_eps():
+    # Costs of 1 beyond step 60 only: a fit that ends at 1/eps = 50 sees none of them.
+    cost = (torch.rand(400, 200, generator=torch.Generator().manual_seed(0)) < 0.02).float()
+    cost[:, 60:] = 1.0
+    reach, fit = fit_up_to_one_over_eps(cost, 0.02, min_reach=20, bootstrap=50)
+    _, same = fit_up_to_one_over_eps(cost[:, :50], 0.02, min_reach=20, bootstrap=50)
+    assert reach == 50 and fit.exponent == pytest.approx(same.exponent, abs=1e-12)
+
+
+def test_eps_t_squared_gives_two_up_to_one_over_eps_and_towards_one_beyond():
+    eps = 0.01
+    exact = torch.arange(1000, dtype=torch.float64).mul(2).add(1).mul(eps).expand(3, 1000)  # J(T) = eps T^2
+    reach, fit = fit_up_to_one_over_eps(exact, eps, min_reach=20, bootstrap=20)
+    assert reach == 100 and fit.exponent == pytest.approx(2.0, abs=1e-9)
+    cost = _quadratic_then_linear(eps)
+    g = torch.Generator().manual_seed(1)
+    reach, fit = fit_up_to_one_over_eps(cost, eps, min_reach=20, bootstrap=200, generator=g)
+    whole = fit_exponent(cost, horizon_grid(10, 1000), bootstrap=200, generator=g)
+    assert reach == 100 and 1.85 <= fit.exponent <= 2.15 and fit.low <= 2.0 <= fit.high, fit
+    assert whole.exponent < 1.75 and whole.high < fit.low, (whole, fit)  # pulled towards 1 by the linear part
+
+
+def test_short_one_over_eps_is_not_measurable_with_its_reason():
+    cost = _quadratic_then_linear(0.4, episodes=20, horizon=100)
+    reach, fit = fit_up_to_one_over_eps(cost, 0.4, min_reach=20)
+    assert reach == 2 and not fit.estimable and math.isnan(fit.exponent)
+    assert fit.reason == "1/eps = 2 steps, under 20" and str(fit) == "not measurable (1/eps = 2 steps, under 20)"
+    assert fit_range(0.4, 100, min_reach=20) is None
+    assert fit_up_to_one_over_eps(cost, 0.05, min_reach=20)[1].estimable  # 1/eps = 20: measured
+
+
+def test_on_policy_eps_is_the_mistakes_over_the_steps_taken():
+    cost = torch.tensor([[1.0, 0.0, 0.0, 1.0], [0.0, 1.0, 0.0, 0.0]])
+    assert on_policy_eps(cost) == 3 / 8
+    assert on_policy_eps(cost, from_step=2) == 1 / 4
+    # An episode that ended after two steps counts two steps (its cost after the end is 0).
+    alive = torch.tensor([[True] * 4, [True, True, False, False]])
+    assert on_policy_eps(cost, alive) == 3 / 6
+    assert on_policy_eps(cost, alive, from_step=2) == 1 / 2
+    # With every step a learner's own, it is J(T_max) / T_max.
+    rollouts = _quadratic_then_linear(0.01, episodes=50, horizon=300)
+    assert on_policy_eps(rollouts) == pytest.approx(cumulative_cost(rollouts)[-1].item() / 300, rel=1e-12)
+
+
+def test_on_policy_eps_refuses_what_it_cannot_measure():
+    with pytest.raises(ValueError, match=r"^alive has shape \(2, 3\), the cost \(2, 4\)$"):
+        on_policy_eps(torch.zeros(2, 4), torch.ones(2, 3, dtype=torch.bool))
+    with pytest.raises(ValueError, match=r"^no step from step 4 of 4 to measure eps on$"):
+        on_policy_eps(torch.zeros(2, 4), from_step=4)
 
 
 def test_bad_learner_is_refused():

@@ -15,7 +15,10 @@ from torchrl_il.analysis.compounding import (
     cumulative_cost,
     cumulative_cost_band,
     fit_exponent,
+    fit_range,
+    fit_up_to_one_over_eps,
     horizon_grid,
+    on_policy_eps,
     survival_curve,
 )
 from torchrl_il.analysis.memory import post_cue_goal_accuracy
@@ -31,7 +34,10 @@ __all__ = [
     "cumulative_cost",
     "cumulative_cost_band",
     "fit_exponent",
+    "fit_range",
+    "fit_up_to_one_over_eps",
     "horizon_grid",
+    "on_policy_eps",
     "post_cue_goal_accuracy",
     "simulate_chain",
     "survival_curve",
