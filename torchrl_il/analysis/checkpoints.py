@@ -6,8 +6,9 @@ is measured on expert states it was never trained on, with the same cost as
 everywhere (:func:`torchrl_il.evaluation.disagreement`). BC and DAgger checkpoints
 of the same task and seed whose ``eps`` lie within a tolerance of each other are
 paired, and each is rolled out on its own for the per-step cost along its
-trajectories, the survival curve and the drift of its states from the expert's
-(:func:`dmcontrol_section`).
+trajectories: the exponent of the cumulative cost up to ``1/eps``, its per-step rate at
+large horizons, the mistake rate on the learner's own states, the survival curve and
+the drift of its states from the expert's (:func:`compounding_row`, :func:`dmcontrol_section`).
 """
 
 from __future__ import annotations
@@ -24,29 +25,38 @@ from tensordict.nn import InteractionType, set_interaction_type
 
 from torchrl_il import keys
 from torchrl_il.analysis.compounding import (
+    ExponentFit,
     cumulative_cost,
     fit_exponent,
+    fit_range,
     fit_up_to_one_over_eps,
     horizon_grid,
+    on_policy_eps,
     survival_curve,
 )
 from torchrl_il.config import read_run_config
 from torchrl_il.collectors import collect_demonstrations
 from torchrl_il.envs import action_bounds, make_env
-from torchrl_il.evaluation import disagreement, episode_costs, labelled_rollout
+from torchrl_il.evaluation import alive_mask, disagreement, episode_costs, labelled_rollout
 from torchrl_il.experts import make_expert
 from torchrl_il.io import CheckpointError, load_torch_file
 from torchrl_il.objectives import build_learner
 from torchrl_il.sweeps import read_sweep
 
 __all__ = [
+    "COLUMNS",
     "Checkpoint",
+    "CompoundingRow",
+    "MIN_REACH",
+    "compounding_row",
     "dmcontrol_section",
     "held_out_eps",
     "load_checkpoints",
     "load_policy_weights",
     "match_by_eps",
+    "row_cells",
     "state_drift",
+    "verdict",
 ]
 
 
@@ -175,6 +185,126 @@ def state_drift(
 
 # -- the study's section of the results page --------------------------------------------
 
+#: The shortest 1/eps, in steps, over which the study fits an exponent: below it the
+#: range from ``min(10, 1/(4 eps))`` to ``1/eps`` is too short for a slope on log-log axes.
+MIN_REACH = 20
+
+
+@dataclass
+class CompoundingRow:
+    """The numbers of one learner's row: its matched round policies of one task, pooled over seeds.
+
+    ``eps`` is the mean held-out ``eps`` of the seeds (the pairing's), ``own`` the
+    on-policy ``eps`` of the pooled episodes (:func:`on_policy_eps`, which is
+    ``J(T_max) / T_max``), ``late`` the per-step cost over the second half of the
+    episode (``J(T) / T`` at large ``T``), ``survival`` the share of episodes with no
+    mistake in their first ``reach`` steps and ``first`` the mean cost of the first step.
+    """
+
+    held_out: list[float]
+    on_policy: list[float]
+    eps: float
+    own: float
+    horizon: int
+    reach: int
+    span: tuple[int, int] | None
+    fit: ExponentFit
+    whole: ExponentFit
+    late: float
+    survival: float
+    first: float
+    cost: torch.Tensor
+
+
+def compounding_row(costs: list[torch.Tensor], held_out: list[float], alive: list[torch.Tensor] | None = None, *,
+                    min_reach: int = MIN_REACH, bootstrap: int = 1000,
+                    generator: torch.Generator | None = None) -> CompoundingRow:
+    """One learner's row from its per-seed costs along its own rollouts and its per-seed held-out ``eps``.
+
+    The exponent is fitted over ``T`` up to about ``1 / eps`` of the row's held-out
+    ``eps`` (:func:`~torchrl_il.analysis.compounding.fit_up_to_one_over_eps`; not
+    measurable under ``min_reach`` steps) and, for contrast, over ``T`` from 10 to the
+    episode length.
+
+    Args:
+        costs: per seed, ``[episodes, T]`` per-step costs of the seed's matched policy.
+        held_out: per seed, the policy's held-out ``eps``.
+        alive: per seed, ``[episodes, T]`` the steps each episode took (all by default).
+        min_reach: the shortest ``1 / eps`` that is fitted.
+        bootstrap: bootstrap resamples of the episodes.
+        generator: random numbers for the resampling.
+
+    Raises:
+        ValueError: no seed, or a number of held-out ``eps`` other than of costs.
+    """
+    if not costs or len(costs) != len(held_out):
+        raise ValueError(f"{len(costs)} seeds of costs and {len(held_out)} held-out eps: one of each per seed")
+    alive = [None] * len(costs) if alive is None else alive
+    cost = torch.cat(costs)
+    alive_all = None if any(a is None for a in alive) else torch.cat(alive)
+    horizon = cost.shape[1]
+    eps = sum(held_out) / len(held_out)
+    reach, fit = fit_up_to_one_over_eps(cost, eps, min_reach=min_reach, bootstrap=bootstrap, generator=generator)
+    return CompoundingRow(
+        held_out=list(held_out),
+        on_policy=[on_policy_eps(c, a) for c, a in zip(costs, alive)],
+        eps=eps,
+        own=on_policy_eps(cost, alive_all),
+        horizon=horizon,
+        reach=reach,
+        span=fit_range(eps, horizon, min_reach=min_reach),
+        fit=fit,
+        whole=fit_exponent(cost, horizon_grid(10, horizon), bootstrap=bootstrap, generator=generator),
+        late=on_policy_eps(cost, alive_all, from_step=horizon // 2),
+        survival=(cost[:, :reach].sum(-1) == 0).double().mean().item(),
+        first=cost[:, 0].double().mean().item(),
+        cost=cost,
+    )
+
+
+def _per_seed(values: list[float]) -> str:
+    return f"{sum(values) / len(values):.4f} ({', '.join(f'{x:.4f}' for x in values)})"
+
+
+def _times(value: float, of: float) -> str:
+    return f"{value / of:.1f}x" if of > 0 else "-"
+
+
+def row_cells(row: CompoundingRow) -> list[str]:
+    """The table cells of a row after its task and algorithm, in the order of :data:`COLUMNS`."""
+    span = f"{row.span[0]} to {row.span[1]}" if row.span else "-"
+    return [_per_seed(row.held_out), f"{row.own:.4f} ({', '.join(f'{x:.4f}' for x in row.on_policy)})",
+            str(row.reach), span, str(row.fit), str(row.whole), f"{row.late:.4f}", f"{row.survival:.3f}"]
+
+
+#: The table's columns after task, algo and seeds matched.
+COLUMNS = ("held-out eps (per seed)", "on-policy eps (per seed)", "1/eps", "fit range T",
+           "exponent, T to 1/eps [95% CI]", "exponent, T 10 to T_max, for contrast",
+           "J(T)/T at large T", "P(no mistake in the first 1/eps steps)")
+
+
+def _compare_exponents(b: ExponentFit, d: ExponentFit) -> str:
+    if not (b.estimable and d.estimable):
+        why = "; ".join(f"{name}: {f.reason or 'no mistake seen'}" for name, f in (("BC", b), ("DAgger", d))
+                        if not f.estimable)
+        return f"the exponent up to 1/eps is not measurable ({why})"
+    if b.low > d.high:
+        return f"up to 1/eps, BC's exponent ({b}) is above DAgger's ({d}) and the intervals do not overlap"
+    if b.exponent > d.exponent + 0.005:
+        return f"up to 1/eps, BC's exponent ({b}) is above DAgger's ({d}), but the intervals overlap"
+    if abs(b.exponent - d.exponent) <= 0.005:
+        return f"up to 1/eps, BC's exponent ({b}) is the same as DAgger's ({d})"
+    return f"up to 1/eps, BC's exponent ({b}) is not above DAgger's ({d})"
+
+
+def verdict(task: str, bc: CompoundingRow, dagger: CompoundingRow) -> str:
+    """The verdict line of a task: the exponents up to ``1/eps``, ``J(T)/T`` at large ``T`` and the on-policy ``eps``."""
+    late = (f"BC's J(T)/T at large T is {_times(bc.late, dagger.late)} DAgger's "
+            f"({bc.late:.4f} against {dagger.late:.4f})")
+    own = (f"on its own states BC errs at {bc.own:.4f} ({_times(bc.own, bc.eps)} its held-out eps) "
+           f"and DAgger at {dagger.own:.4f} ({_times(dagger.own, dagger.eps)})")
+    return f"- {task}: {_compare_exponents(bc.fit, dagger.fit)}; {late}; {own}."
+
 
 def dmcontrol_section(checkpoints: list[Checkpoint], *, multirun_dir: str | Path, episodes: int = 20,
                       held_out_episodes: int = 10, within: float = 0.2, bootstrap: int = 1000,
@@ -186,8 +316,9 @@ def dmcontrol_section(checkpoints: list[Checkpoint], *, multirun_dir: str | Path
     run trained or was evaluated on) lie within ``within`` of each other are paired
     (:func:`match_by_eps`); each is rolled out on ``episodes`` evaluation seeds with the
     expert labelling its states; per task, episodes are pooled over seeds and the
-    exponent of the cumulative cost, its bootstrap interval, the survival curve and the
-    state drift (:func:`state_drift`) are reported.
+    exponent of the cumulative cost up to ``1/eps``, its bootstrap interval, ``J(T)/T``
+    at large ``T``, the on-policy ``eps``, the survival curve and the state drift
+    (:func:`state_drift`) are reported (:func:`compounding_row`).
 
     Args:
         checkpoints: the round policies (:func:`load_checkpoints`).
@@ -204,7 +335,7 @@ def dmcontrol_section(checkpoints: list[Checkpoint], *, multirun_dir: str | Path
     """
     tasks = sorted({c.task for c in checkpoints})
     g = torch.Generator().manual_seed(0)
-    rows, panels = [], {}
+    table, panels = [], {}
     for task in tasks:
         spec = make_env(task).action_spec
         expert = make_expert(task, action_spec=spec)
@@ -212,9 +343,8 @@ def dmcontrol_section(checkpoints: list[Checkpoint], *, multirun_dir: str | Path
         mine = [c for c in checkpoints if c.task == task]
         for c in mine:
             c.eps = held_out_eps(c.policy(), held_out, spec)
-        pooled = {"bc": [], "dagger": []}
-        obs = {"bc": [], "dagger": []}
-        eps = {"bc": [], "dagger": []}
+        runs = {"bc": {"cost": [], "alive": [], "obs": [], "eps": []},
+                "dagger": {"cost": [], "alive": [], "obs": [], "eps": []}}
         seeds = sorted({c.seed for c in mine})
         matched = 0
         for seed in seeds:
@@ -228,9 +358,10 @@ def dmcontrol_section(checkpoints: list[Checkpoint], *, multirun_dir: str | Path
             for c in pair:
                 data, action_spec = labelled_rollout(c.policy(), task, episodes=episodes, seed=0,
                                                      expert=expert)
-                pooled[c.algo].append(episode_costs(data, action_spec))
-                obs[c.algo].append(data.get(keys.OBSERVATION))
-                eps[c.algo].append(c.eps)
+                runs[c.algo]["cost"].append(episode_costs(data, action_spec))
+                runs[c.algo]["alive"].append(alive_mask(data))
+                runs[c.algo]["obs"].append(data.get(keys.OBSERVATION))
+                runs[c.algo]["eps"].append(c.eps)
         # Drift: distances to the states of half the held-out expert episodes; the other
         # half, measured the same way, is the level of no drift.
         episodes_obs = held_out.get(keys.OBSERVATION).reshape(held_out_episodes, -1, held_out.get(keys.OBSERVATION).shape[-1])
@@ -239,24 +370,22 @@ def dmcontrol_section(checkpoints: list[Checkpoint], *, multirun_dir: str | Path
         reference = episodes_obs[half:]
         panel = {}
         for algo in ("bc", "dagger"):
-            if not pooled[algo]:
-                rows.append(f"| {task} | {algo} | - | 0 of {len(seeds)} | no pair within {within:.0%} | | |")
+            r = runs[algo]
+            if not r["cost"]:
+                table.append((task, algo, f"0 of {len(seeds)}", None))
                 continue
-            cost = torch.cat(pooled[algo])
-            horizon = cost.shape[1]
-            e = sum(eps[algo]) / len(eps[algo])
-            # Where the theory speaks (T up to about 1/eps), and the whole episode beside it.
-            reach, fit = fit_up_to_one_over_eps(cost, e, bootstrap=bootstrap, generator=g)
-            whole = fit_exponent(cost, horizon_grid(10, horizon), bootstrap=bootstrap, generator=g)
-            own = cost.double().mean().item()  # eps on the learner's own states: the mean cost of its steps
-            total = cumulative_cost(cost)[-1].item()
-            drift, level = state_drift(torch.cat(obs[algo]), bank, reference)
-            panel[algo] = {"cost": cost, "eps": e, "fit": fit, "drift": drift, "level": level}
-            rows.append(f"| {task} | {algo} | {e:.4f} ({', '.join(f'{x:.4f}' for x in eps[algo])}) | {own:.4f} | "
-                        f"{matched} of {len(seeds)} | {reach} | {fit} | {whole} | {total:.1f} | "
-                        f"{total / horizon:.3f} | {survival_curve(cost)[-1].item():.3f} |")
+            row = compounding_row(r["cost"], r["eps"], r["alive"], bootstrap=bootstrap, generator=g)
+            drift, level = state_drift(torch.cat(r["obs"]), bank, reference)
+            panel[algo] = {"row": row, "drift": drift, "level": level}
+            table.append((task, algo, f"{matched} of {len(seeds)}", row))
         panels[task] = panel
 
+    _figure(tasks, panels, png)
+    return _section_text(tasks, panels, table, multirun_dir=multirun_dir, episodes=episodes,
+                         held_out_episodes=held_out_episodes, within=within, bootstrap=bootstrap, png=png, doc=doc)
+
+
+def _figure(tasks: list[str], panels: dict, png: Path) -> None:
     import matplotlib
 
     matplotlib.use("Agg")
@@ -265,21 +394,25 @@ def dmcontrol_section(checkpoints: list[Checkpoint], *, multirun_dir: str | Path
     fig, axes = plt.subplots(4, len(tasks), figsize=(5 * len(tasks), 14), squeeze=False)
     for col, task in enumerate(tasks):
         for algo, p in panels[task].items():
-            t = torch.arange(1, p["cost"].shape[1] + 1, dtype=torch.float64)
-            line, = axes[0][col].loglog(t, cumulative_cost(p["cost"]), label=f"{algo}: exponent {p['fit']}")
-            axes[0][col].loglog(t, p["eps"] * t, ls="--", lw=0.8, color=line.get_color(), label=f"{algo} eps T")
-            axes[0][col].loglog(t, p["eps"] * t**2, ls=":", lw=0.8, color=line.get_color(), label=f"{algo} eps T^2")
-            axes[1][col].plot(survival_curve(p["cost"]), color=line.get_color(), label=f"{algo}")
-            axes[1][col].plot((1 - p["eps"]) ** (t - 1), ls="--", color=line.get_color(), lw=0.8,
+            row = p["row"]
+            cost, eps = row.cost, row.eps
+            t = torch.arange(1, cost.shape[1] + 1, dtype=torch.float64)
+            line, = axes[0][col].loglog(t, cumulative_cost(cost), label=f"{algo}: exponent to 1/eps {row.fit}")
+            axes[0][col].loglog(t, eps * t, ls="--", lw=0.8, color=line.get_color(), label=f"{algo} eps T")
+            axes[0][col].loglog(t, eps * t**2, ls=":", lw=0.8, color=line.get_color(), label=f"{algo} eps T^2")
+            axes[0][col].axvline(row.reach, color=line.get_color(), lw=0.6, alpha=0.6, label=f"{algo} 1/eps")
+            axes[1][col].plot(survival_curve(cost), color=line.get_color(), label=f"{algo}")
+            axes[1][col].plot((1 - eps) ** (t - 1), ls="--", color=line.get_color(), lw=0.8,
                               label=f"{algo} (1 - eps)^t")
-            xs = torch.linspace(0, p["cost"].shape[1], len(p["drift"]) + 1)[:-1] + p["cost"].shape[1] / len(p["drift"]) / 2
+            xs = torch.linspace(0, cost.shape[1], len(p["drift"]) + 1)[:-1] + cost.shape[1] / len(p["drift"]) / 2
             axes[2][col].plot(xs, p["drift"], marker="o", color=line.get_color(), label=algo)
             axes[2][col].plot(xs, p["level"], color="gray", ls=":", label="held-out expert" if algo == "bc" else None)
-            per_step = p["cost"].double().mean(0)
-            window = 20  # a moving average, so the curve is readable at 1000 steps
+            per_step = cost.double().mean(0)
+            window = min(20, cost.shape[1])  # a moving average, so the curve is readable at 1000 steps
             smooth = torch.nn.functional.avg_pool1d(per_step.view(1, 1, -1), window, stride=1).view(-1)
             axes[3][col].plot(torch.arange(len(smooth)) + window // 2, smooth, color=line.get_color(), label=algo)
-            axes[3][col].axhline(p["eps"], color=line.get_color(), ls="--", lw=0.8, label=f"{algo} eps")
+            axes[3][col].axhline(eps, color=line.get_color(), ls="--", lw=0.8, label=f"{algo} held-out eps")
+            axes[3][col].axhline(row.own, color=line.get_color(), ls=":", lw=0.8, label=f"{algo} on-policy eps")
         axes[0][col].set_title(task)
         axes[0][col].set_xlabel("horizon T")
         axes[0][col].set_ylabel("cumulative cost J(T)")
@@ -289,57 +422,77 @@ def dmcontrol_section(checkpoints: list[Checkpoint], *, multirun_dir: str | Path
         axes[2][col].set_ylabel("distance to nearest expert state")
         axes[3][col].set_xlabel("t")
         axes[3][col].set_ylabel("mean cost at step t (20-step average)")
-        for row in axes:
-            row[col].legend(fontsize=6)
-            row[col].grid(alpha=0.3)
+        for row_axes in axes:
+            row_axes[col].legend(fontsize=6)
+            row_axes[col].grid(alpha=0.3)
     fig.tight_layout()
     png.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(png, dpi=100)
     plt.close(fig)
 
-    verdicts = []
+
+def _section_text(tasks, panels, table, *, multirun_dir, episodes, held_out_episodes, within, bootstrap,
+                  png, doc) -> str:
+    rows = [row for *_, row in table if row is not None]
+    horizons = sorted({row.horizon for row in rows})
+    t_max = str(horizons[0]) if len(horizons) == 1 else "T_max"
+    columns = [c.replace("T_max", t_max) for c in COLUMNS]
+    lines_of_table = []
+    for task, algo, matched, row in table:
+        cells = row_cells(row) if row is not None else ["-", "-", "-", "-", f"no pair within {within:.0%}",
+                                                          "-", "-", "-"]
+        lines_of_table.append("| " + " | ".join([task, algo, matched, *cells]) + " |")
+
+    verdicts, reaches, first = [], [], []
     for task in tasks:
         p = panels[task]
         if "bc" not in p or "dagger" not in p:
             verdicts.append(f"- {task}: no BC/DAgger pair within {within:.0%} of each other's eps.")
             continue
-        b, d = p["bc"]["fit"], p["dagger"]["fit"]
-        if not (b.estimable and d.estimable):
-            verdicts.append(f"- {task}: an exponent is not estimable (no mistakes).")
-        elif b.low > d.high:
-            verdicts.append(f"- {task}: BC's exponent ({b}) is above DAgger's ({d}); the intervals do not overlap.")
-        elif b.exponent > d.exponent + 0.005:
-            verdicts.append(f"- {task}: BC's exponent ({b}) is above DAgger's ({d}), but the intervals overlap.")
-        elif abs(b.exponent - d.exponent) <= 0.005:
-            verdicts.append(f"- {task}: BC's exponent ({b}) is the same as DAgger's ({d}).")
-        else:
-            verdicts.append(f"- {task}: BC's exponent ({b}) is not above DAgger's ({d}).")
+        verdicts.append(verdict(task, p["bc"]["row"], p["dagger"]["row"]))
+        reaches.append(f"{p['bc']['row'].reach} for BC and {p['dagger']['row'].reach} for DAgger on {task}")
+        first.append(f"{task} {p['bc']['row'].first:.2f} (BC, {_times(p['bc']['row'].first, p['bc']['row'].eps)} "
+                     f"its held-out eps) and {p['dagger']['row'].first:.2f} (DAgger, "
+                     f"{_times(p['dagger']['row'].first, p['dagger']['row'].eps)})")
+    short = [f"{task} {algo}" for task, algo, _, row in table if row is not None and row.span is None]
+    late_from = ", ".join(sorted({str(row.horizon // 2) for row in rows})) or "T_max/2"
+
+    why = ("Why the fit ends at 1/eps: a learner that errs at rate eps has made its first mistake within about "
+           f"1/eps steps in most episodes (1 - (1 - eps)^(1/eps) is about {1 - math.exp(-1):.0%}; the last column "
+           "is the share measured without one), and from there J(T) grows at a "
+           "steady per-step rate, BC's and DAgger's alike, so a fit that runs far beyond 1/eps tends to 1 "
+           "whatever happened before; the difference the theory speaks of (eps T^2 against eps T) is in the "
+           "first 1/eps steps.")
+    where = (f" Here 1/eps is {'; '.join(reaches)}, in steps of an episode of {t_max}." if reaches else "")
+    if short:
+        where += (f" Where 1/eps is under {MIN_REACH} steps ({', '.join(short)}) the range is too short for a "
+                  "slope, and the exponent is reported as not measurable.")
     lines = [
         "## Compounding errors on dm-control: BC against DAgger at matched eps", "",
         "Produced by:", "", "```bash", "OMP_NUM_THREADS=1 python scripts/train.py -m +experiment=compounding",
         f"python scripts/compounding_error.py dmcontrol {multirun_dir}"
         + (f" --doc {doc}" if doc else ""), "```", "",
-        f"eps: mistake rate (10% of the action range, max-norm) of a round's policy on {held_out_episodes} held-out "
-        f"expert episodes (task seeds from 900000). Per seed, the BC and DAgger rounds with the closest eps "
-        f"(within {within:.0%}) are paired and rolled out for {episodes} episodes with the expert "
-        "labelling; episodes are pooled over seeds. The exponent of J(T) ~ T^k is fitted where the theory "
-        "speaks, over T up to about 1/eps (from min(10, 1/(4 eps)); past 1/eps every learner has made its "
-        "mistake and J(T) grows linearly, so any exponent tends to 1), and, beside it, over T from 10 to the "
-        f"episode length; 95% intervals from {bootstrap} bootstrap resamples of the episodes. The learner's "
-        "own eps is the mean cost of the steps of its own episodes, beside the held-out expert one; "
-        "J(T)/T at the episode length is the mistake rate the whole episode ends with.", "",
-        "| task | algo | held-out eps (per seed) | own eps | seeds matched | 1/eps | exponent, T to 1/eps [95% CI] "
-        "| exponent, T to 1000 | J(T) at T = 1000 | J(T)/T at T = 1000 | P(no mistake in the episode) |",
-        "|---|---|---|---|---|---|---|---|---|---|---|", *rows, "", *verdicts, "",
+        f"held-out eps: mistake rate (10% of the action range, max-norm) of a round's policy on {held_out_episodes} "
+        f"held-out expert episodes (task seeds from 900000). Per seed, the BC and DAgger rounds with the closest "
+        f"held-out eps (within {within:.0%}) are paired and rolled out for {episodes} episodes with the expert "
+        "labelling; episodes are pooled over seeds. on-policy eps: the mistake rate on the states the learner "
+        "visits in those rollouts, its mistakes over all their steps, which is also J(T_max)/T_max. The "
+        "exponent of J(T) ~ T^k is fitted over T from min(10, 1/(4 eps)) to 1/eps (the fit range column), "
+        "eps being the row's held-out eps (the mean over its seeds), and, for contrast, over T from 10 to the "
+        f"episode length; 95% intervals from {bootstrap} bootstrap resamples of the episodes. J(T)/T at large "
+        f"T: the mean per-step cost over steps t >= {late_from} (the second half of the episode), the rate "
+        "J(T) grows at once the learner has made its mistakes.", "",
+        why + where, "",
+        "| task | algo | seeds matched | " + " | ".join(columns) + " |",
+        "|" + "---|" * (3 + len(columns)), *lines_of_table, "", *verdicts, "",
         f"![cumulative cost, survival and drift]({os.path.relpath(png, doc.parent) if doc else png})",
         "",
-        "Rows of the figure: cumulative cost on log-log axes with the eps T and eps T^2 lines from the measured "
-        "eps; the survival curve against (1 - eps)^t; the distance of the learner's states to the nearest "
-        "state of half the held-out expert episodes (observations scaled by their standard deviation), "
-        "over the episode, beside the same distance for the other half (the level of no drift); the mean "
-        "per-step cost against t beside the held-out eps.", "",
-        "eps is measured on the expert's whole episodes, mostly the states after the swing-up or the reach; "
-        "the learner's first steps, from the initial states, are where most of its early mistakes are, "
-        "which is why J(1) is far above eps on the swing-ups.", "",
+        "Rows of the figure: cumulative cost on log-log axes with the eps T and eps T^2 lines from the held-out "
+        "eps and 1/eps marked; the survival curve against (1 - eps)^t; the distance of the learner's states to "
+        "the nearest state of half the held-out expert episodes (observations scaled by their standard "
+        "deviation), over the episode, beside the same distance for the other half (the level of no drift); "
+        "the mean per-step cost against t beside the held-out and on-policy eps.", "",
     ]
+    if first:
+        lines += ["The mean cost of the first step, from the initial states, J(1): " + "; ".join(first) + ".", ""]
     return "\n".join(lines)

@@ -199,7 +199,7 @@ def fit_up_to_one_over_eps(cost: torch.Tensor, eps: float, *, min_reach: int = M
     span = fit_range(eps, horizon, min_reach=min_reach)
     reach = min(horizon, round(1 / eps)) if eps > 0 else horizon
     if span is None:
-        return reach, ExponentFit.not_estimable(f"1/eps = {reach} steps, under {min_reach}")
+        return reach, ExponentFit.not_estimable(f"1/eps = {reach} step{'' if reach == 1 else 's'}, under {min_reach}")
     return reach, fit_exponent(cost, horizon_grid(*span), bootstrap=bootstrap, generator=generator)
 
 
