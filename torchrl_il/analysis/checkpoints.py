@@ -196,7 +196,7 @@ class CompoundingRow:
 
     ``eps`` is the mean held-out ``eps`` of the seeds (the pairing's), ``own`` the
     on-policy ``eps`` of the pooled episodes (:func:`on_policy_eps`, which is
-    ``J(T_max) / T_max``), ``late`` the per-step cost over the second half of the
+    ``J(T_max) / T_max``), ``late`` the per-step cost over the last half of the
     episode (``J(T) / T`` at large ``T``), ``survival`` the share of episodes with no
     mistake in their first ``reach`` steps and ``first`` the mean cost of the first step.
     """
@@ -480,7 +480,7 @@ def _section_text(tasks, panels, table, *, multirun_dir, episodes, held_out_epis
         "exponent of J(T) ~ T^k is fitted over T from min(10, 1/(4 eps)) to 1/eps (the fit range column), "
         "eps being the row's held-out eps (the mean over its seeds), and, for contrast, over T from 10 to the "
         f"episode length; 95% intervals from {bootstrap} bootstrap resamples of the episodes. J(T)/T at large "
-        f"T: the mean per-step cost over steps t >= {late_from} (the second half of the episode), the rate "
+        f"T: the mean per-step cost over steps t >= {late_from} (the last half of the episode), the rate "
         "J(T) grows at once the learner has made its mistakes.", "",
         why + where, "",
         "| task | algo | seeds matched | " + " | ".join(columns) + " |",

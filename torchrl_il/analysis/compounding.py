@@ -83,8 +83,9 @@ class ExponentFit:
     """The fitted ``k`` of ``J(T) ~ T^k`` and its bootstrap 95% interval.
 
     ``estimable`` is False where some horizon has zero mean cost (no mistake was
-    seen), so the log-log fit does not exist, or where the horizons that a fit
-    would need are not there; ``reason`` then says which.
+    seen), so the log-log fit does not exist ("not estimable"), or where the range
+    of horizons a fit would need is too short; ``reason`` then says why ("not
+    measurable (reason)").
     """
 
     exponent: float
