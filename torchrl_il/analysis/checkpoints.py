@@ -298,7 +298,7 @@ def _compare_exponents(b: ExponentFit, d: ExponentFit) -> str:
 
 
 def verdict(task: str, bc: CompoundingRow, dagger: CompoundingRow) -> str:
-    """The verdict line of a task: the exponents up to ``1/eps``, ``J(T)/T`` at large ``T`` and the on-policy ``eps``."""
+    """A task's verdict line: the exponents up to ``1/eps``, ``J(T)/T`` at large ``T``, the on-policy ``eps``."""
     late = (f"BC's J(T)/T at large T is {_times(bc.late, dagger.late)} DAgger's "
             f"({bc.late:.4f} against {dagger.late:.4f})")
     own = (f"on its own states BC errs at {bc.own:.4f} ({_times(bc.own, bc.eps)} its held-out eps) "
@@ -364,7 +364,8 @@ def dmcontrol_section(checkpoints: list[Checkpoint], *, multirun_dir: str | Path
                 runs[c.algo]["eps"].append(c.eps)
         # Drift: distances to the states of half the held-out expert episodes; the other
         # half, measured the same way, is the level of no drift.
-        episodes_obs = held_out.get(keys.OBSERVATION).reshape(held_out_episodes, -1, held_out.get(keys.OBSERVATION).shape[-1])
+        held_out_obs = held_out.get(keys.OBSERVATION)
+        episodes_obs = held_out_obs.reshape(held_out_episodes, -1, held_out_obs.shape[-1])
         half = held_out_episodes // 2
         bank = episodes_obs[:half].reshape(-1, episodes_obs.shape[-1])[::2]
         reference = episodes_obs[half:]
