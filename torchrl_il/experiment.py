@@ -21,7 +21,7 @@ from omegaconf import DictConfig, OmegaConf
 from torchrl_il.algorithms import ALGORITHMS, RunContext
 from torchrl_il.config import validate
 from torchrl_il import __version__
-from torchrl_il.envs import EnvPool, make_env
+from torchrl_il.envs import EnvPool, make_env, rollout_steps
 from torchrl_il.evaluation import EvalResult, evaluate, normalized_return
 from torchrl_il.evaluation.background import (
     BackgroundEvaluator,
@@ -145,7 +145,7 @@ def reference_key(cfg: DictConfig, policy: str, episodes: int | None = None) -> 
     """
     episodes = int(cfg.eval.episodes) if episodes is None else int(episodes)
     key = {"policy": policy, "task": cfg.env.name, "seed": int(cfg.seed), "eval_seed": int(cfg.eval.seed),
-           "episodes": episodes, "max_steps": 1000,
+           "episodes": episodes, "max_steps": rollout_steps(cfg.env.name),
            "versions": {"torchrl_il": __version__, "mujoco": mujoco.__version__, "torch": torch.__version__}}
     if policy == "expert":
         options = expert_options(cfg.expert, seed=cfg.seed)

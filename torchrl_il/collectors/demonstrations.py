@@ -18,7 +18,7 @@ from torchrl.envs import EnvBase
 from torchrl_il import __version__, keys
 from torchrl_il.collectors.mixture import add_primers
 from torchrl_il.data.demonstrations import FORMAT_VERSION, DemoDataset, spec_summary
-from torchrl_il.envs import EnvSource, as_env
+from torchrl_il.envs import EnvSource, as_env, rollout_steps
 
 __all__ = ["collect_demonstrations", "collect_episodes", "episodes_from_batch"]
 
@@ -103,7 +103,7 @@ def collect_demonstrations(
     seed: int = 0,
     num_envs: int = 16,
     expert_name: str = "scripted",
-    max_steps: int = 1000,
+    max_steps: int | None = None,
 ) -> DemoDataset:
     """Collects expert episodes with a TorchRL ``Collector``.
 
@@ -122,7 +122,8 @@ def collect_demonstrations(
             gets ``seed + i``); recorded in the metadata.
         num_envs: with a task name, environments stepped together.
         expert_name: recorded in the metadata.
-        max_steps: the longest episode the environment runs.
+        max_steps: the longest episode the environment runs; ``None``, the task's
+            :func:`~torchrl_il.envs.rollout_steps` (1000, or a TorchRL task's shorter episodes).
 
     Raises:
         ValueError: ``num_episodes`` is below 1, or no task name is known.
@@ -145,6 +146,8 @@ def collect_demonstrations(
     if task is None:
         raise ValueError("collect_demonstrations needs task= (the task name recorded in the metadata) "
                          "when env is not a task name")
+    if max_steps is None:
+        max_steps = rollout_steps(task)
     env, built = as_env(env, seed=seed, num_envs=min(num_envs, num_episodes))
     env = add_primers(env, expert)
     policy = TensorDictSequential(expert, _CopyToAction())

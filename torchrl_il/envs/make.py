@@ -23,7 +23,7 @@ from torchrl_il.envs.batched import BatchedDMControlEnv
 from torchrl_il.envs.registry import get_task
 from torchrl_il.envs.transforms import PreviousAction
 
-__all__ = ["EnvSource", "as_env", "make_env"]
+__all__ = ["EnvSource", "as_env", "make_env", "reseed_batch"]
 
 #: What a collection or evaluation function runs on: an environment, a factory that
 #: builds one (TorchRL's ``create_env_fn``), or a registered task name as a shortcut.
@@ -50,6 +50,9 @@ def make_env(
         num_envs: ``None`` for one TorchRL ``DMControlEnv`` with transforms (the
             reference path); an integer for a :class:`BatchedDMControlEnv` of that many
             environments stepped in one process (the fast path used for collection).
+            A TorchRL task (``TaskSpec.backend="torchrl"``) is its own environment with
+            the same transforms, and its batch the task's ``batch_builder`` or TorchRL's
+            ``SerialEnv`` (:mod:`torchrl_il.envs.torchrl_tasks`).
         max_episode_steps: with ``num_envs``, cut episodes short (truncated) after this
             many steps; ``None`` keeps the task's own limit.
         previous_action: also expose ``"prev_action"``, the action executed at the
@@ -66,17 +69,24 @@ def make_env(
         torch.Size([3, 5])
     """
     spec = get_task(task)
+    if num_envs is not None and num_envs < 1:
+        raise ValueError(f"num_envs must be at least 1, got {num_envs}")
+    if max_episode_steps is not None and num_envs is None:
+        raise ValueError("max_episode_steps needs num_envs (the batched env)")
+    if spec.backend == "torchrl":
+        from torchrl_il.envs import torchrl_tasks
+
+        extra = [PreviousAction()] if previous_action else []
+        if num_envs is None:
+            return torchrl_tasks.build_single(spec, seed, extra)
+        return torchrl_tasks.build_batch(spec, num_envs, seed, max_episode_steps, extra)
     if num_envs is not None:
-        if num_envs < 1:
-            raise ValueError(f"num_envs must be at least 1, got {num_envs}")
         env = BatchedDMControlEnv(
             spec.builder, num_envs, seed=seed, max_episode_steps=max_episode_steps
         )
         if previous_action:
             env = TransformedEnv(env, PreviousAction())
         return env
-    if max_episode_steps is not None:
-        raise ValueError("max_episode_steps needs num_envs (the batched env)")
     if spec.domain is not None:
         # The task seed goes to suite.load; DMControlEnv.set_seed would reset the env
         # and so draw from the fresh random state before the first episode.
@@ -97,6 +107,21 @@ def make_env(
         transforms.append(PreviousAction())
     env = TransformedEnv(base, Compose(*transforms))
     return env
+
+
+def reseed_batch(env: EnvBase, seed: int) -> None:
+    """Makes a batch of ``make_env(task, num_envs=...)`` start the episodes of one built on ``seed``.
+
+    A :class:`BatchedDMControlEnv` is re-seeded in place
+    (:meth:`~BatchedDMControlEnv.reseed`), a TorchRL task's batch through its
+    environments' ``set_seed``; either must be reset before it steps.
+    """
+    if isinstance(env, BatchedDMControlEnv):
+        env.reseed(seed)
+    else:
+        from torchrl_il.envs.torchrl_tasks import seed_batch
+
+        seed_batch(env, seed)
 
 
 def as_env(env: EnvSource, **make_env_kwargs) -> tuple[EnvBase, bool]:

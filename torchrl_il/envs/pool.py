@@ -2,8 +2,9 @@
 
 from __future__ import annotations
 
-from torchrl_il.envs.batched import BatchedDMControlEnv
-from torchrl_il.envs.make import make_env
+from torchrl.envs import EnvBase
+
+from torchrl_il.envs.make import make_env, reseed_batch
 
 __all__ = ["EnvPool"]
 
@@ -18,7 +19,8 @@ class EnvPool:
     ``(task, num_envs, max_episode_steps)`` and re-seeds it for each use
     (:meth:`~torchrl_il.envs.BatchedDMControlEnv.reseed`): what it hands out is what
     ``make_env(task, seed=seed, num_envs=num_envs, max_episode_steps=...)`` would
-    build, without the build.
+    build, without the build. A TorchRL task's batch is re-seeded through its
+    environments' ``set_seed`` (:func:`~torchrl_il.envs.make.reseed_batch`).
 
     One user at a time: an environment handed out must be done with before the
     next :meth:`get` of the same shape. The pool closes its environments on
@@ -37,10 +39,10 @@ class EnvPool:
     """
 
     def __init__(self) -> None:
-        self._envs: dict[tuple[str, int, int | None], BatchedDMControlEnv] = {}
+        self._envs: dict[tuple[str, int, int | None], EnvBase] = {}
         self.builds = 0
 
-    def get(self, task: str, *, seed: int, num_envs: int, max_episode_steps: int | None = None) -> BatchedDMControlEnv:
+    def get(self, task: str, *, seed: int, num_envs: int, max_episode_steps: int | None = None) -> EnvBase:
         """The batch of ``num_envs`` environments of ``task`` on task seeds ``seed + i``, ready to reset."""
         key = (task, num_envs, max_episode_steps)
         env = self._envs.get(key)
@@ -49,7 +51,7 @@ class EnvPool:
             self._envs[key] = env
             self.builds += 1
         else:
-            env.reseed(seed)
+            reseed_batch(env, seed)
         return env
 
     def close(self) -> None:

@@ -1,8 +1,11 @@
 """The task registry: one entry per task, a Hydra ``env`` choice each.
 
-A task is a dm-control environment (a suite task or a custom ``control.Environment``
-built from its own MJCF), the scripted expert that solves it, and how success is
-judged. Registering a task is one call to :func:`register_task`.
+A task is an environment, the scripted expert that solves it, and how success is
+judged. The environment is a dm-control one (a suite task or a custom
+``control.Environment`` built from its own MJCF), stepped in batches by
+:class:`~torchrl_il.envs.BatchedDMControlEnv`, or any TorchRL environment (a gymnasium
+task through ``GymEnv``, a user's own ``EnvBase``: see :mod:`torchrl_il.envs.torchrl_tasks`),
+batched by TorchRL. Registering a task is one call to :func:`register_task`.
 """
 
 from __future__ import annotations
@@ -17,12 +20,14 @@ from typing import Literal
 import torch
 
 __all__ = [
+    "BACKENDS",
     "SEEDS_TASK_ONLY",
     "TaskSpec",
     "action_bounds",
     "angle_dims",
     "episode_length",
     "register_task",
+    "rollout_steps",
     "seeds_task_only",
     "get_task",
     "list_tasks",
@@ -41,6 +46,10 @@ def action_bounds(action_spec) -> tuple[torch.Tensor, torch.Tensor]:
     return low, high
 
 
+#: What a task's environment is: a dm-control ``control.Environment`` or any TorchRL ``EnvBase``.
+BACKENDS = ("dm_control", "torchrl")
+
+
 @dataclasses.dataclass(frozen=True)
 class TaskSpec:
     """Everything the library needs to know about one task.
@@ -49,11 +58,14 @@ class TaskSpec:
         name: the registry key, also the Hydra ``env`` choice (``"cartpole_swingup"``).
         builder: ``builder(seed) -> dm_control.rl.control.Environment``; the seed fixes the
             task's random state, as ``suite.load(..., task_kwargs={"random": seed})`` does.
+            With ``backend="torchrl"``: ``builder() -> EnvBase``, one unbatched TorchRL
+            environment, seeded with its ``set_seed``.
         expert: the scripted expert of a task registered by a user: a zero-argument
             factory of a controller, a callable mapping a batch of flat observations to
             actions; or, for an expert with memory, an
             :class:`~torchrl_il.experts.Expert` subclass, built as
-            ``expert(action_spec, action_key=..., seed=...)``. ``None`` for the built-in
+            ``expert(action_spec, action_key=..., seed=...)``; or a TensorDict module
+            reading ``"observation"`` and writing ``"action"``. ``None`` for the built-in
             tasks, whose experts :mod:`torchrl_il.experts.registry` pairs with them, and
             for a task whose expert is learned (``expert=learned``).
         success: optional ``success(x) -> bool tensor`` of each episode, ``None`` when
@@ -78,6 +90,19 @@ class TaskSpec:
             short act (a reach), the full length where the whole episode matters.
         expert_kind: the task's own expert, the default of ``expert.kind``:
             ``"scripted"`` (its controller) or ``"learned"`` (a shipped SAC actor).
+        backend: ``"dm_control"`` (``builder`` builds a ``control.Environment``) or
+            ``"torchrl"`` (it builds a TorchRL ``EnvBase``). What needs dm-control's
+            physics state (corrective labels, chunk labels from restored states) is
+            refused on a ``"torchrl"`` task.
+        batch_builder: ``"torchrl"`` only: ``batch_builder(num_envs) -> EnvBase``, a batch
+            of the task's environments stepped as one (gymnasium's ``SyncVectorEnv`` in a
+            ``GymWrapper``, say), seeded with its ``set_seed`` (environment ``i`` on seed
+            ``seed + i``); ``None`` steps a TorchRL ``SerialEnv`` of ``builder``'s.
+        time_limit: ``"torchrl"`` only: the task's episode length in steps, where the
+            environment does not end its episodes itself (``make_env`` then truncates
+            them); ``None`` where it does (a gymnasium ``TimeLimit``).
+        control_rate: ``"torchrl"`` only: agent steps per second (the frame rate of a
+            dataset export), ``None`` where unknown (30 is assumed).
 
     The last three are the task's defaults (:meth:`defaults`), which ``conf/env/<task>.yaml``
     states and a user overrides like any option; ``docs/defaults.md`` justifies each.
@@ -95,8 +120,20 @@ class TaskSpec:
     angle_dims: tuple[int, ...] = ()
     collect_episode_steps: int = 250
     expert_kind: Literal["scripted", "learned"] = "scripted"
+    backend: Literal["dm_control", "torchrl"] = "dm_control"
+    batch_builder: Callable[[int], object] | None = None
+    time_limit: int | None = None
+    control_rate: float | None = None
 
     def __post_init__(self) -> None:
+        if self.backend not in BACKENDS:
+            raise ValueError(f"unknown backend {self.backend!r}; valid backends: {', '.join(BACKENDS)}")
+        if self.backend == "dm_control" and (self.batch_builder, self.time_limit, self.control_rate) != (
+                None, None, None):
+            raise ValueError("batch_builder, time_limit and control_rate are for backend='torchrl' tasks; a "
+                             "dm-control task's builder states them")
+        if self.time_limit is not None and self.time_limit < 1:
+            raise ValueError(f"time_limit must be at least 1, got {self.time_limit}")
         if self.success_from not in ("rewards", "observations"):
             raise ValueError(
                 f"success_from must be 'rewards' or 'observations', got {self.success_from!r}"
@@ -105,6 +142,11 @@ class TaskSpec:
             raise ValueError(f"expert_kind must be 'scripted' or 'learned', got {self.expert_kind!r}")
         if self.collect_episode_steps < 1:
             raise ValueError(f"collect_episode_steps must be at least 1, got {self.collect_episode_steps}")
+
+    @property
+    def has_physics(self) -> bool:
+        """Whether the task's environment is a dm-control one, whose physics state can be read and restored."""
+        return self.backend == "dm_control"
 
     @property
     def angles(self) -> Literal["raw", "sincos"]:
@@ -187,9 +229,16 @@ def get_task(name: str) -> TaskSpec:
         ) from None
 
 
-def list_tasks() -> list[str]:
-    """The registered task names, sorted."""
-    return sorted(_TASKS)
+def list_tasks(backend: str | None = None) -> list[str]:
+    """The registered task names, sorted; with ``backend``, those of that backend only.
+
+    Example:
+        >>> "gym_pendulum" in list_tasks("torchrl"), "gym_pendulum" in list_tasks("dm_control")
+        (True, False)
+    """
+    if backend is not None and backend not in BACKENDS:
+        raise ValueError(f"unknown backend {backend!r}; valid backends: {', '.join(BACKENDS)}")
+    return sorted(name for name, spec in _TASKS.items() if backend is None or spec.backend == backend)
 
 
 @functools.cache
@@ -197,11 +246,16 @@ def _observation_layout(name: str) -> tuple[tuple[str, int, int], ...]:
     # (entry, start, stop) of each observation entry; a task's name is registered
     # once, so its layout never changes.
     spec = get_task(name)
+    if spec.backend == "torchrl":
+        from torchrl_il.envs.torchrl_tasks import observation_sizes
+
+        sizes = observation_sizes(spec)
+    else:
+        sizes = {key: math.prod(array_spec.shape) for key, array_spec in spec.builder(0).observation_spec().items()}
     layout = []
     start = 0
-    for key, array_spec in spec.builder(0).observation_spec().items():
+    for key, size in sizes.items():
         # A scalar entry (shape ()) counts one dimension.
-        size = math.prod(array_spec.shape)
         layout.append((key, start, start + size))
         start += size
     return tuple(layout)
@@ -212,7 +266,8 @@ def observation_layout(task: str) -> dict[str, slice]:
 
     The entries come in the order of the dm-control ``observation_spec()``, the
     order in which :func:`~torchrl_il.envs.make_env` concatenates them, each raveled
-    (a scalar entry takes one dimension). Computed once per task.
+    (a scalar entry takes one dimension); a TorchRL task's are its environment's
+    observation entries, in their spec's order. Computed once per task.
 
     Args:
         task: a registered task name.
@@ -237,9 +292,35 @@ def episode_length(task: str) -> int:
     Example:
         >>> episode_length("cheetah_run")  # 1000 control steps, 4 per agent step
         250
+        >>> episode_length("gym_pendulum")  # gymnasium's TimeLimit
+        200
     """
-    limit = get_task(task).builder(0)._step_limit
+    spec = get_task(task)
+    if spec.backend == "torchrl":
+        from torchrl_il.envs.torchrl_tasks import time_limit
+
+        return time_limit(spec)
+    limit = spec.builder(0)._step_limit
     return int(round(limit)) if math.isfinite(limit) else 2**31 - 1
+
+
+#: The steps an evaluation or a demonstration collection runs by default.
+ROLLOUT_STEPS = 1000
+
+
+def rollout_steps(task: str | None) -> int:
+    """The steps an evaluation or a collection of whole episodes runs of ``task`` by default.
+
+    1000, the longest dm-control episode; a TorchRL task's own episode length where it is
+    shorter (``gym_pendulum``'s 200), so that its batches do not run episodes nobody reads.
+
+    Example:
+        >>> rollout_steps("cartpole_swingup"), rollout_steps("gym_pendulum"), rollout_steps(None)
+        (1000, 200, 1000)
+    """
+    if task is None or get_task(task).backend != "torchrl":
+        return ROLLOUT_STEPS
+    return min(ROLLOUT_STEPS, episode_length(task))
 
 
 def angle_dims(task: str) -> list[int]:

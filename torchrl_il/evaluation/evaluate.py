@@ -17,7 +17,7 @@ from torchrl.data import TensorSpec
 from torchrl.envs import EnvBase
 
 from torchrl_il import keys
-from torchrl_il.envs import EnvSource, action_bounds, as_env, get_task
+from torchrl_il.envs import EnvSource, action_bounds, as_env, get_task, rollout_steps
 from torchrl_il.policies.mode_function import deterministic_action_fn
 from torchrl_il.policies.seeding import reseed
 
@@ -194,7 +194,7 @@ def labelled_rollout(
     episodes: int | None = None,
     seed: int = 0,
     expert: TensorDictModuleBase | None = None,
-    max_steps: int = 1000,
+    max_steps: int | None = None,
     interaction: str = "deterministic",
 ) -> tuple[TensorDictBase, TensorSpec]:
     """The policy's own episodes, one per environment of the batch, the expert labelling every state.
@@ -214,6 +214,8 @@ def labelled_rollout(
     if episodes is not None and episodes < 1:
         raise ValueError(f"episodes must be at least 1, got {episodes}")
     _interaction(interaction)
+    if max_steps is None:
+        max_steps = rollout_steps(task if task is not None else env if isinstance(env, str) else None)
     env, built = as_env(env, seed=seed, num_envs=10 if episodes is None else episodes)
     if episodes is not None and episodes != _episodes_of(env):
         raise ValueError(f"episodes={episodes}, but the environment runs {_episodes_of(env)} side by side "
@@ -269,7 +271,7 @@ def evaluate(
     seed: int = 0,
     expert: TensorDictModuleBase | None = None,
     tolerance: float = 0.1,
-    max_steps: int = 1000,
+    max_steps: int | None = None,
     interaction: str = "deterministic",
 ) -> EvalResult:
     """Evaluates a policy on fixed seeds: with a task name, episode ``i`` runs on task seed ``seed + i``.
@@ -295,7 +297,8 @@ def evaluate(
             weights on the same seeds are the same.
         expert: the expert to compare against, or ``None``.
         tolerance: the disagreement threshold, a fraction of the action range.
-        max_steps: the episode length cap.
+        max_steps: the episode length cap; ``None``, the task's
+            :func:`~torchrl_il.envs.rollout_steps` (1000, or a TorchRL task's shorter episodes).
         interaction: ``"deterministic"`` (the policy's deterministic rule) or
             ``"random"`` (plain sampling); see :func:`rollout`.
 

@@ -1,6 +1,6 @@
 """Experts: modules that label any state with the expert's action."""
 
-from torchrl_il.experts.base import EXPERT_STATE, Expert, ScriptedExpert
+from torchrl_il.experts.base import EXPERT_STATE, Expert, ModuleExpert, ScriptedExpert
 from torchrl_il.experts.imperfect import DelayedExpert, NoisyLabelExpert, SmoothedExpert
 from torchrl_il.experts.registry import (
     EXPERT_KINDS,
@@ -17,6 +17,7 @@ __all__ = [
     "SCRIPTED_EXPERTS",
     "DelayedExpert",
     "Expert",
+    "ModuleExpert",
     "NoisyLabelExpert",
     "ScriptedExpert",
     "SmoothedExpert",

@@ -15,14 +15,14 @@ from __future__ import annotations
 from collections.abc import Callable, Mapping
 
 import torch
-from tensordict import TensorDictBase
+from tensordict import TensorDict, TensorDictBase
 from tensordict.nn import TensorDictModuleBase
 from torchrl.data import Composite, TensorSpec, Unbounded
 from torchrl.envs import TensorDictPrimer
 
 from torchrl_il import keys
 
-__all__ = ["Expert", "ScriptedExpert", "EXPERT_STATE"]
+__all__ = ["Expert", "ModuleExpert", "ScriptedExpert", "EXPERT_STATE"]
 
 EXPERT_STATE = "expert_state"
 
@@ -142,3 +142,34 @@ class ScriptedExpert(Expert):
 
     def act(self, observation, state):
         return self.controller(observation).to(torch.float32), {}
+
+
+class ModuleExpert(Expert):
+    """A Markov expert given by a TensorDict module (a trained policy, say) that writes ``"action"``.
+
+    The module runs on a fresh TensorDict of the observations alone, so it neither
+    reads nor leaves anything else; its action is written to the expert's key.
+
+    Args:
+        module: reads ``observation_key``, writes ``module_action_key``.
+        action_spec: the task's action spec.
+        module_action_key: where the module writes. Defaults to ``"action"``.
+
+    Example:
+        >>> from tensordict.nn import TensorDictModule
+        >>> from torchrl.data import Bounded
+        >>> module = TensorDictModule(lambda obs: -obs[..., :1], in_keys=["observation"], out_keys=["action"])
+        >>> expert = ModuleExpert(module, Bounded(-1.0, 1.0, shape=(1,)))
+        >>> expert(TensorDict({"observation": torch.tensor([[0.5, 2.0]])}, [1]))["expert_action"]
+        tensor([[-0.5000]])
+    """
+
+    def __init__(self, module: TensorDictModuleBase, action_spec: TensorSpec, *,
+                 module_action_key: str = keys.ACTION, **kwargs) -> None:
+        super().__init__(action_spec, **kwargs)
+        self.module = module
+        self.module_action_key = module_action_key
+
+    def act(self, observation, state):
+        tensordict = TensorDict({self.observation_key: observation}, batch_size=observation.shape[:-1])
+        return self.module(tensordict).get(self.module_action_key).to(torch.float32), {}

@@ -5,16 +5,18 @@ from __future__ import annotations
 from collections.abc import Mapping
 from typing import Any
 
+from tensordict.nn import TensorDictModuleBase
 from torchrl.data import TensorSpec
 
 from torchrl_il import keys
 from torchrl_il.envs.registry import get_task
-from torchrl_il.experts.base import Expert, ScriptedExpert
+from torchrl_il.experts.base import Expert, ModuleExpert, ScriptedExpert
 from torchrl_il.experts.learned import LearnedExpert
 from torchrl_il.experts.imperfect import DelayedExpert, NoisyLabelExpert, SmoothedExpert
 from torchrl_il.experts.scripted import (
     CartpoleBalanceController,
     CartpoleSwingupController,
+    GymPendulumController,
     PendulumSwingupController,
     PointMassController,
     PointMassCueExpert,
@@ -36,6 +38,7 @@ SCRIPTED_EXPERTS: dict[str, Any] = {
     "reacher_hard": ReacherController,
     "point_mass_obstacle": PointMassObstacleExpert,
     "point_mass_cue": PointMassCueExpert,
+    "gym_pendulum": GymPendulumController,
 }
 
 
@@ -114,6 +117,8 @@ def make_expert(
         base = LearnedExpert(action_spec, task=task, path=path, action_key=action_key)
     elif isinstance(factory, type) and issubclass(factory, Expert):
         base = factory(action_spec, action_key=action_key, seed=seed)
+    elif isinstance(factory, TensorDictModuleBase):
+        base = ModuleExpert(factory, action_spec, action_key=action_key)
     else:
         base = ScriptedExpert(factory(), action_spec, action_key=action_key)
     if kind == "delayed":

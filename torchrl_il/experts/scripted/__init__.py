@@ -6,6 +6,7 @@ subclasses with a coin, and the remembered cue, in their state.
 """
 
 from torchrl_il.experts.scripted.cartpole import CartpoleBalanceController, CartpoleSwingupController
+from torchrl_il.experts.scripted.gym_pendulum import GymPendulumController
 from torchrl_il.experts.scripted.pendulum import PendulumSwingupController
 from torchrl_il.experts.scripted.point_mass import PointMassController
 from torchrl_il.experts.scripted.point_mass_cue import PointMassCueExpert
@@ -15,6 +16,7 @@ from torchrl_il.experts.scripted.reacher import ReacherController
 __all__ = [
     "CartpoleBalanceController",
     "CartpoleSwingupController",
+    "GymPendulumController",
     "PendulumSwingupController",
     "PointMassController",
     "PointMassCueExpert",
