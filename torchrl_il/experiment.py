@@ -22,7 +22,7 @@ from torchrl_il.algorithms import ALGORITHMS, RunContext
 from torchrl_il.config import validate
 from torchrl_il import __version__
 from torchrl_il.envs import EnvPool, make_env, rollout_steps
-from torchrl_il.evaluation import EvalResult, evaluate, normalized_return
+from torchrl_il.evaluation import EvalResult, dataset_normalized_score, evaluate, normalized_return
 from torchrl_il.evaluation.background import (
     BackgroundEvaluator,
     Evaluation,
@@ -283,11 +283,17 @@ def _run(cfg: DictConfig, output_dir: Path, *, group: str | None, multirun: bool
                          on_last_round=on_last_round)
         outcome = ALGORITHMS[cfg.algo.name](ctx)
         final = outcome.eval
+        scores = (outcome.data or {}).get("reference_scores")
+        if scores:  # the dataset's reference scores (Minari's): D4RL's normalized score, in percent
+            final["dataset_normalized_score"] = dataset_normalized_score(final["return_mean"], scores)
         final_sample = None
         if cfg.eval.sample and outcome.policy is not None:
             if not samples:
                 sample_eval(outcome.policy)
             final_sample = samples[-1]
+            if scores:
+                final_sample["dataset_normalized_score"] = dataset_normalized_score(final_sample["return_mean"],
+                                                                                    scores)
             logger.log({f"eval/sample_{k}": v for k, v in final_sample.items()
                         if isinstance(v, (int, float)) and k != "eval_s"}, step=outcome.step)
         if outcome.rounds is None:  # algorithms in rounds logged each round's evaluation

@@ -203,3 +203,27 @@ def test_chunking_options_are_checked_in_one_line(overrides, message):
 ])
 def test_chunking_options_that_go_together_pass(overrides):
     validate(_compose(*overrides))
+
+
+@pytest.mark.parametrize("overrides, message", [
+    (["env=gym_pendulum", "algo=bc_corrective"],
+     "algo=bc_corrective perturbs dm-control physics states, which env=gym_pendulum (a TorchRL task) has none of; "
+     "use algo=bc, dagger or dart"),
+    (["env=gym_pendulum", "algo=dagger", "policy.chunk=4"],
+     "policy.chunk=4 with algo=dagger labels chunks from restored dm-control physics states, which "
+     "env=gym_pendulum (a TorchRL task) has none of; use policy.chunk=1 or algo=bc"),
+])
+def test_what_needs_dm_control_physics_is_refused_on_a_torchrl_task(overrides, message):
+    with pytest.raises(ConfigError) as err:
+        validate(_compose(*overrides))
+    assert str(err.value) == message
+
+
+@pytest.mark.parametrize("overrides", [
+    ["env=gym_pendulum"],
+    ["env=gym_pendulum", "algo=dagger"],
+    ["env=gym_pendulum", "algo=dart"],
+    ["env=gym_pendulum", "policy.chunk=4"],  # BC's chunks are the demonstrations' own next labels
+])
+def test_a_torchrl_task_takes_what_needs_no_physics(overrides):
+    validate(_compose(*overrides))

@@ -1,6 +1,6 @@
 """The fast paths of the batched environment give the values of the plain one, bit for bit.
 
-The shortcuts are checked on every registered task: the batch forms of the rewards
+The shortcuts are checked on every registered dm-control task: the batch forms of the rewards
 and observations with the physics stepped by direct MuJoCo calls, a batch built by
 copying the first environment's compiled model, and a batch re-seeded in place
 rather than rebuilt.
@@ -41,12 +41,12 @@ def _assert_same(a, b) -> None:
         assert torch.equal(a.get(key), b.get(key)), key
 
 
-@pytest.mark.parametrize("task", list_tasks())
+@pytest.mark.parametrize("task", list_tasks("dm_control"))
 def test_fast_batch_equals_the_plain_one(task):
     _assert_same(_rollout(_fast(task, seed=5)), _rollout(_plain(task, seed=5)))
 
 
-@pytest.mark.parametrize("task", list_tasks())
+@pytest.mark.parametrize("task", list_tasks("dm_control"))
 def test_reseeded_batch_equals_a_fresh_one(task):
     env = _fast(task, seed=5)
     _rollout(env)

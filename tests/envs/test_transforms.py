@@ -178,7 +178,7 @@ def dm_control_observation(task: str, seed: int) -> OrderedDict:
     return get_task(task).builder(seed).reset().observation
 
 
-@pytest.mark.parametrize("task", list_tasks())
+@pytest.mark.parametrize("task", list_tasks("dm_control"))
 def test_observation_layout_tiles_the_observation(task):
     layout = observation_layout(task)
     dm_spec = get_task(task).builder(0).observation_spec()
@@ -197,7 +197,7 @@ def test_observation_layout_tiles_the_observation(task):
     assert [(key, columns) for key, columns, _ in batched._obs_layout] == list(layout.items())
 
 
-@pytest.mark.parametrize("task", list_tasks())
+@pytest.mark.parametrize("task", list_tasks("dm_control"))
 @pytest.mark.parametrize("num_envs", [None, 1])
 def test_observation_layout_matches_dm_control_values(task, num_envs):
     seed = 3
@@ -208,6 +208,14 @@ def test_observation_layout_matches_dm_control_values(task, num_envs):
         np.testing.assert_array_equal(
             observation[columns].numpy(), np.ravel(expected[key]).astype(np.float32)
         )
+
+
+@pytest.mark.parametrize("num_envs", [None, 2])
+def test_observation_layout_of_a_torchrl_task(num_envs):
+    assert observation_layout("gym_pendulum") == {"observation": slice(0, 3)}
+    assert velocity_dims("gym_pendulum") == []
+    env = make_env("gym_pendulum", seed=0, num_envs=num_envs)
+    assert env.observation_spec[keys.OBSERVATION].shape[-1] == 3
 
 
 def test_observation_layout_of_cartpole():

@@ -16,6 +16,8 @@ THRESHOLDS = {
     "point_mass_easy": 850,
     "reacher_easy": 930,
     "reacher_hard": 900,
+    # Pendulum-v1's returns are costs: about -140 from every start is near the best there is.
+    "gym_pendulum": -200,
 }
 
 
@@ -71,3 +73,11 @@ def test_stateful_expert_state_resets_per_env():
             assert td.get(keys.IS_INIT).squeeze(-1).tolist() == [True, False]
     assert [c[0] for c in counts] == [0, 1, 2, 0, 1, 2, 3, 4]
     assert [c[1] for c in counts] == [0, 1, 2, 3, 4, 5, 6, 7]
+
+
+def test_gym_pendulum_expert_balances_from_every_start():
+    """30 episodes on seeds 0-29: a random policy loses about -1200, a pendulum that never balances below -700."""
+    spec = make_env("gym_pendulum").action_spec
+    expert = make_expert("gym_pendulum", action_spec=spec, action_key=keys.ACTION)
+    result = evaluate(expert, "gym_pendulum", episodes=30, seed=0)
+    assert result.return_mean >= -170 and min(result.returns) >= -400, result.returns

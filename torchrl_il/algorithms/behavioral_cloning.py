@@ -97,9 +97,12 @@ def run_bc(ctx: RunContext) -> AlgorithmResult:
     final = ctx.evaluate(policy, final=True)
     final["val_loss"] = metrics["train/val_loss"]
     final["val_action_error"] = metrics["train/val_action_error"]
+    data = {"demo_episodes": cfg.data.num_demos, "expert_labels": int(train_data.shape[0])}
+    if dataset.metadata.get("reference_scores"):  # a dataset's own random and expert returns (Minari's)
+        data["reference_scores"] = dataset.metadata["reference_scores"]
     return AlgorithmResult(
         eval=final,
-        data={"demo_episodes": cfg.data.num_demos, "expert_labels": int(train_data.shape[0])},
+        data=data,
         policy=policy,
         train_s=train_s,
         collect_s=collect_s,

@@ -62,7 +62,8 @@ def _base_env(env: EnvBase) -> BatchedDMControlEnv:
     while isinstance(env, TransformedEnv):
         env = env.base_env
     if not isinstance(env, BatchedDMControlEnv):
-        raise TypeError(f"chunk labels need a BatchedDMControlEnv to copy the physics of, got {type(env).__name__}")
+        raise TypeError(f"chunk labels restore dm-control physics states: they need a BatchedDMControlEnv "
+                        f"(a dm-control task) to copy the physics of, got {type(env).__name__}")
     return env
 
 

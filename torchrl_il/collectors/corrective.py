@@ -21,7 +21,7 @@ from tensordict.nn import TensorDictModuleBase
 
 from torchrl_il import keys
 from torchrl_il.data.sources import CORRECTIVE, DEMONSTRATION, set_source
-from torchrl_il.envs import BatchedDMControlEnv, make_env
+from torchrl_il.envs import BatchedDMControlEnv, get_task, make_env
 
 __all__ = ["collect_corrective"]
 
@@ -125,6 +125,9 @@ def collect_corrective(
             f"noise scales must be non-negative, got position_scale={position_scale}, "
             f"velocity_scale={velocity_scale}"
         )
+    if not get_task(task).has_physics:
+        raise ValueError(f"corrective labels perturb dm-control physics states, which task {task!r} (a TorchRL "
+                         "task) has none of")
     env = make_env(task, seed=seed, num_envs=min(num_envs, num_episodes))
     with torch.no_grad():
         demos, states, snapshots = _collect_with_states(env, expert, num_episodes, episode_steps)

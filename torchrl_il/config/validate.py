@@ -215,11 +215,29 @@ def _check_across_groups(cfg: DictConfig) -> None:
                           f"env.num_envs ({cfg.env.num_envs})")
 
 
+def _check_task_needs(cfg: DictConfig) -> None:
+    """What needs dm-control's physics state is refused on a task without it (a TorchRL task)."""
+    from torchrl_il.envs import get_task, list_tasks  # the registries load when a config is checked
+
+    name = OmegaConf.select(cfg, "env.name")
+    if name not in list_tasks() or get_task(name).has_physics:
+        return
+    algo = OmegaConf.select(cfg, "algo.name")
+    if algo == "bc_corrective":
+        raise ConfigError(f"algo=bc_corrective perturbs dm-control physics states, which env={name} (a TorchRL "
+                          "task) has none of; use algo=bc, dagger or dart")
+    chunk = OmegaConf.select(cfg, "policy.chunk", default=1) or 1
+    if chunk > 1 and algo == "dagger":
+        raise ConfigError(f"policy.chunk={chunk} with algo=dagger labels chunks from restored dm-control physics "
+                          f"states, which env={name} (a TorchRL task) has none of; use policy.chunk=1 or algo=bc")
+
+
 def validate(cfg: DictConfig) -> None:
     """Checks ranges and names before anything runs; raises :class:`ConfigError`.
 
     Every group's schema checks its own node (its ``check``); then come the rules
-    across groups, the ``_target_`` the config may build, and the batch's memory.
+    across groups, what the task cannot give (dm-control physics states, on a TorchRL
+    task), the ``_target_`` the config may build, and the batch's memory.
     """
     container = OmegaConf.to_container(cfg, resolve=False)
     hit = _non_finite(container)
@@ -227,6 +245,7 @@ def validate(cfg: DictConfig) -> None:
         raise ConfigError(f"{hit[0]} must be a finite number, got {hit[1]}")
     _check_groups(cfg)
     _check_across_groups(cfg)
+    _check_task_needs(cfg)
     # Hydra's own node (present when composed with it) configures Hydra, not the run.
     stray = [where for where in find_targets({k: v for k, v in container.items() if k != "hydra"})
              if where not in ALLOWED_TARGETS]

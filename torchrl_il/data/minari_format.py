@@ -11,7 +11,11 @@ A Minari dataset is the folder ``<root>/<id>`` (``<id>`` is ``name-v<version>``,
 (:mod:`~torchrl_il.data.steps`: ``episode``, ``executed_action``, ``round``, ``source``,
 ``expert_acted``) are ``infos``, one row per observation as Minari keeps them, row
 ``t`` holding step ``t``'s value (the last row repeats the last step's). The project's
-metadata (task, expert, specs) sits under ``"torchrl_il"`` in Minari's metadata.
+metadata (task, expert, specs) sits under ``"torchrl_il"`` in Minari's metadata. A
+dataset's reference scores (Minari's ``ref_min_score`` and ``ref_max_score``, the
+returns of a random and of an expert policy, which D4RL's normalized score reads)
+are read into the metadata as ``"reference_scores"`` (``{"min": ..., "max": ...}``), and
+written back to Minari's keys when a dataset that has them is exported.
 
 Reading opens the HDF5 file read-only and takes numeric datasets only: strings,
 objects and variable-length values are refused (nothing read runs code).
@@ -34,7 +38,7 @@ from torchrl_il.data.steps import segment_starts
 from torchrl_il.data.tensor_files import DatasetError, atomic_folder, read_json
 
 __all__ = ["MINARI_FILE", "MINARI_METADATA", "is_minari_dataset", "minari_dataset_path", "read_minari",
-           "write_minari"]
+           "reference_scores", "write_minari"]
 
 MINARI_FILE = Path("data") / "main_data.hdf5"
 MINARI_METADATA = Path("data") / "metadata.json"
@@ -64,6 +68,25 @@ def minari_dataset_path(dataset_id: str) -> Path:
     return Path(root) / dataset_id
 
 
+def reference_scores(meta: dict) -> dict[str, float] | None:
+    """``{"min": ref_min_score, "max": ref_max_score}`` of Minari metadata, ``None`` unless both are usable.
+
+    Both must be finite numbers with ``max > min``, as a normalized score divides by their difference.
+
+    Example:
+        >>> reference_scores({"ref_min_score": -1200.0, "ref_max_score": -150.0})
+        {'min': -1200.0, 'max': -150.0}
+        >>> reference_scores({"ref_max_score": 10.0}) is None
+        True
+    """
+    low, high = meta.get("ref_min_score"), meta.get("ref_max_score")
+    if not all(isinstance(v, (int, float)) and not isinstance(v, bool) and np.isfinite(v) for v in (low, high)):
+        return None
+    if not high > low:
+        return None
+    return {"min": float(low), "max": float(high)}
+
+
 @contextlib.contextmanager
 def _datasets_root(root: Path) -> Iterator[None]:
     previous = os.environ.get(DATASETS_ENV)
@@ -88,7 +111,9 @@ def write_minari(columns: dict[str, np.ndarray], out: str | Path, *, metadata: d
     Args:
         columns: the per-step columns.
         out: the dataset folder ``<root>/<name>-v<version>``.
-        metadata: the project's metadata (task, expert, specs), kept under ``"torchrl_il"``.
+        metadata: the project's metadata (task, expert, specs), kept under ``"torchrl_il"``;
+            its ``"reference_scores"``, where it has them, become Minari's
+            ``ref_min_score`` and ``ref_max_score``.
 
     Raises:
         ValueError: ``out``'s name is not a Minari dataset id.
@@ -139,6 +164,11 @@ def write_minari(columns: dict[str, np.ndarray], out: str | Path, *, metadata: d
         meta_file = tmp / MINARI_METADATA
         minari_meta = read_json(meta_file, what="Minari metadata")
         minari_meta["torchrl_il"] = metadata
+        scores = metadata.get("reference_scores")
+        if isinstance(scores, dict) and reference_scores(
+                {"ref_min_score": scores.get("min"), "ref_max_score": scores.get("max")}) is not None:
+            # Minari computes them only from a Gymnasium env spec, which a dm-control task has none of.
+            minari_meta["ref_min_score"], minari_meta["ref_max_score"] = scores["min"], scores["max"]
         meta_file.write_text(json.dumps(minari_meta, indent=2))
     return out
 
@@ -176,7 +206,8 @@ def read_minari(path: str | Path) -> tuple[dict[str, np.ndarray], dict]:
     Returns:
         ``(columns, metadata)``: the columns of :mod:`~torchrl_il.data.steps`, and the
         project's metadata (``task``, ``expert``, ``specs``) from the dataset's own where
-        it has it, else the specs from its spaces (``task`` unknown).
+        it has it, else the specs from its spaces (``task`` unknown), with the
+        dataset's ``"reference_scores"`` where it has them (:func:`reference_scores`).
 
     Raises:
         DatasetError: a missing or unreadable file (truncated, not HDF5), a missing
@@ -233,4 +264,8 @@ def read_minari(path: str | Path) -> tuple[dict[str, np.ndarray], dict]:
         specs.update(action_low=low, action_high=high)
     metadata = {**own, "task": own.get("task"), "expert": own.get("expert"),
                 "specs": own.get("specs") if isinstance(own.get("specs"), dict) else specs}
+    metadata.pop("reference_scores", None)
+    scores = reference_scores(meta)
+    if scores is not None:
+        metadata["reference_scores"] = scores
     return columns, metadata

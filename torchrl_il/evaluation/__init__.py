@@ -4,6 +4,7 @@ from torchrl_il.evaluation.evaluate import (
     EvalResult,
     LabelledPolicy,
     alive_mask,
+    dataset_normalized_score,
     disagreement,
     episode_costs,
     evaluate,
@@ -13,5 +14,5 @@ from torchrl_il.evaluation.evaluate import (
 )
 from torchrl_il.evaluation.reference import ReferenceCache
 
-__all__ = ["alive_mask", "disagreement", "episode_costs", "EvalResult", "evaluate", "LabelledPolicy",
+__all__ = ["alive_mask", "dataset_normalized_score", "disagreement", "episode_costs", "EvalResult", "evaluate", "LabelledPolicy",
            "labelled_rollout", "normalized_return", "ReferenceCache", "rollout"]

@@ -23,6 +23,7 @@ from torchrl_il.policies.seeding import reseed
 
 __all__ = [
     "INTERACTIONS",
+    "dataset_normalized_score",
     "EvalResult",
     "LabelledPolicy",
     "alive_mask",
@@ -111,6 +112,20 @@ def disagreement(
 def normalized_return(learner: float, expert: float, random: float) -> float:
     """``(learner - random) / (expert - random)``, the D4RL convention."""
     return (learner - random) / (expert - random)
+
+
+def dataset_normalized_score(learner: float, scores: dict[str, float]) -> float:
+    """D4RL's normalized score against a dataset's reference scores, in percent.
+
+    ``100 * (learner - min) / (max - min)`` with ``scores = {"min": ref_min_score, "max":
+    ref_max_score}`` (a Minari dataset's, :func:`~torchrl_il.data.minari_format.reference_scores`):
+    0 is the dataset's random policy, 100 its expert.
+
+    Example:
+        >>> dataset_normalized_score(-150.0, {"min": -1200.0, "max": -150.0})
+        100.0
+    """
+    return 100.0 * (learner - scores["min"]) / (scores["max"] - scores["min"])
 
 
 def _episodes_of(env: EnvBase) -> int:
