@@ -8,7 +8,7 @@ import pytest
 DOCS = Path(__file__).resolve().parents[1] / "docs"
 
 
-@pytest.mark.parametrize("page", ["policies.md", "tasks.md", "backbones.md", "learned_experts.md"])
+@pytest.mark.parametrize("page", ["policies.md", "tasks.md", "backbones.md", "learned_experts.md", "datasets.md"])
 def test_docs_examples_run(page, capsys):
     blocks = re.findall(r"```python\n(.*?)```", (DOCS / page).read_text(), flags=re.S)
     assert blocks, f"docs/{page} has no python example"

@@ -28,7 +28,7 @@ __getattr__, __dir__, __all__ = lazy_exports(__name__, {
     "torchrl_il.collectors": ("MixturePolicy", "collect_corrective", "collect_demonstrations", "collect_rollouts",
                               "make_beta_schedule"),
     "torchrl_il.data": ("RoundStore", "load_demonstrations", "save_demonstrations", "split_by_episode"),
-    "torchrl_il.envs": ("list_tasks", "make_env", "register_task"),
+    "torchrl_il.envs": ("gym_task", "list_tasks", "make_env", "register_task", "torchrl_task"),
     "torchrl_il.evaluation": ("evaluate", "normalized_return"),
     "torchrl_il.experts": ("make_expert",),
     "torchrl_il.objectives": ("BehaviorCloningLoss", "build_learner", "make_loss"),

@@ -21,7 +21,7 @@ from omegaconf import DictConfig, OmegaConf
 from torchrl_il.algorithms import ALGORITHMS, RunContext
 from torchrl_il.config import validate
 from torchrl_il import __version__
-from torchrl_il.envs import EnvPool, make_env, rollout_steps
+from torchrl_il.envs import EnvPool, get_task, make_env, rollout_steps
 from torchrl_il.evaluation import EvalResult, dataset_normalized_score, evaluate, normalized_return
 from torchrl_il.evaluation.background import (
     BackgroundEvaluator,
@@ -144,15 +144,26 @@ def reference_key(cfg: DictConfig, policy: str, episodes: int | None = None) -> 
     with the same key get the same returns.
     """
     episodes = int(cfg.eval.episodes) if episodes is None else int(episodes)
+    versions = {"torchrl_il": __version__, "mujoco": mujoco.__version__, "torch": torch.__version__}
+    if get_task(cfg.env.name).backend == "torchrl":  # a gymnasium task's dynamics are gymnasium's
+        versions["gymnasium"] = _gymnasium_version()
     key = {"policy": policy, "task": cfg.env.name, "seed": int(cfg.seed), "eval_seed": int(cfg.eval.seed),
-           "episodes": episodes, "max_steps": rollout_steps(cfg.env.name),
-           "versions": {"torchrl_il": __version__, "mujoco": mujoco.__version__, "torch": torch.__version__}}
+           "episodes": episodes, "max_steps": rollout_steps(cfg.env.name), "versions": versions}
     if policy == "expert":
         options = expert_options(cfg.expert, seed=cfg.seed)
         if options.get("path"):
             options["path_sha256"] = hashlib.sha256(Path(options["path"]).read_bytes()).hexdigest()
         key.update(expert=cfg.expert.kind, expert_options=options)
     return key
+
+
+def _gymnasium_version() -> str | None:
+    try:
+        from importlib.metadata import version
+
+        return version("gymnasium")
+    except ImportError:
+        return None
 
 
 class _Reference:

@@ -320,3 +320,59 @@ def test_the_new_data_keys_keep_older_runs_config_hash():
     assert config_hash({"data": {**before["data"], "format": "auto", "id": None}, "seed": 0}) == config_hash(before)
     assert config_hash({"data": {**before["data"], "format": "minari", "id": MINARI_ID}, "seed": 0}) \
         != config_hash(before)
+
+
+def _with_reference_scores(out: Path, low: float = -10.0, high: float = 990.0) -> Path:
+    """A local Minari dataset with Minari's reference scores, as a dataset made with an eval env carries them."""
+    meta_file = out / "data" / "metadata.json"
+    meta = json.loads(meta_file.read_text())
+    meta.update(ref_min_score=low, ref_max_score=high)
+    meta_file.write_text(json.dumps(meta))
+    return out
+
+
+def test_minari_reference_scores_are_carried_through_the_conversion_and_back(native, tmp_path, env):
+    out = _with_reference_scores(_exported(native, tmp_path, "minari"))
+    dataset = load_demonstrations(out, format="minari", env=env)
+    assert dataset.metadata["reference_scores"] == {"min": -10.0, "max": 990.0}
+    again = export_dataset(save_demonstrations(dataset, tmp_path / "converted"), "minari",
+                           tmp_path / "again" / MINARI_ID)
+    meta = json.loads((again / "data" / "metadata.json").read_text())
+    assert (meta["ref_min_score"], meta["ref_max_score"]) == (-10.0, 990.0)
+    assert load_demonstrations(again, format="minari", env=env).metadata["reference_scores"]["max"] == 990.0
+
+
+@pytest.mark.parametrize("scores", [{}, {"ref_max_score": 990.0}, {"ref_min_score": 5.0, "ref_max_score": 5.0},
+                                    {"ref_min_score": "low", "ref_max_score": 990.0}])
+def test_a_dataset_without_usable_reference_scores_has_none(native, tmp_path, env, scores):
+    out = _exported(native, tmp_path, "minari")
+    meta_file = out / "data" / "metadata.json"
+    meta_file.write_text(json.dumps({**json.loads(meta_file.read_text()), **scores}))
+    assert "reference_scores" not in load_demonstrations(out, format="minari", env=env).metadata
+
+
+def test_results_report_the_datasets_normalized_score_beside_the_normalized_return(native, tmp_path):
+    from hydra import compose, initialize
+
+    from torchrl_il.config import register_configs
+    from torchrl_il.experiment import run
+
+    out = _with_reference_scores(_exported(native, tmp_path, "minari"))
+    register_configs()
+    with initialize(version_base=None, config_path="../../conf"):
+        cfg = compose("config", overrides=[f"env={TASK}", f"data.path={out}", "data.num_demos=2",
+                                           "data.val_episodes=1", "train.steps=5", "eval.episodes=2",
+                                           "eval.round_episodes=1", "logger=none", "train.progress=false",
+                                           "eval.background=never"])
+    results = run(cfg, tmp_path / "run")
+    score = results["eval"]["dataset_normalized_score"]
+    assert score == pytest.approx(100 * (results["eval"]["return_mean"] + 10.0) / 1000.0)
+    assert "normalized_return" in results["eval"]
+    assert results["data"]["reference_scores"] == {"min": -10.0, "max": 990.0}
+    plain = _exported(native, tmp_path / "plain", "minari")
+    with initialize(version_base=None, config_path="../../conf"):
+        cfg = compose("config", overrides=[f"env={TASK}", f"data.path={plain}", "data.num_demos=2",
+                                           "data.val_episodes=1", "train.steps=5", "eval.episodes=2",
+                                           "eval.round_episodes=1", "logger=none", "train.progress=false",
+                                           "eval.background=never"])
+    assert "dataset_normalized_score" not in run(cfg, tmp_path / "run_plain")["eval"]

@@ -26,7 +26,7 @@ __all__ = ["CONTROLLERS", "LEARNED_THRESHOLDS", "REFERENCE", "TDMPC2", "THRESHOL
 # Thresholds the scripted experts are held to, and TD-MPC2's final returns for reference.
 THRESHOLDS = {"cartpole_balance": 980, "cartpole_swingup": 820, "pendulum_swingup": 780,
               "point_mass_easy": 850, "reacher_easy": 930, "reacher_hard": 900,
-              "cheetah_run": 550, "walker_walk": 850}
+              "cheetah_run": 550, "walker_walk": 850, "gym_pendulum": -200}
 TDMPC2 = {"cartpole_balance": 998, "cartpole_swingup": 877, "pendulum_swingup": 838,
           "reacher_easy": 987, "reacher_hard": 982, "cheetah_run": 896, "walker_walk": 981}
 #: The thresholds of the shipped learned experts, and SAC at 1M steps and TD-MPC2's final
@@ -42,6 +42,7 @@ CONTROLLERS = {
     "point_mass_easy": "PD towards the origin, fading out near the target (control costs reward)",
     "reacher_easy": "Cartesian PD through the Jacobian transpose, tanh-saturated",
     "reacher_hard": "Cartesian PD through the Jacobian transpose, tanh-saturated",
+    "gym_pendulum": "energy-shaping swing-up blended (sigmoid of cos) into a tanh-saturated PD balance",
 }
 
 

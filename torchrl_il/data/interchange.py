@@ -193,6 +193,8 @@ def _fps(task: str) -> float:
     from torchrl_il.envs import get_task
 
     spec = get_task(task)
+    if spec.backend == "torchrl":  # its control_rate where stated, else LeRobot's usual 30 frames a second
+        return spec.control_rate or 30.0
     return 1.0 / (spec.builder(0).control_timestep() * spec.action_repeat)
 
 
@@ -221,7 +223,7 @@ def export_dataset(src: str | Path, fmt: Literal["minari", "lerobot"], out: str 
     columns = step_columns(dataset.data)
     metadata = {k: v for k, v in dataset.metadata.items()
                 if k in ("task", "expert", "algo", "specs", "episodes", "transitions", "rounds", "seed",
-                         "library_version", "return_mean")}
+                         "library_version", "return_mean", "reference_scores")}
     metadata["source"] = str(src)
     if fmt == "minari":
         return write_minari(columns, out, metadata=metadata)
