@@ -299,8 +299,11 @@ def _compare_exponents(b: ExponentFit, d: ExponentFit) -> str:
 
 def verdict(task: str, bc: CompoundingRow, dagger: CompoundingRow) -> str:
     """A task's verdict line: the exponents up to ``1/eps``, ``J(T)/T`` at large ``T``, the on-policy ``eps``."""
-    late = (f"BC's J(T)/T at large T is {_times(bc.late, dagger.late)} DAgger's "
-            f"({bc.late:.4f} against {dagger.late:.4f})")
+    if dagger.late > 0:
+        late = (f"BC's J(T)/T at large T is {_times(bc.late, dagger.late)} DAgger's "
+                f"({bc.late:.4f} against {dagger.late:.4f})")
+    else:
+        late = f"J(T)/T at large T is {bc.late:.4f} for BC and {dagger.late:.4f} for DAgger"
     own = (f"on its own states BC errs at {bc.own:.4f} ({_times(bc.own, bc.eps)} its held-out eps) "
            f"and DAgger at {dagger.own:.4f} ({_times(dagger.own, dagger.eps)})")
     return f"- {task}: {_compare_exponents(bc.fit, dagger.fit)}; {late}; {own}."
