@@ -1,8 +1,9 @@
 """The multimodal study: ``python scripts/multimodal.py obstacle|unimodal MULTIRUN_DIR``.
 
-``obstacle MULTIRUN_DIR`` (runs of ``+experiment=multimodal``): success by policy head
-and acting rule on ``point_mass_obstacle``, the side of the obstacle the successful
-episodes took, and (with ``--png``) figures of the trained heads of one seed.
+``obstacle MULTIRUN_DIR`` (runs of ``+experiment=multimodal``): success by number of
+demonstrations, policy head and acting rule on ``point_mass_obstacle``, the side of the
+obstacle the successful episodes took, the study's claims on each block of five seeds,
+and (with ``--png``) figures of the trained heads of one seed.
 ``unimodal MULTIRUN_DIR`` (runs of ``+experiment=multimodal_unimodal``): each head's
 final normalized return beside the Gaussian head's, per task
 (:mod:`torchrl_il.analysis.multimodal`). With ``--doc`` each writes its section of the
@@ -29,6 +30,8 @@ def main(argv=None) -> int:
     parser.add_argument("--doc", type=Path, default=None, help="write this study's section of a results page")
     parser.add_argument("--png", type=Path, default=None, help="obstacle: where the figure goes")
     parser.add_argument("--figure-seed", type=int, default=0, help="obstacle: the run seed drawn in the figure")
+    parser.add_argument("--figure-demos", type=int, default=None,
+                        help="obstacle: the demonstrations of the runs drawn in the figure (default: the most)")
     parser.add_argument("--figure-episodes", type=int, default=20)
     parser.add_argument("--samples", type=int, default=500)
     parser.add_argument("--episodes", type=int, default=0,
@@ -45,6 +48,7 @@ def main(argv=None) -> int:
             print(sweep.missing_line(), file=sys.stderr)
         if args.study == "obstacle":
             body = obstacle_section(sweep, doc=args.doc, png=args.png, figure_seed=args.figure_seed,
+                                    figure_demos=args.figure_demos,
                                     figure_episodes=args.figure_episodes, samples=args.samples)
         else:
             body = unimodal_section(sweep, doc=args.doc, episodes=args.episodes, jobs=args.jobs)

@@ -10,6 +10,7 @@ from hydra import compose, initialize
 from omegaconf import OmegaConf
 
 from torchrl_il.analysis.multimodal import (
+    obstacle_checks,
     obstacle_rows,
     obstacle_section,
     side_split,
@@ -57,6 +58,41 @@ def test_obstacle_rows_pool_sides_and_average_success_over_seeds():
     assert mog.per_seed_sides["sample"] == [(1, 1), (0, 2)]
     assert mog.left_share("sample") == pytest.approx(0.25)
     assert rows[0].left_share("deterministic") is None
+
+
+def _demo_result(policy, seed, demos, det_success, left, right):
+    """A run at ``demos`` demonstrations: ``det_success`` of 10 deterministic episodes
+    succeed; ``left`` and ``right`` sampled episodes succeed on each side."""
+    det = ([True] * det_success + [False] * (10 - det_success), [1] * det_success + [0] * (10 - det_success))
+    sample = ([True] * (left + right), [1] * left + [-1] * right)
+    return {**_result(policy, seed, det, sample), "data": {"demo_episodes": demos, "expert_labels": 250 * demos}}
+
+
+def test_obstacle_checks_judge_each_block_of_five_seeds_and_demo_count_apart():
+    results = []
+    for seed in range(10):
+        # At 20 demonstrations the claims hold on both blocks; at 10 the mixture fails on seed 7
+        # and the Gaussian succeeds on seeds 0-2 (60% over seeds 0-4).
+        results += [_demo_result("gaussian", seed, 20, 1, 3, 3), _demo_result("mog", seed, 20, 10, 5, 5),
+                    _demo_result("gaussian", seed, 10, 10 if seed < 3 else 0, 3, 3),
+                    _demo_result("mog", seed, 10, 0 if seed == 7 else 10, 5, 4)]
+    checks = {(c.demos, c.seeds): c for c in obstacle_checks(results)}
+    assert sorted(checks) == [(10, (0, 4)), (10, (5, 9)), (20, (0, 4)), (20, (5, 9))]
+    assert checks[(20, (0, 4))].holds and checks[(20, (5, 9))].holds
+    assert checks[(20, (0, 4))].gaussian == pytest.approx(0.1)
+    low = checks[(10, (0, 4))]
+    assert low.gaussian == pytest.approx(0.6) and not low.gaussian_fails and not low.holds
+    assert low.below == [] and low.unbalanced == []
+    high = checks[(10, (5, 9))]
+    assert high.gaussian_fails and high.below == ["mog"] and high.multimodal["mog"] == pytest.approx(0.8)
+    assert not high.holds
+    # Sampled successes all on one side break the balance claim; an incomplete block is never a pass.
+    lopsided = obstacle_checks([_demo_result("gaussian", s, 20, 0, 1, 1) for s in range(5)]
+                               + [_demo_result("mog", s, 20, 10, 9, 1) for s in range(5)])[0]
+    assert lopsided.unbalanced == ["mog"] and not lopsided.holds
+    partial = obstacle_checks([_demo_result("gaussian", s, 20, 0, 1, 1) for s in range(4)]
+                              + [_demo_result("mog", s, 20, 10, 5, 5) for s in range(4)])[0]
+    assert not partial.complete and not partial.holds
 
 
 def test_unimodal_rows_give_the_ratio_to_the_gaussian():
@@ -126,9 +162,9 @@ def test_obstacle_study_on_tiny_runs(tmp_path):
     text = doc.read_text()
     assert "<!-- multimodal-obstacle -->" in text
     for policy in ("gaussian", "mog", "cvae"):
-        assert f"| {policy} | 1 |" in text
+        assert f"| 2 | {policy} | 1 |" in text
     assert "The expert on the same seeds" in text
     assert (tmp_path / "m.png").stat().st_size > 10_000
     bad = subprocess.run([sys.executable, str(ROOT / "scripts" / "multimodal.py"), "sideways", str(tmp_path)],
-                         capture_output=True, text=True, timeout=60)
+                         capture_output=True, text=True, timeout=300)
     assert bad.returncode == 2 and "invalid choice: 'sideways'" in bad.stderr

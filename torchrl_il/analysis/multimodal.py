@@ -13,7 +13,7 @@ from __future__ import annotations
 
 import json
 from concurrent.futures import ProcessPoolExecutor
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import torch
@@ -46,10 +46,14 @@ __all__ = [
     "HEADS",
     "TASK",
     "HeadRow",
+    "ObstacleCheck",
+    "expert_offset",
     "expert_outcome",
     "load_policy",
+    "obstacle_checks",
     "obstacle_figure",
     "obstacle_rows",
+    "start_offset",
     "obstacle_section",
     "read_results",
     "reevaluate",
@@ -82,7 +86,7 @@ def side_split(outcomes: list[dict]) -> tuple[int, int]:
 
 @dataclass
 class HeadRow:
-    """One head's figures on the obstacle task, over its seeds.
+    """One head's figures on the obstacle task at one number of demonstrations, over its seeds.
 
     Attributes:
         policy: the head.
@@ -91,6 +95,10 @@ class HeadRow:
             ``"deterministic"`` and ``"sample"``.
         sides: ``{rule: (left, right)}``, successful episodes pooled over seeds.
         per_seed_sides: ``{rule: [(left, right) per seed]}``.
+        demos: the demonstrations the head was cloned from (``None`` where the
+            results do not say).
+        seed_list: the run seeds, in the order of the per-seed lists.
+        per_seed_success: ``{rule: [success rate per seed]}``.
     """
 
     policy: str
@@ -98,6 +106,9 @@ class HeadRow:
     success: dict[str, tuple[float, float]]
     sides: dict[str, tuple[int, int]]
     per_seed_sides: dict[str, list[tuple[int, int]]]
+    demos: int | None = None
+    seed_list: list[int] = field(default_factory=list)
+    per_seed_success: dict[str, list[float]] = field(default_factory=dict)
 
     def left_share(self, rule: str) -> float | None:
         left, right = self.sides[rule]
@@ -105,24 +116,101 @@ class HeadRow:
 
 
 _RULES = {"deterministic": "eval", "sample": "eval_sample"}
+#: The claims of the study, checked on each block of this many consecutive run seeds
+#: (seeds 0-4, 5-9, ...) apart.
+SEED_BLOCK = 5
+GAUSSIAN_AT_MOST = 0.4
+MULTIMODAL_AT_LEAST = 0.9
+LEFT_SHARE = (0.3, 0.7)
+
+
+def _demos(res: dict) -> int | None:
+    return res.get("data", {}).get("demo_episodes")
 
 
 def obstacle_rows(results: list[dict]) -> list[HeadRow]:
-    """One :class:`HeadRow` per head of the runs (runs without ``eval_sample`` are skipped)."""
-    by_head: dict[str, list[dict]] = {}
+    """One :class:`HeadRow` per number of demonstrations and head (runs without
+    ``eval_sample`` are skipped), by demonstrations, then the heads' order."""
+    by_head: dict[tuple, list[dict]] = {}
     for res in results:
         if "eval_sample" in res and res["eval"].get("outcomes"):
-            by_head.setdefault(res["policy"], []).append(res)
+            by_head.setdefault((_demos(res), res["policy"]), []).append(res)
     rows = []
-    for policy in sorted(by_head, key=_order):
-        runs = sorted(by_head[policy], key=lambda r: r["seed"])
-        success, sides, per_seed = {}, {}, {}
+    for demos, policy in sorted(by_head, key=lambda k: (k[0] or 0, _order(k[1]))):
+        runs = sorted(by_head[(demos, policy)], key=lambda r: r["seed"])
+        success, sides, per_seed, per_seed_success = {}, {}, {}, {}
         for rule, key in _RULES.items():
-            success[rule] = confidence_interval([r[key]["success_rate"] for r in runs])
+            per_seed_success[rule] = [r[key]["success_rate"] for r in runs]
+            success[rule] = confidence_interval(per_seed_success[rule])
             per_seed[rule] = [side_split([r[key]["outcomes"]]) for r in runs]
             sides[rule] = side_split([r[key]["outcomes"] for r in runs])
-        rows.append(HeadRow(policy, len(runs), success, sides, per_seed))
+        rows.append(HeadRow(policy, len(runs), success, sides, per_seed, demos,
+                            [r["seed"] for r in runs], per_seed_success))
     return rows
+
+
+@dataclass
+class ObstacleCheck:
+    """The study's three claims on one number of demonstrations and one block of seeds.
+
+    Attributes:
+        demos: the demonstrations.
+        seeds: ``(first, last)`` run seed of the block.
+        gaussian: the Gaussian head's mean deterministic success (``None``: not run).
+        multimodal: ``{head: mean deterministic success}`` of the other heads.
+        shares: ``{head: left share of the sampled successes}`` of the other heads.
+        runs: ``{head: seeds run}``; a block with fewer than ``SEED_BLOCK`` is incomplete.
+    """
+
+    demos: int | None
+    seeds: tuple[int, int]
+    gaussian: float | None
+    multimodal: dict[str, float]
+    shares: dict[str, float | None]
+    runs: dict[str, int]
+
+    @property
+    def gaussian_fails(self) -> bool:
+        return self.gaussian is not None and self.gaussian <= GAUSSIAN_AT_MOST
+
+    @property
+    def below(self) -> list[str]:
+        """The multimodal heads under the success threshold."""
+        return [h for h, rate in self.multimodal.items() if rate < MULTIMODAL_AT_LEAST]
+
+    @property
+    def unbalanced(self) -> list[str]:
+        """The multimodal heads whose sampled successes are not split within ``LEFT_SHARE``."""
+        low, high = LEFT_SHARE
+        return [h for h, share in self.shares.items() if share is None or not low <= share <= high]
+
+    @property
+    def complete(self) -> bool:
+        return bool(self.runs) and all(n == SEED_BLOCK for n in self.runs.values())
+
+    @property
+    def holds(self) -> bool:
+        return self.complete and self.gaussian_fails and bool(self.multimodal) and not self.below \
+            and not self.unbalanced
+
+
+def obstacle_checks(results: list[dict]) -> list[ObstacleCheck]:
+    """The claims checked per number of demonstrations and per block of ``SEED_BLOCK`` seeds."""
+    blocks: dict[tuple, list[dict]] = {}
+    for res in results:
+        blocks.setdefault((_demos(res) or 0, res["seed"] // SEED_BLOCK), []).append(res)
+    checks = []
+    for demos, block in sorted(blocks):
+        rows = obstacle_rows(blocks[(demos, block)])
+        gauss = next((r for r in rows if r.policy == "gaussian"), None)
+        others = [r for r in rows if r.policy != "gaussian"]
+        checks.append(ObstacleCheck(
+            demos or None, (block * SEED_BLOCK, block * SEED_BLOCK + SEED_BLOCK - 1),
+            gauss.success["deterministic"][0] if gauss else None,
+            {r.policy: r.success["deterministic"][0] for r in others},
+            {r.policy: r.left_share("sample") for r in others},
+            {r.policy: r.seeds for r in rows}))
+    return checks
 
 
 def unimodal_rows(results: list[dict]) -> list[dict]:
@@ -276,22 +364,59 @@ def _sample_actions(policy, observation: torch.Tensor, n: int) -> torch.Tensor:
         return policy(TensorDict({"observation": batch}, [n]))["action"]
 
 
+def _offset(policy, steps: int) -> float:
+    positions = rollout_positions(policy, TASK, episodes=1, seed=0, interaction="deterministic",
+                                  max_steps=steps)
+    return abs(float(positions[0, steps, 1]) - OBSTACLE[1])
+
+
+def start_offset(run_dir: str | Path, steps: int = 20) -> float:
+    """How far off the axis (m) a run's head has moved the mass after ``steps`` steps.
+
+    One episode from task seed 0's start state, by the head's deterministic rule: the
+    distance ``|y|`` of the mass from the line through the start and the obstacle. A
+    rule that averages the two sides stays near the axis and runs into the obstacle;
+    :func:`expert_offset` is the expert's, once its coin has picked a side.
+    """
+    return _offset(load_policy(run_dir), steps)
+
+
+def expert_offset(steps: int = 20, expert_seed: int = 0) -> float:
+    """:func:`start_offset` of the expert (its coins from ``expert_seed``)."""
+    env = make_env(TASK)
+    expert = make_expert(TASK, action_spec=env.action_spec, action_key="action", seed=expert_seed)
+    env.close()
+    return _offset(expert, steps)
+
+
+def _per_seed(values, fmt) -> str:
+    return ", ".join(fmt(v) for v in values)
+
+
 def obstacle_section(sweep: SweepContents, *, doc: Path | None = None, png: Path | None = None,
-                     figure_seed: int = 0, figure_episodes: int = 20, samples: int = 500) -> str:
+                     figure_seed: int = 0, figure_demos: int | None = None, figure_episodes: int = 20,
+                     samples: int = 500, offset_steps: int = 20) -> str:
     """The results page's section on ``point_mass_obstacle`` (runs of ``+experiment=multimodal``).
 
-    Success by head and acting rule (mean ± 95% CI over seeds), the side of the
-    obstacle the successful episodes took, the expert's own success and side split on
-    the same evaluation seeds, and with ``png`` the figure of :func:`obstacle_figure`
-    drawn from the heads of run seed ``figure_seed``.
+    Per number of demonstrations and head: success by acting rule (mean ± 95% CI over
+    seeds, and per seed), the side of the obstacle the successful episodes took, and
+    how far off the axis the deterministic rule has moved the mass after
+    ``offset_steps`` steps (:func:`start_offset`); the expert's own success and side
+    split on the same evaluation seeds; the study's claims checked per number of
+    demonstrations on each block of ``SEED_BLOCK`` seeds apart (:func:`obstacle_checks`);
+    and with ``png`` the figure of :func:`obstacle_figure` drawn from the heads of run
+    seed ``figure_seed`` at ``figure_demos`` demonstrations (the most in the sweep when
+    ``None``).
 
     Args:
         sweep: the runs (:func:`torchrl_il.sweeps.read_sweep`); its ``root`` is named in the section.
         doc: the results page the section's command line names.
         png: where the figure goes (none drawn when ``None``).
         figure_seed: the run seed whose heads the figure draws.
+        figure_demos: the number of demonstrations of the runs the figure draws.
         figure_episodes: rollouts drawn per head and acting rule.
         samples: actions sampled at the start state per head.
+        offset_steps: the step at which the offset from the axis is measured.
 
     Returns:
         The markdown section.
@@ -300,17 +425,21 @@ def obstacle_section(sweep: SweepContents, *, doc: Path | None = None, png: Path
         NoRunsSelectedError: no ``point_mass_obstacle`` run in ``sweep``.
         ConfigError, CheckpointError: a run's config or checkpoint is refused.
     """
-    runs = sweep.runs
-    results = [res for _, res in runs if res["task"] == TASK]
-    if not results:
+    runs = [(d, r) for d, r in sweep.runs if r["task"] == TASK]
+    if not runs:
         raise NoRunsSelectedError(f"no {TASK} runs below {sweep.root}")
+    results = [res for _, res in runs]
     rows = obstacle_rows(results)
-    first_dir, first = next((d, r) for d, r in runs if r["task"] == TASK)
+    checks = obstacle_checks(results)
+    offsets = {(_demos(res), res["policy"], res["seed"]): start_offset(run_dir, offset_steps)
+               for run_dir, res in runs if "eval_sample" in res}
+    first_dir, first = runs[0]
     cfg = read_run_config(first_dir)
     episodes = first["eval"]["episodes"]
     expert_success, expert_left, expert_right = expert_outcome(episodes, cfg.eval.seed, 0)
-    demos = first["data"]["demo_episodes"]
-    labels = first["data"]["expert_labels"]
+    counts = sorted({r.demos for r in rows if r.demos is not None})
+    labels = {_demos(r): r["data"]["expert_labels"] for r in results if "data" in r}
+    demo_text = " and ".join(f"{n} ({labels[n]} expert labels)" for n in counts) or "the same"
     lines = [
         "## Multimodal policies on point_mass_obstacle",
         "",
@@ -318,11 +447,12 @@ def obstacle_section(sweep: SweepContents, *, doc: Path | None = None, png: Path
         "",
         "```bash",
         "OMP_NUM_THREADS=1 python scripts/train.py -m +experiment=multimodal",
-        f"python scripts/multimodal.py obstacle {sweep.root} --doc {doc} --png {png}",
+        f"python scripts/multimodal.py obstacle {sweep.root}" + (f" --doc {doc}" if doc else "")
+        + (f" --png {png}" if png else ""),
         "```",
         "",
-        f"Every head is cloned (BC) from the same {demos} demonstrations ({labels} expert labels) "
-        f"with the same hidden widths {list(cfg.policy.num_cells)} and {cfg.train.steps} gradient steps, "
+        f"Every head is cloned (BC) from the same demonstrations, {demo_text}, with the same hidden "
+        f"widths {list(cfg.policy.num_cells)} and {cfg.train.steps} gradient steps, "
         f"then evaluated on {episodes} episodes (task seeds {cfg.eval.seed}-{cfg.eval.seed + episodes - 1}) "
         "with its deterministic rule "
         "and by sampling. Deterministic rules: the Gaussian's mode; the most probable mixture component's "
@@ -330,32 +460,40 @@ def obstacle_section(sweep: SweepContents, *, doc: Path | None = None, png: Path
         "`autoregressive`); a latent drawn at the episode's start, the best of 16 prior draws by the "
         "marginal likelihood of its decoded action, and held (`cvae`, `svgd`). Success: the "
         "goal reached without touching the obstacle. Success rates are mean ± 95% CI over seeds; sides "
-        "are the successful episodes pooled over seeds.",
+        "are the successful episodes pooled over seeds. The offset is how far the deterministic rule "
+        f"has moved the mass off the axis after {offset_steps} steps from task seed 0's start, per seed "
+        "(in mm): a rule that averages the two sides stays near the axis and touches the obstacle.",
         "",
         f"The expert on the same seeds (coins from seed 0): success {_pct(expert_success)}, "
-        f"left {_share(expert_left, expert_right)}.",
+        f"left {_share(expert_left, expert_right)}; its offset after {offset_steps} steps "
+        f"{1000 * expert_offset(offset_steps):.0f} mm.",
         "",
-        "| policy | seeds | success, deterministic | success, sampling | left share, deterministic "
-        "| left share, sampling | left share per seed, sampling |",
-        "|---|---|---|---|---|---|---|",
+        "| demonstrations | policy | seeds | success, deterministic | success, sampling | "
+        "success per seed, deterministic | offset per seed (mm) | left share, deterministic | "
+        "left share, sampling |",
+        "|---|---|---|---|---|---|---|---|---|",
     ]
     for row in rows:
-        per_seed = ", ".join(_share(*s).split(" ")[0] for s in row.per_seed_sides["sample"])
+        per_seed = _per_seed(row.per_seed_success["deterministic"], lambda v: f"{100 * v:.0f}")
+        offset = _per_seed([offsets[(row.demos, row.policy, s)] for s in row.seed_list],
+                           lambda v: f"{1000 * v:.0f}")
         lines.append(
-            f"| {row.policy} | {row.seeds} | {_pct(*row.success['deterministic'])} | "
-            f"{_pct(*row.success['sample'])} | {_share(*row.sides['deterministic'])} | "
-            f"{_share(*row.sides['sample'])} | {per_seed} |"
+            f"| {row.demos if row.demos is not None else '-'} | {row.policy} | {row.seeds} | "
+            f"{_pct(*row.success['deterministic'])} | {_pct(*row.success['sample'])} | {per_seed} | "
+            f"{offset} | {_share(*row.sides['deterministic'])} | {_share(*row.sides['sample'])} |"
         )
-    lines += ["", *_obstacle_verdicts(rows), ""]
+    lines += ["", *_obstacle_verdicts(checks), ""]
     if png:
+        figure_demos = figure_demos if figure_demos is not None else (counts[-1] if counts else None)
         dirs = {}
         for run_dir, res in runs:
-            if res["task"] == TASK and res["seed"] == figure_seed:
+            if res["seed"] == figure_seed and _demos(res) == figure_demos:
                 dirs[res["policy"]] = run_dir
-        order = [r.policy for r in rows if r.policy in dirs]
+        order = [r.policy for r in rows if r.policy in dirs and r.demos == figure_demos]
         obstacle_figure({h: dirs[h] for h in order}, png, episodes=figure_episodes, samples=samples)
+        cloned = f" cloned from {figure_demos} demonstrations" if figure_demos is not None else ""
         lines += [f"![sampled actions and rollouts of each head]({Path(png).name})", "",
-                  f"Figure: the trained heads of seed {figure_seed}. Top: {samples} actions "
+                  f"Figure: the trained heads of seed {figure_seed}{cloned}. Top: {samples} actions "
                   "each head samples at the start state of task seed 0 (blue), the expert's action on "
                   "either side (red crosses). Below: rollouts on task seeds "
                   f"0-{figure_episodes - 1} with the deterministic rule and by sampling; the grey "
@@ -363,22 +501,35 @@ def obstacle_section(sweep: SweepContents, *, doc: Path | None = None, png: Path
     return "\n".join(lines)
 
 
-def _obstacle_verdicts(rows) -> list[str]:
-    out = []
-    gauss = next((r for r in rows if r.policy == "gaussian"), None)
-    if gauss is not None:
-        rate = gauss.success["deterministic"][0]
-        out.append(f"- gaussian, deterministic: success {_pct(rate)}; at most 40%: "
-                   f"{'yes' if rate <= 0.4 else 'no'}.")
-    for row in rows:
-        if row.policy == "gaussian":
-            continue
-        rate = row.success["deterministic"][0]
-        share = row.left_share("sample")
-        balanced = share is not None and 0.3 <= share <= 0.7
-        out.append(f"- {row.policy}: deterministic success {_pct(rate)} (at least 90%: "
-                   f"{'yes' if rate >= 0.9 else 'no'}); sampling, left share of successes "
-                   f"{'-' if share is None else _pct(share)} (between 30% and 70%: {'yes' if balanced else 'no'}).")
+def _names(heads: list[str]) -> str:
+    return ", ".join(heads) if heads else "none"
+
+
+def _obstacle_verdicts(checks: list[ObstacleCheck]) -> list[str]:
+    """The claims per number of demonstrations and block of seeds: a table, then one line."""
+    low, high = LEFT_SHARE
+    out = [f"The claims, on each block of {SEED_BLOCK} seeds apart: the Gaussian's deterministic "
+           f"success at most {100 * GAUSSIAN_AT_MOST:.0f}%, every multimodal head's at least "
+           f"{100 * MULTIMODAL_AT_LEAST:.0f}%, and each multimodal head's sampled successes "
+           f"{100 * low:.0f}-{100 * high:.0f}% on the left.", "",
+           "| demonstrations | seeds | gaussian, deterministic | heads under "
+           f"{100 * MULTIMODAL_AT_LEAST:.0f}% | heads off {100 * low:.0f}-{100 * high:.0f}% left "
+           "when sampling | the claims hold |",
+           "|---|---|---|---|---|---|"]
+    for check in checks:
+        gauss = "-" if check.gaussian is None else \
+            f"{_pct(check.gaussian)} ({'yes' if check.gaussian_fails else 'no'})"
+        below = _names([f"{h} ({_pct(check.multimodal[h])})" for h in check.below])
+        unbalanced = _names([f"{h} ({'-' if check.shares[h] is None else _pct(check.shares[h])})"
+                             for h in check.unbalanced])
+        verdict = "yes" if check.holds else ("no" if check.complete else "incomplete")
+        first, last = check.seeds
+        out.append(f"| {check.demos if check.demos is not None else '-'} | {first}-{last} | {gauss} | "
+                   f"{below} | {unbalanced} | {verdict} |")
+    holding = [f"{c.demos} demonstrations, seeds {c.seeds[0]}-{c.seeds[1]}" for c in checks if c.holds]
+    failing = [f"{c.demos} demonstrations, seeds {c.seeds[0]}-{c.seeds[1]}" for c in checks if not c.holds]
+    out += ["", f"- The claims hold on: {'; '.join(holding) or 'none'}. They do not on: "
+                f"{'; '.join(failing) or 'none'}."]
     return out
 
 
