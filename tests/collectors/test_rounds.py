@@ -106,6 +106,28 @@ def test_the_probe_tells_rows_apart(parts):
         gate=ExpertGate(0.3)), env, 2)
 
 
+def test_the_probe_passes_over_a_declared_entry_the_policy_leaves_unwritten():
+    from tensordict.nn import TensorDictModule
+
+    from torchrl_il.collectors.rounds import acts_block_by_block
+
+    class _Partial(TensorDictModule):
+        """Writes the action, and declares an entry it writes only for a batch of one."""
+
+        def forward(self, tensordict):
+            tensordict.set(keys.ACTION, torch.tanh(tensordict.get(keys.OBSERVATION)[..., :1]))
+            if tensordict.shape[0] == 1:
+                tensordict.set("maybe", torch.zeros(1, 1))
+            return tensordict
+
+    env = make_env(TASK, num_envs=4, max_episode_steps=30)
+    policy = _Partial(lambda obs: obs, in_keys=[keys.OBSERVATION], out_keys=[keys.ACTION, "maybe"])
+    assert acts_block_by_block(policy, env, 2)
+    # Written for a block alone but not for the whole batch: not the same entries.
+    assert not acts_block_by_block(policy, env, 1)
+    env.close()
+
+
 def test_a_diffusion_learner_draws_the_same_noise_in_a_repeated_round(parts):
     """Its held noise restarts from the batch's seed: a resumed round replays the killed one."""
     spec, expert, _ = parts

@@ -298,8 +298,15 @@ def acts_block_by_block(policy: TensorDictModuleBase, env: EnvBase, rows: int) -
     whole = policy(td.clone())
     for start in range(0, td.shape[0], rows):
         alone = policy(td[start:start + rows].clone())
+        # A key the policy declares may go unwritten on a step (a gate that queries no
+        # one); what matters is that the block alone writes the same entries, bitwise.
         for key in policy.out_keys:
-            if not torch.equal(alone.get(key), whole.get(key)[start:start + rows]):
+            mine, theirs = alone.get(key, None), whole.get(key, None)
+            if mine is None or theirs is None:
+                if (mine is None) != (theirs is None):
+                    return False
+                continue
+            if not torch.equal(mine, theirs[start:start + rows]):
                 return False
     return True
 
