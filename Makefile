@@ -79,8 +79,9 @@ interactive-results: setup
 	$(PY) scripts/aggregate.py multirun/imperfect --imperfect --baseline multirun/interactive --doc docs/results.md \
 	  --command "OMP_NUM_THREADS=1 python scripts/train.py -m +experiment=imperfect"
 
-# docs/results.md, the multimodal sections: every head on the bimodal obstacle task (30
-# BC runs), then every head by DAgger on reacher hard and by corrective BC on cartpole swing-up.
+# docs/results.md, the multimodal sections: every head on the bimodal obstacle task (120
+# BC runs: 10 and 20 demonstrations, seeds 0-9), then every head by DAgger on reacher hard and by
+# corrective BC on cartpole swing-up.
 multimodal-results: setup
 	rm -rf multirun/multimodal multirun/multimodal_unimodal
 	OMP_NUM_THREADS=1 $(PY) scripts/train.py -m +experiment=multimodal
