@@ -198,14 +198,14 @@ def obstacle_checks(results: list[dict]) -> list[ObstacleCheck]:
     """The claims checked per number of demonstrations and per block of ``SEED_BLOCK`` seeds."""
     blocks: dict[tuple, list[dict]] = {}
     for res in results:
-        blocks.setdefault((_demos(res) or 0, res["seed"] // SEED_BLOCK), []).append(res)
+        blocks.setdefault((_demos(res), res["seed"] // SEED_BLOCK), []).append(res)
     checks = []
-    for demos, block in sorted(blocks):
+    for demos, block in sorted(blocks, key=lambda k: (k[0] or 0, k[1])):
         rows = obstacle_rows(blocks[(demos, block)])
         gauss = next((r for r in rows if r.policy == "gaussian"), None)
         others = [r for r in rows if r.policy != "gaussian"]
         checks.append(ObstacleCheck(
-            demos or None, (block * SEED_BLOCK, block * SEED_BLOCK + SEED_BLOCK - 1),
+            demos, (block * SEED_BLOCK, block * SEED_BLOCK + SEED_BLOCK - 1),
             gauss.success["deterministic"][0] if gauss else None,
             {r.policy: r.success["deterministic"][0] for r in others},
             {r.policy: r.left_share("sample") for r in others},
