@@ -1,4 +1,4 @@
-"""The multimodal study: ``python scripts/multimodal.py obstacle|unimodal MULTIRUN_DIR``.
+"""The multimodal study: ``python scripts/multimodal.py obstacle|unimodal|settings MULTIRUN_DIR``.
 
 ``obstacle MULTIRUN_DIR`` (runs of ``+experiment=multimodal``): success by number of
 demonstrations, policy head and acting rule on ``point_mass_obstacle``, the side of the
@@ -6,8 +6,10 @@ obstacle the successful episodes took, the study's claims on each block of five 
 and (with ``--png``) figures of the trained heads of one seed.
 ``unimodal MULTIRUN_DIR`` (runs of ``+experiment=multimodal_unimodal``): each head's
 final normalized return beside the Gaussian head's, per task
-(:mod:`torchrl_il.analysis.multimodal`). With ``--doc`` each writes its section of the
-results page.
+(:mod:`torchrl_il.analysis.multimodal`). ``settings DIR``: one folder below ``DIR`` per
+setting of a head, each a sweep of ``+experiment=multimodal``; their obstacle figures side by
+side (how a head's defaults are chosen, in docs/defaults.md). With ``--doc`` each writes its
+section of the page.
 """
 
 import argparse
@@ -17,7 +19,7 @@ from pathlib import Path
 
 import torch
 
-from torchrl_il.analysis.multimodal import obstacle_section, read_results, unimodal_section
+from torchrl_il.analysis.multimodal import obstacle_section, read_results, settings_section, unimodal_section
 from torchrl_il.cli import fail
 from torchrl_il.io import write_doc_section
 from torchrl_il.run_dir import NoRunsSelectedError
@@ -25,7 +27,7 @@ from torchrl_il.run_dir import NoRunsSelectedError
 
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("study", choices=("obstacle", "unimodal"))
+    parser.add_argument("study", choices=("obstacle", "unimodal", "settings"))
     parser.add_argument("multirun_dir", type=Path)
     parser.add_argument("--doc", type=Path, default=None, help="write this study's section of a results page")
     parser.add_argument("--png", type=Path, default=None, help="obstacle: where the figure goes")
@@ -43,6 +45,16 @@ def main(argv=None) -> int:
         return 2
     torch.set_num_threads(int(os.environ.get("OMP_NUM_THREADS", "2")))
     try:
+        if args.study == "settings":
+            folders = sorted(p for p in args.multirun_dir.iterdir() if p.is_dir())
+            if not folders:
+                fail(f"{args.multirun_dir} holds no sweep folders (one per setting)")
+            body = settings_section({p.name: read_results(p) for p in folders}, doc=args.doc,
+                                    root=args.multirun_dir)
+            print(body)
+            if args.doc:
+                write_doc_section(args.doc, "multimodal-settings", body)
+            return 0
         sweep = read_results(args.multirun_dir)
         if sweep.missing:
             print(sweep.missing_line(), file=sys.stderr)

@@ -13,7 +13,9 @@ from torchrl_il.analysis.multimodal import (
     obstacle_checks,
     obstacle_rows,
     obstacle_section,
+    settings_section,
     side_split,
+    start_share,
     unimodal_rows,
     unimodal_section,
 )
@@ -76,7 +78,8 @@ def test_obstacle_checks_judge_each_block_of_five_seeds_and_demo_count_apart():
         results += [_demo_result("gaussian", seed, 20, 1, 3, 3), _demo_result("mog", seed, 20, 10, 5, 5),
                     _demo_result("gaussian", seed, 10, 10 if seed < 3 else 0, 3, 3),
                     _demo_result("mog", seed, 10, 0 if seed == 7 else 10, 5, 4)]
-    checks = {(c.demos, c.seeds): c for c in obstacle_checks(results)}
+    balanced = {(r["data"]["demo_episodes"], r["policy"], r["seed"]): 0.5 for r in results}
+    checks = {(c.demos, c.seeds): c for c in obstacle_checks(results, balanced)}
     assert sorted(checks) == [(10, (0, 4)), (10, (5, 9)), (20, (0, 4)), (20, (5, 9))]
     assert checks[(20, (0, 4))].holds and checks[(20, (5, 9))].holds
     assert checks[(20, (0, 4))].gaussian == pytest.approx(0.1)
@@ -86,12 +89,21 @@ def test_obstacle_checks_judge_each_block_of_five_seeds_and_demo_count_apart():
     high = checks[(10, (5, 9))]
     assert high.gaussian_fails and high.below == ["mog"] and high.multimodal["mog"] == pytest.approx(0.8)
     assert not high.holds
-    # Sampled successes all on one side break the balance claim; an incomplete block is never a pass.
-    lopsided = obstacle_checks([_demo_result("gaussian", s, 20, 0, 1, 1) for s in range(5)]
-                               + [_demo_result("mog", s, 20, 10, 9, 1) for s in range(5)])[0]
+    # The balance claim is judged on the sampled actions at the start, averaged over the
+    # block's seeds, not on the sides of the sampled successes (all left here, yet it holds).
+    block = [_demo_result("gaussian", s, 20, 0, 1, 1) for s in range(5)] \
+        + [_demo_result("mog", s, 20, 10, 9, 0) for s in range(5)]
+    even = obstacle_checks(block, {(20, "mog", s): [0.2, 0.8, 0.5, 0.6, 0.4][s] for s in range(5)})[0]
+    assert even.shares["mog"] == pytest.approx(0.5) and even.unbalanced == [] and even.holds
+    lopsided = obstacle_checks(block, {(20, "mog", s): 0.75 for s in range(5)})[0]
+    assert lopsided.shares["mog"] == pytest.approx(0.75)
     assert lopsided.unbalanced == ["mog"] and not lopsided.holds
+    # A share not measured on every seed of the block is no pass either.
+    unmeasured = obstacle_checks(block, {(20, "mog", s): 0.5 for s in range(4)})[0]
+    assert unmeasured.shares["mog"] is None and unmeasured.unbalanced == ["mog"] and not unmeasured.holds
     partial = obstacle_checks([_demo_result("gaussian", s, 20, 0, 1, 1) for s in range(4)]
-                              + [_demo_result("mog", s, 20, 10, 5, 5) for s in range(4)])[0]
+                              + [_demo_result("mog", s, 20, 10, 5, 5) for s in range(4)],
+                              {(20, "mog", s): 0.5 for s in range(4)})[0]
     assert not partial.complete and not partial.holds
 
 
@@ -164,7 +176,21 @@ def test_obstacle_study_on_tiny_runs(tmp_path):
     for policy in ("gaussian", "mog", "cvae"):
         assert f"| 2 | {policy} | 1 |" in text
     assert "The expert on the same seeds" in text
+    assert "left share at the start" in text
     assert (tmp_path / "m.png").stat().st_size > 10_000
+    # The left share at the start is a share, and the settings table compares sweeps with it.
+    share = start_share(tmp_path / "runs" / "mog", samples=20)
+    assert 0.0 <= share <= 1.0
+    sweep = read_sweep(tmp_path / "runs")
+    table = settings_section({"lr_a": sweep, "lr_b": sweep}, root=Path("multirun/x"), share_samples=20)
+    assert "python scripts/multimodal.py settings multirun/x" in table
+    for setting in ("lr_a", "lr_b"):
+        assert f"| {setting} | 2 | mog | 1 (0-0) |" in table
+    empty = tmp_path / "empty"
+    empty.mkdir()
+    proc = subprocess.run([sys.executable, str(ROOT / "scripts" / "multimodal.py"), "settings", str(empty)],
+                          capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 2 and proc.stderr.strip() == f"error: {empty} holds no sweep folders (one per setting)"
     bad = subprocess.run([sys.executable, str(ROOT / "scripts" / "multimodal.py"), "sideways", str(tmp_path)],
                          capture_output=True, text=True, timeout=300)
     assert bad.returncode == 2 and "invalid choice: 'sideways'" in bad.stderr

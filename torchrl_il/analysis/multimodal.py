@@ -54,7 +54,9 @@ __all__ = [
     "obstacle_figure",
     "obstacle_rows",
     "start_offset",
+    "start_share",
     "obstacle_section",
+    "settings_section",
     "read_results",
     "reevaluate",
     "rollout_positions",
@@ -158,8 +160,17 @@ class ObstacleCheck:
         seeds: ``(first, last)`` run seed of the block.
         gaussian: the Gaussian head's mean deterministic success (``None``: not run).
         multimodal: ``{head: mean deterministic success}`` of the other heads.
-        shares: ``{head: left share of the sampled successes}`` of the other heads.
+        shares: ``{head: left share of its sampled actions at the start states}``
+            (:func:`start_share`, the mean over the block's seeds; ``None``: not measured)
+            of the other heads: the weight the head gives the left mode where the
+            expert's coin gives it one half.
         runs: ``{head: seeds run}``; a block with fewer than ``SEED_BLOCK`` is incomplete.
+
+    The balance claim is judged on the sampled actions at the decision, not on the
+    sides of the sampled episodes that succeed: an episode that samples afresh at
+    every step is steered by the drift of its early draws, so a head whose modes
+    weigh 60 and 40 passes the obstacle on its heavier side in nearly every sampled
+    episode, and the pooled sides of five such seeds are a count of five coins.
     """
 
     demos: int | None
@@ -194,8 +205,16 @@ class ObstacleCheck:
             and not self.unbalanced
 
 
-def obstacle_checks(results: list[dict]) -> list[ObstacleCheck]:
-    """The claims checked per number of demonstrations and per block of ``SEED_BLOCK`` seeds."""
+def obstacle_checks(results: list[dict],
+                    start_shares: dict[tuple[int | None, str, int], float] | None = None) -> list[ObstacleCheck]:
+    """The claims checked per number of demonstrations and per block of ``SEED_BLOCK`` seeds.
+
+    Args:
+        results: the runs' ``results.json``.
+        start_shares: ``{(demonstrations, head, seed): start_share}`` (:func:`start_share`);
+            a head without a share for every seed of a block fails the balance claim there.
+    """
+    start_shares = start_shares or {}
     blocks: dict[tuple, list[dict]] = {}
     for res in results:
         blocks.setdefault((_demos(res), res["seed"] // SEED_BLOCK), []).append(res)
@@ -208,9 +227,14 @@ def obstacle_checks(results: list[dict]) -> list[ObstacleCheck]:
             demos, (block * SEED_BLOCK, block * SEED_BLOCK + SEED_BLOCK - 1),
             gauss.success["deterministic"][0] if gauss else None,
             {r.policy: r.success["deterministic"][0] for r in others},
-            {r.policy: r.left_share("sample") for r in others},
+            {r.policy: _block_share(start_shares, demos, r) for r in others},
             {r.policy: r.seeds for r in rows}))
     return checks
+
+
+def _block_share(start_shares: dict, demos: int | None, row: HeadRow) -> float | None:
+    shares = [start_shares.get((demos, row.policy, seed)) for seed in row.seed_list]
+    return None if not shares or None in shares else sum(shares) / len(shares)
 
 
 def unimodal_rows(results: list[dict]) -> list[dict]:
@@ -381,6 +405,26 @@ def start_offset(run_dir: str | Path, steps: int = 20) -> float:
     return _offset(load_policy(run_dir), steps)
 
 
+@torch.no_grad()
+def start_share(run_dir: str | Path, *, samples: int = 200, seed: int = 0) -> float:
+    """The left share of the actions a run's head samples at its evaluation start states.
+
+    At every start state of the run's final evaluation (task seeds ``eval.seed`` to
+    ``eval.seed + eval.episodes - 1``) the head draws ``samples`` actions (plain
+    sampling, ``torch`` seeded with ``seed``); the share of them that push the mass to
+    the left (``y > 0``), averaged over the start states. The expert decides there by
+    a fair coin: one half.
+    """
+    cfg = read_run_config(run_dir)
+    policy = load_policy(run_dir)
+    env = make_env(TASK, seed=int(cfg.eval.seed), num_envs=int(cfg.eval.episodes))
+    starts = env.reset()[keys.OBSERVATION]
+    env.close()
+    torch.manual_seed(seed)
+    shares = [(_sample_actions(policy, start, samples)[:, 1] > 0).float().mean() for start in starts]
+    return float(torch.stack(shares).mean())
+
+
 def expert_offset(steps: int = 20, expert_seed: int = 0) -> float:
     """:func:`start_offset` of the expert (its coins from ``expert_seed``)."""
     env = make_env(TASK)
@@ -395,7 +439,7 @@ def _per_seed(values, fmt) -> str:
 
 def obstacle_section(sweep: SweepContents, *, doc: Path | None = None, png: Path | None = None,
                      figure_seed: int = 0, figure_demos: int | None = None, figure_episodes: int = 20,
-                     samples: int = 500, offset_steps: int = 20) -> str:
+                     samples: int = 500, offset_steps: int = 20, share_samples: int = 200) -> str:
     """The results page's section on ``point_mass_obstacle`` (runs of ``+experiment=multimodal``).
 
     Per number of demonstrations and head: success by acting rule (mean ± 95% CI over
@@ -403,7 +447,8 @@ def obstacle_section(sweep: SweepContents, *, doc: Path | None = None, png: Path
     how far off the axis the deterministic rule has moved the mass after
     ``offset_steps`` steps (:func:`start_offset`); the expert's own success and side
     split on the same evaluation seeds; the study's claims checked per number of
-    demonstrations on each block of ``SEED_BLOCK`` seeds apart (:func:`obstacle_checks`);
+    demonstrations on each block of ``SEED_BLOCK`` seeds apart (:func:`obstacle_checks`, the
+    balance claim on :func:`start_share`);
     and with ``png`` the figure of :func:`obstacle_figure` drawn from the heads of run
     seed ``figure_seed`` at ``figure_demos`` demonstrations (the most in the sweep when
     ``None``).
@@ -417,6 +462,7 @@ def obstacle_section(sweep: SweepContents, *, doc: Path | None = None, png: Path
         figure_episodes: rollouts drawn per head and acting rule.
         samples: actions sampled at the start state per head.
         offset_steps: the step at which the offset from the axis is measured.
+        share_samples: actions sampled per start state for :func:`start_share`.
 
     Returns:
         The markdown section.
@@ -430,9 +476,11 @@ def obstacle_section(sweep: SweepContents, *, doc: Path | None = None, png: Path
         raise NoRunsSelectedError(f"no {TASK} runs below {sweep.root}")
     results = [res for _, res in runs]
     rows = obstacle_rows(results)
-    checks = obstacle_checks(results)
     offsets = {(_demos(res), res["policy"], res["seed"]): start_offset(run_dir, offset_steps)
                for run_dir, res in runs if "eval_sample" in res}
+    shares = {(_demos(res), res["policy"], res["seed"]): start_share(run_dir, samples=share_samples)
+              for run_dir, res in runs if "eval_sample" in res}
+    checks = obstacle_checks(results, shares)
     first_dir, first = runs[0]
     cfg = read_run_config(first_dir)
     episodes = first["eval"]["episodes"]
@@ -440,6 +488,13 @@ def obstacle_section(sweep: SweepContents, *, doc: Path | None = None, png: Path
     counts = sorted({r.demos for r in rows if r.demos is not None})
     labels = {_demos(r): r["data"]["expert_labels"] for r in results if "data" in r}
     demo_text = " and ".join(f"{n} ({labels[n]} expert labels)" for n in counts) or "the same"
+    rates = {}
+    for res in results:
+        lr = res.get("config", {}).get("train", {}).get("lr")
+        if lr is not None:
+            rates.setdefault(float(lr), set()).add(res["policy"])
+    rate_text = "" if len(rates) < 2 else " (learning rates: " + "; ".join(
+        f"{lr:g} for {', '.join(sorted(heads, key=_order))}" for lr, heads in sorted(rates.items())) + ")"
     lines = [
         "## Multimodal policies on point_mass_obstacle",
         "",
@@ -452,7 +507,7 @@ def obstacle_section(sweep: SweepContents, *, doc: Path | None = None, png: Path
         "```",
         "",
         f"Every head is cloned (BC) from the same demonstrations, {demo_text}, with the same hidden "
-        f"widths {list(cfg.policy.num_cells)} and {cfg.train.steps} gradient steps, "
+        f"widths {list(cfg.policy.num_cells)} and {cfg.train.steps} gradient steps{rate_text}, "
         f"then evaluated on {episodes} episodes (task seeds {cfg.eval.seed}-{cfg.eval.seed + episodes - 1}) "
         "with its deterministic rule "
         "and by sampling. Deterministic rules: the Gaussian's mode; the most probable mixture component's "
@@ -462,25 +517,33 @@ def obstacle_section(sweep: SweepContents, *, doc: Path | None = None, png: Path
         "goal reached without touching the obstacle. Success rates are mean ± 95% CI over seeds; sides "
         "are the successful episodes pooled over seeds. The offset is how far the deterministic rule "
         f"has moved the mass off the axis after {offset_steps} steps from task seed 0's start, per seed "
-        "(in mm): a rule that averages the two sides stays near the axis and touches the obstacle.",
+        "(in mm): a rule that averages the two sides stays near the axis and touches the obstacle. "
+        f"The left share at the start is the share of {share_samples} actions the head samples at each "
+        "evaluation start state that push the mass to the left, averaged over the start states (the "
+        "expert's coin: 50%); the balance claim is judged on it. The sides of the successful sampled "
+        "episodes are shown beside it but judge nothing: an episode that samples afresh at every step is "
+        "steered by the drift of its early draws, so a head whose modes weigh 60 and 40 passes on its "
+        "heavier side in nearly every sampled episode, and five such seeds pooled are a count of five coins.",
         "",
         f"The expert on the same seeds (coins from seed 0): success {_pct(expert_success)}, "
         f"left {_share(expert_left, expert_right)}; its offset after {offset_steps} steps "
         f"{1000 * expert_offset(offset_steps):.0f} mm.",
         "",
         "| demonstrations | policy | seeds | success, deterministic | success, sampling | "
-        "success per seed, deterministic | offset per seed (mm) | left share, deterministic | "
-        "left share, sampling |",
-        "|---|---|---|---|---|---|---|---|---|",
+        "success per seed, deterministic | offset per seed (mm) | left share at the start, per seed | "
+        "left share, deterministic | left share, sampling |",
+        "|---|---|---|---|---|---|---|---|---|---|",
     ]
     for row in rows:
         per_seed = _per_seed(row.per_seed_success["deterministic"], lambda v: f"{100 * v:.0f}")
         offset = _per_seed([offsets[(row.demos, row.policy, s)] for s in row.seed_list],
                            lambda v: f"{1000 * v:.0f}")
+        start = _per_seed([shares[(row.demos, row.policy, s)] for s in row.seed_list],
+                          lambda v: f"{100 * v:.0f}")
         lines.append(
             f"| {row.demos if row.demos is not None else '-'} | {row.policy} | {row.seeds} | "
             f"{_pct(*row.success['deterministic'])} | {_pct(*row.success['sample'])} | {per_seed} | "
-            f"{offset} | {_share(*row.sides['deterministic'])} | {_share(*row.sides['sample'])} |"
+            f"{offset} | {start} | {_share(*row.sides['deterministic'])} | {_share(*row.sides['sample'])} |"
         )
     lines += ["", *_obstacle_verdicts(checks), ""]
     if png:
@@ -510,11 +573,11 @@ def _obstacle_verdicts(checks: list[ObstacleCheck]) -> list[str]:
     low, high = LEFT_SHARE
     out = [f"The claims, on each block of {SEED_BLOCK} seeds apart: the Gaussian's deterministic "
            f"success at most {100 * GAUSSIAN_AT_MOST:.0f}%, every multimodal head's at least "
-           f"{100 * MULTIMODAL_AT_LEAST:.0f}%, and each multimodal head's sampled successes "
-           f"{100 * low:.0f}-{100 * high:.0f}% on the left.", "",
+           f"{100 * MULTIMODAL_AT_LEAST:.0f}%, and each multimodal head's left share at the start "
+           f"(mean over the block's seeds) {100 * low:.0f}-{100 * high:.0f}%.", "",
            "| demonstrations | seeds | gaussian, deterministic | heads under "
            f"{100 * MULTIMODAL_AT_LEAST:.0f}% | heads off {100 * low:.0f}-{100 * high:.0f}% left "
-           "when sampling | the claims hold |",
+           "at the start | the claims hold |",
            "|---|---|---|---|---|---|"]
     for check in checks:
         gauss = "-" if check.gaussian is None else \
@@ -621,6 +684,54 @@ def _unimodal_settings(results: list[dict]) -> str:
             "preset's budget. The final normalized return with the deterministic rule (mean ± 95% CI over "
             "seeds) and its ratio to the Gaussian head's with the same algorithm.")
 
+
+
+def settings_section(sweeps: dict[str, SweepContents], *, doc: Path | None = None, root: Path | None = None,
+                     share_samples: int = 200) -> str:
+    """A table comparing sweeps of ``+experiment=multimodal`` that differ in one setting.
+
+    One row per setting (the name of its sweep folder), number of demonstrations and
+    head: deterministic success (mean ± 95% CI over seeds, and per seed), the left
+    share at the start (:func:`start_share`, mean over seeds) and the validation loss
+    (mean over seeds). Used to choose a head's defaults on seeds the study does not use.
+
+    Args:
+        sweeps: ``{setting: runs}``, in the order of the table.
+        doc: the page the section's command line names.
+        root: the folder that holds the sweeps, named in the section.
+        share_samples: actions sampled per start state for :func:`start_share`.
+
+    Raises:
+        NoRunsSelectedError: no ``point_mass_obstacle`` run in any sweep.
+    """
+    lines = ["| setting | demonstrations | policy | seeds | success, deterministic | per seed | "
+             "left share at the start | validation loss |", "|---|---|---|---|---|---|---|---|"]
+    found = False
+    for setting, sweep in sweeps.items():
+        runs = [(d, r) for d, r in sweep.runs if r["task"] == TASK and "eval_sample" in r]
+        found = found or bool(runs)
+        dirs = {(_demos(r), r["policy"], r["seed"]): d for d, r in runs}
+        losses = {(_demos(r), r["policy"], r["seed"]): r["eval"].get("val_loss") for _, r in runs}
+        for row in obstacle_rows([r for _, r in runs]):
+            keys_ = [(row.demos, row.policy, seed) for seed in row.seed_list]
+            share = sum(start_share(dirs[k], samples=share_samples) for k in keys_) / len(keys_)
+            loss = [losses[k] for k in keys_ if losses[k] is not None]
+            per_seed = _per_seed(row.per_seed_success["deterministic"], lambda v: f"{100 * v:.0f}")
+            loss_text = f"{sum(loss) / len(loss):.2f}" if loss else "-"
+            lines.append(f"| {setting} | {row.demos if row.demos is not None else '-'} | {row.policy} | "
+                         f"{row.seeds} ({row.seed_list[0]}-{row.seed_list[-1]}) | "
+                         f"{_pct(*row.success['deterministic'])} | {per_seed} | {_pct(share)} | {loss_text} |")
+    if not found:
+        raise NoRunsSelectedError(f"no {TASK} runs in {', '.join(str(s.root) for s in sweeps.values())}")
+    where = root if root is not None else "MULTIRUN_DIR"
+    head = ["## A head's settings on point_mass_obstacle", "", "Produced by:", "", "```bash",
+            f"python scripts/multimodal.py settings {where}" + (f" --doc {doc}" if doc else ""), "```", "",
+            f"Each setting is a sweep folder below `{where}` (its name is the setting). Success is "
+            "the deterministic rule's, mean ± 95% CI (t) over seeds; the left share at the start is "
+            f"the share of {share_samples} sampled actions per evaluation start state that push the mass "
+            "to the left (the expert's coin: 50%), mean over seeds; the validation loss is the head's "
+            "negative log-likelihood of held-out demonstrations, mean over seeds.", ""]
+    return "\n".join(head + lines)
 
 
 def unimodal_section(sweep: SweepContents, *, doc: Path | None = None, episodes: int = 0, jobs: int = 1) -> str:
