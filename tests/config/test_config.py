@@ -230,3 +230,12 @@ def test_bc_demos_preset_sweeps_the_six_tasks_and_four_budgets():
     assert (cfg.backbone.angles, reacher.backbone.angles) == ("raw", "sincos")  # the tasks' defaults
     params = cfg.hydra.sweeper.params
     assert len(params.env.split(",")) == 6 and params["data.num_demos"] == "1,5,10,25" and params.seed == "0,1,2,3,4"
+
+
+def test_the_mixture_head_brings_its_own_learning_rate_and_an_override_wins():
+    assert _compose("policy=mog").train.lr == pytest.approx(3e-4)
+    assert _compose("policy=mog", "train.lr=1e-3").train.lr == pytest.approx(1e-3)
+    assert _compose("policy=mog", "+experiment=multimodal").train.lr == pytest.approx(3e-4)
+    for head in ("gaussian", "deterministic", "cvae", "svgd", "realnvp", "autoregressive"):
+        assert _compose(f"policy={head}").train.lr == pytest.approx(1e-3), head
+    assert _compose("policy=mog").policy.name == "mog"
