@@ -128,6 +128,30 @@ def test_the_probe_passes_over_a_declared_entry_the_policy_leaves_unwritten():
     env.close()
 
 
+def test_blocks_stepped_side_by_side_leave_an_entry_no_block_writes_unset():
+    from tensordict.nn import TensorDictModule
+
+    from torchrl_il.collectors.rounds import _Chunked
+
+    class _Declares(TensorDictModule):
+        """Writes the action; declares an entry it writes only when a row's observation is positive."""
+
+        def forward(self, tensordict):
+            obs = tensordict.get(keys.OBSERVATION)
+            tensordict.set(keys.ACTION, 2 * obs)
+            if bool((obs > 0).any()):
+                tensordict.set("maybe", obs)
+            return tensordict
+
+    policy = _Chunked(_Declares(lambda obs: obs, in_keys=[keys.OBSERVATION], out_keys=[keys.ACTION, "maybe"]), 2)
+    td = policy(TensorDict({keys.OBSERVATION: -torch.ones(4, 1)}, [4]))
+    torch.testing.assert_close(td.get(keys.ACTION), -2 * torch.ones(4, 1))
+    assert "maybe" not in td.keys()
+    # Written for one block and not for the other: refused, not padded.
+    with pytest.raises(RuntimeError, match="wrote 'maybe' for some blocks of environments and not for others"):
+        policy(TensorDict({keys.OBSERVATION: torch.tensor([[-1.0], [-1.0], [1.0], [1.0]])}, [4]))
+
+
 def test_a_diffusion_learner_draws_the_same_noise_in_a_repeated_round(parts):
     """Its held noise restarts from the batch's seed: a resumed round replays the killed one."""
     spec, expert, _ = parts

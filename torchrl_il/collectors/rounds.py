@@ -276,7 +276,12 @@ class _Chunked(TensorDictModuleBase):
         n = tensordict.shape[0]
         blocks = [self.policy(tensordict[i:i + self.rows].clone()) for i in range(0, n, self.rows)]
         for key in self.out_keys:
-            tensordict.set(key, torch.cat([block.get(key) for block in blocks]))
+            parts = [block.get(key, None) for block in blocks]
+            if all(part is None for part in parts):
+                continue  # declared, written by no block (a learner's loc and scale on its direct path)
+            if any(part is None for part in parts):
+                raise RuntimeError(f"the policy wrote {key!r} for some blocks of environments and not for others")
+            tensordict.set(key, torch.cat(parts))
         return tensordict
 
 
