@@ -142,6 +142,13 @@ def test_imperfect_section_tabulates_by_expert_kind(tmp_path):
     (runs / "0" / ".hydra" / "config.yaml").write_text("expert:\n  kind: delayed\n")
     results = read_results_with_config(runs)
     assert [r["expert_kind"] for r in results] == ["delayed", "scripted", "scripted", "scripted"]
+    # The task's own expert is an interpolation in the composed config: the kind is the one
+    # the run's results recorded, resolved.
+    (runs / "1" / ".hydra").mkdir()
+    (runs / "1" / ".hydra" / "config.yaml").write_text("expert:\n  kind: ${env.expert}\n")
+    recorded = json.loads((runs / "1" / "results.json").read_text())
+    (runs / "1" / "results.json").write_text(json.dumps({**recorded, "config": {"expert": {"kind": "scripted"}}}))
+    assert read_results_with_config(runs)[1]["expert_kind"] == "scripted"
     text = imperfect_section(runs)
     assert text.startswith("## Imperfect experts\n")
     assert "| t | delayed | bc | 100.0 | 90.0 | 0.90 | 1 |" in text

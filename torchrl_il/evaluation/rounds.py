@@ -284,7 +284,8 @@ def read_results_with_config(root: str | Path, *, on_missing: Callable[[str], No
     """The finished runs' results below ``root``, each with its run's composed config.
 
     Each result gains ``"config"`` (the run's ``.hydra/config.yaml``, else the config
-    its results recorded), ``"expert_kind"`` and ``"results_mtime"`` (when the run ended).
+    its results recorded), ``"expert_kind"`` (the expert the run used, as its results
+    recorded it) and ``"results_mtime"`` (when the run ended).
 
     Args:
         root: the folder (:func:`torchrl_il.sweeps.read_sweep`).
@@ -300,8 +301,11 @@ def read_results_with_config(root: str | Path, *, on_missing: Callable[[str], No
     for run in contents.run_dirs:
         res = run.results
         config = run.config
+        # The kind the run used: the resolved config its results recorded (the composed
+        # one may hold an interpolation, the task's own expert ``${env.expert}``).
+        recorded = res.get("config", {}).get("expert", {}).get("kind")
         res["config"] = config if config is not None else res.get("config", {})
-        res["expert_kind"] = res["config"].get("expert", {}).get("kind", "scripted")
+        res["expert_kind"] = recorded or res["config"].get("expert", {}).get("kind", "scripted")
         res["results_mtime"] = run.results_file.stat().st_mtime
         out.append(res)
     return out
