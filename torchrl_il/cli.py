@@ -71,9 +71,19 @@ def hydra_entry(cfg: DictConfig) -> dict:
     instead. In a multirun a failed job prints its line and returns, so that the
     other jobs run; the sweep exits with status 2 at its end
     (:class:`torchrl_il.sweeps.SweepSummary`).
+
+    A run stopped by a signal of :data:`~torchrl_il.runs.STOP_SIGNALS` (SIGTERM, SIGUSR1,
+    submitit's SIGUSR2; :class:`~torchrl_il.runs.RunStopped`: its state saved) prints one
+    line saying where it stopped, then hands the signal to the handler it found
+    (:func:`~torchrl_il.runs.pass_on`): by default the process ends as the signal ends
+    it, in a multirun too (the signal asked the whole process to stop, so no further job
+    starts); under submitit on SLURM its handler requeues the job. Where that handler
+    returns, the process exits with status ``128 + signal``. Started again with the
+    same run folder (``hydra.run.dir``, or the sweep's ``hydra.sweep.dir``) it resumes.
     """
 
     from torchrl_il.experiment import run
+    from torchrl_il.runs import RunStopped, pass_on
 
     # TorchRL announces every storage it allocates at INFO; a run in rounds makes many.
     logging.getLogger("torchrl").setLevel(logging.WARNING)
@@ -87,6 +97,12 @@ def hydra_entry(cfg: DictConfig) -> dict:
     multirun = hc.mode == RunMode.MULTIRUN
     try:
         return run(cfg, output_dir, group=group, multirun=multirun)
+    except RunStopped as stopped:
+        job = f"job {hc.job.num}: " if multirun else ""
+        print(f"stopped: {job}{stopped}; start it again with the same run folder ({output_dir}) to resume",
+              file=sys.stderr, flush=True)
+        pass_on(stopped.signum)
+        sys.exit(128 + stopped.signum)
     except EXPLAINED_ERRORS as err:
         if _full_error():
             raise

@@ -3,7 +3,10 @@
 :func:`run` validates the config, builds the task, expert and logger, hands over
 to the selected algorithm, evaluates the learner, the expert and a uniformly
 random policy on the same seeds, and writes ``results.json`` atomically, only
-once everything succeeded.
+once everything succeeded. A run sent SIGTERM or SIGUSR1 (SLURM's warnings before a
+preemption or the time limit) saves its state at its next safe point and raises
+:class:`~torchrl_il.runs.RunStopped` (``status.json`` says ``stopped``); started
+again in the same folder it resumes from that state, and logs to the same wandb run.
 """
 
 from __future__ import annotations
@@ -34,8 +37,9 @@ from torchrl_il.experts import expert_options, make_expert
 from torchrl_il.io import atomic_write_json
 from torchrl_il.loggers import make_logger
 from torchrl_il.policies import UniformRandomPolicy
-from torchrl_il.runs import RunFolder, check_output_dir
-from torchrl_il.sweeps import config_hash, finish_job, skip_if_finished, start_job
+from torchrl_il.run_dir import WANDB_RUN_FILE, RunDir
+from torchrl_il.runs import RunFolder, RunStopped, StopRequest, check_output_dir
+from torchrl_il.sweeps import config_hash, finish_job, mark_stopped, skip_if_finished, start_job
 
 __all__ = ["RESULTS_FILE", "reference_key", "run"]
 
@@ -71,6 +75,8 @@ def run(cfg: DictConfig, output_dir: str | Path, *, group: str | None = None, mu
         OutputPathError: the run folder cannot be written, or ``results.json`` or
             ``checkpoint.pt`` in it is a folder.
         RunFolderBusy: another run is writing the folder.
+        RunStopped: a signal of :data:`~torchrl_il.runs.STOP_SIGNALS` stopped the run, its
+            state saved (to resume from when the run is started again in ``output_dir``).
     """
     validate(cfg)
     output_dir = check_output_dir(output_dir, files=(RESULTS_FILE, CHECKPOINT_FILE))
@@ -78,12 +84,22 @@ def run(cfg: DictConfig, output_dir: str | Path, *, group: str | None = None, mu
         finished = skip_if_finished(cfg, output_dir)  # a finished job of a restarted sweep
         if finished is not None:
             return finished
-        return _run(cfg, output_dir, group=group, multirun=multirun)
+        try:
+            with StopRequest():
+                return _run(cfg, output_dir, group=group, multirun=multirun)
+        except RunStopped as stopped:
+            mark_stopped(output_dir, stopped)
+            raise
 
 
 def _run_logger(cfg: DictConfig, output_dir: Path, group: str | None, resolved: dict):
-    """The run's metric logger, named after its task, algorithm, head, backbone and seed."""
+    """The run's metric logger, named after its task, algorithm, head, backbone and seed.
+
+    A wandb run's id is kept in the run folder (``wandb_run.json``): a run started again
+    there (resumed after a stop, a kill or a preemption) continues the same wandb run.
+    """
     task = cfg.env.name
+    saved_id = RunDir(output_dir).wandb_run_id
     backbone_name = OmegaConf.select(cfg, "backbone.name", default="mlp")
     backbone_tag = "" if backbone_name == "mlp" else f"-{backbone_name}"
     return make_logger(
@@ -95,6 +111,7 @@ def _run_logger(cfg: DictConfig, output_dir: Path, group: str | None, resolved: 
         tags=(task, cfg.algo.name, cfg.policy.name, *([backbone_name] if backbone_tag else [])),
         config=resolved,
         mode=cfg.logger.mode,
+        run_id=saved_id,
     )
 
 
@@ -262,6 +279,8 @@ def _run(cfg: DictConfig, output_dir: Path, *, group: str | None, multirun: bool
         if background_wanted(cfg.eval.background, multirun=multirun) and can_evaluate_in_background(None, expert):
             background = stack.enter_context(BackgroundEvaluator(cfg, evaluate_here=evaluate_here))
         logger = stack.enter_context(_run_logger(cfg, output_dir, group, resolved))
+        if logger.run_id is not None and logger.run_id != RunDir(output_dir).wandb_run_id:
+            atomic_write_json({"id": logger.run_id}, output_dir / WANDB_RUN_FILE)
         stack.enter_context(envs)
         ref_start = time.perf_counter()
         # Each evaluation is normalized by the references on its own seeds.

@@ -37,6 +37,7 @@ __all__ = [
     "RESULTS_FILE",
     "ROUND_POLICIES_DIR",
     "STATUS_FILE",
+    "WANDB_RUN_FILE",
     "NoRunsSelectedError",
     "RunDir",
     "read_json_object",
@@ -49,6 +50,8 @@ CONFIG_FILE = ".hydra/config.yaml"
 OVERRIDES_FILE = ".hydra/overrides.yaml"
 #: a BC run's (or GAIL run's) final state: ``{"policy": state dict, ...}``
 CHECKPOINT_FILE = "checkpoint.pt"
+#: the id of the run's wandb run, ``{"id": ...}``: a run started again in the folder continues that wandb run
+WANDB_RUN_FILE = "wandb_run.json"
 #: an interactive run's policy after each round: ``round_000.pt``, ``round_001.pt``, ...
 ROUND_POLICIES_DIR = "interactive/policies"
 
@@ -133,6 +136,12 @@ class RunDir:
     def status(self) -> dict:
         """``status.json`` (``running``, ``finished``, ``skipped``, ``failed``); empty when absent."""
         return read_json_object(self.path / STATUS_FILE) or {}
+
+    @property
+    def wandb_run_id(self) -> str | None:
+        """The id of the run's wandb run (``wandb_run.json``); ``None`` when it has none."""
+        run_id = (read_json_object(self.path / WANDB_RUN_FILE) or {}).get("id")
+        return run_id if isinstance(run_id, str) and run_id else None
 
     @cached_property
     def overrides(self) -> list[str] | None:

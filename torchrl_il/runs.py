@@ -5,8 +5,11 @@ places it will write are checked before any work starts (:func:`check_output_dir
 a second run cannot write the same folder at the same time (:class:`RunFolder`,
 the kernel's ``flock``, released when the process dies, so a killed run can be
 resumed), a resumed run must be the run that saved the folder's state
-(:func:`check_identity`), and training that stops being finite stops at once
-(:class:`DivergenceError`) rather than overwriting a good checkpoint with NaN weights.
+(:func:`check_identity`), training that stops being finite stops at once
+(:class:`DivergenceError`) rather than overwriting a good checkpoint with NaN weights,
+and a run asked to stop by a signal (:data:`STOP_SIGNALS`: what SLURM sends before a
+preemption or the time limit) saves its state at its next safe point and stops
+(:class:`StopRequest`, :class:`RunStopped`), to resume from it when started again.
 
 Example:
     >>> import tempfile
@@ -21,7 +24,9 @@ import fcntl
 import json
 import math
 import os
+import signal
 import sys
+import threading
 from collections.abc import Iterable, Mapping
 from pathlib import Path
 from typing import Any
@@ -43,11 +48,16 @@ __all__ = [
     "RunFolder",
     "RunFolderBusy",
     "RunIdentityError",
+    "RunStopped",
+    "STOP_SIGNALS",
+    "StopRequest",
     "check_identity",
     "check_output_dir",
     "identity_differences",
     "nonfinite_value",
+    "pass_on",
     "run_identity",
+    "stop_requested",
 ]
 
 #: config keys added after runs were recorded, with the value at which a run is what it was
@@ -90,6 +100,87 @@ class RunIdentityError(ValueError):
 
 class DivergenceError(ValueError):
     """Training produced a non-finite loss, gradient or parameter."""
+
+
+#: the signals that ask a run to save its state and stop: SLURM sends SIGTERM before it
+#: kills a preempted or timed-out job, the signal of ``sbatch --signal=USR1@<seconds>``
+#: ahead of the time limit, and submitit's ``--signal=USR2@<signal_delay_s>``
+STOP_SIGNALS = (signal.SIGTERM, signal.SIGUSR1, signal.SIGUSR2)
+
+
+class RunStopped(Exception):
+    """A run stopped on a signal of :data:`STOP_SIGNALS`, its state saved at a safe point.
+
+    Attributes:
+        signum: the signal.
+        where: what was saved, for the message (``"gradient step 120, checkpoint run/checkpoint.pt"``).
+    """
+
+    def __init__(self, signum: int, where: str) -> None:
+        self.signum = int(signum)
+        self.where = where
+        super().__init__(f"stopped by {signal.Signals(self.signum).name} at {where}")
+
+
+#: The signal a :class:`StopRequest` caught and that the run has not acted on yet.
+_STOP: dict[str, int | None] = {"signum": None}
+
+
+def stop_requested() -> int | None:
+    """The signal that asked the run to stop (a :class:`StopRequest` caught it), or ``None``.
+
+    The training loops read it at their safe points: the end of a gradient step (BC),
+    of a collected batch (SAC, GAIL) or of a round (interactive runs, once the round
+    is committed), save what they would save there, and raise :class:`RunStopped`.
+    """
+    return _STOP["signum"]
+
+
+class StopRequest:
+    """Catches :data:`STOP_SIGNALS` while a run works, so that it stops at a safe point.
+
+    Inside the context a signal sets :func:`stop_requested` instead of ending the
+    process; the previous handlers come back on exit, and :func:`pass_on` then hands the
+    signal to them (a process ended by it, or submitit's handler, which requeues the
+    job on SLURM). Signal handlers can only be set
+    in the main thread: elsewhere (a thread of a launcher) the context does nothing
+    and the signals keep their handlers.
+
+    Example:
+        >>> with StopRequest():
+        ...     stop_requested() is None
+        True
+    """
+
+    def __init__(self, signals: tuple[int, ...] = STOP_SIGNALS) -> None:
+        self.signals = signals
+        self._previous: dict[int, Any] = {}
+
+    def _handle(self, signum, frame) -> None:
+        _STOP["signum"] = signum
+
+    def __enter__(self) -> StopRequest:
+        _STOP["signum"] = None
+        if threading.current_thread() is threading.main_thread():
+            for signum in self.signals:
+                self._previous[signum] = signal.signal(signum, self._handle)
+        return self
+
+    def __exit__(self, *exc) -> None:
+        for signum, handler in self._previous.items():
+            signal.signal(signum, handler)
+        self._previous.clear()
+        _STOP["signum"] = None
+
+
+def pass_on(signum: int) -> None:
+    """Delivers ``signum`` to its handler now, once the run has saved its state and stopped.
+
+    With the default handler the process ends as the signal ends it (status ``128 + signum``
+    in a shell); a handler installed before the run (submitit's) runs, and may end the
+    process itself; where the signal is ignored this returns.
+    """
+    signal.raise_signal(signum)
 
 
 def nonfinite_value(value: float) -> str:

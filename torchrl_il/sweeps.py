@@ -9,7 +9,8 @@ runs the killed and the unstarted ones, and lets interactive and GAIL jobs resum
 their last finished round or checkpoint. A folder holding another config's results is
 refused in one line naming the keys that differ.
 
-Every job writes ``status.json`` (``running``, ``finished``, ``skipped`` or ``failed``);
+Every job writes ``status.json`` (``running``, ``finished``, ``skipped``, ``failed``, or
+``stopped``: a signal asked it to stop and it saved its state, to resume from when started again);
 :class:`SweepSummary`, a Hydra callback registered in ``conf/config.yaml``, counts them
 when a multirun ends::
 
@@ -36,7 +37,7 @@ from omegaconf import DictConfig, OmegaConf
 
 from torchrl_il.io import atomic_write_json, json_safe
 from torchrl_il.runs import NEUTRAL_KEYS
-from torchrl_il.run_dir import CONFIG_FILE, RESULTS_FILE, STATUS_FILE, RunDir, read_json_object
+from torchrl_il.run_dir import CHECKPOINT_FILE, CONFIG_FILE, RESULTS_FILE, STATUS_FILE, RunDir, read_json_object
 
 __all__ = [
     "IGNORED_KEYS",
@@ -54,6 +55,7 @@ __all__ = [
     "differing_keys",
     "finish_job",
     "mark_failed",
+    "mark_stopped",
     "planned_jobs",
     "read_sweep",
     "result_config",
@@ -70,6 +72,9 @@ IGNORED_KEYS = ("logger", "train.progress", "train.threads")
 BUDGET_KEYS = ("algo.rounds", "algo.env_steps")
 #: the saved state from which interactive runs (rounds) and GAIL runs (checkpoint) resume
 RESUMABLE_STATE = ("interactive/state.pt", "gail/checkpoint.pt")
+#: what a job resumes from: :data:`RESUMABLE_STATE`, and the checkpoint a BC run wrote when it
+#: was asked to stop (a BC run's budget is not raised on a finished run: it is not in the former)
+RESUMED_FROM = (*RESUMABLE_STATE, CHECKPOINT_FILE)
 #: the job statuses a sweep's summary counts
 _COUNTED = ("finished", "skipped", "resumed", "failed", "missing")
 
@@ -168,8 +173,8 @@ def _alive(pid: int) -> bool:
     return True
 
 
-def _resumable(output_dir: Path) -> bool:
-    return any((output_dir / rel).is_file() for rel in RESUMABLE_STATE)
+def _resumable(output_dir: Path, saved: tuple[str, ...] = RESUMABLE_STATE) -> bool:
+    return any((output_dir / rel).is_file() for rel in saved)
 
 
 def skip_if_finished(cfg: DictConfig, output_dir: str | Path) -> dict | None:
@@ -217,8 +222,8 @@ def skip_if_finished(cfg: DictConfig, output_dir: str | Path) -> dict | None:
 def start_job(cfg: DictConfig, output_dir: str | Path) -> None:
     """Marks a job ``running``; ``resumed`` when a previous attempt left saved state to resume from."""
     output_dir = Path(output_dir)
-    _write_status(output_dir, "running", config_hash=config_hash(cfg), resumed=_resumable(output_dir),
-                  pid=os.getpid())
+    _write_status(output_dir, "running", config_hash=config_hash(cfg),
+                  resumed=_resumable(output_dir, RESUMED_FROM), pid=os.getpid())
 
 
 def finish_job(output_dir: str | Path, digest: str) -> None:
@@ -243,6 +248,14 @@ def mark_failed(output_dir: str | Path, message: str, *, with_traceback: bool = 
         pass  # the job's own error is the one to report
 
 
+def mark_stopped(output_dir: str | Path, stopped: BaseException) -> None:
+    """Marks a job ``stopped``: a signal asked it to stop, and it saved its state (``stopped``
+    is a :class:`~torchrl_il.runs.RunStopped`: the signal, and what was saved)."""
+    output_dir = Path(output_dir)
+    fields = {"signal": getattr(stopped, "signum", None), "error": str(stopped), "pid": os.getpid()}
+    _write_status(output_dir, "stopped", **fields)
+
+
 # -- a sweep's jobs --------------------------------------------------------------------
 
 
@@ -262,7 +275,8 @@ class Job:
             name = str(self.path)
         parts = [" ".join(self.overrides)] if self.overrides else []
         if status:
-            parts.append({"running": "killed or still running", None: "not started"}.get(self.status, self.status))
+            parts.append({"running": "killed or still running", None: "not started",
+                          "stopped": "stopped by a signal, resumes when started again"}.get(self.status, self.status))
         return f"{name} ({', '.join(parts)})" if parts else name
 
 

@@ -2,8 +2,8 @@
 
 from __future__ import annotations
 
+import logging
 import time
-
 
 from torchrl_il import keys
 from torchrl_il.algorithms.context import RunContext
@@ -14,9 +14,13 @@ from torchrl_il.data import DemoDataset, load_demonstrations, split_by_episode
 from torchrl_il.data.minari_format import minari_dataset_path
 from torchrl_il.instantiate import ConfigError
 from torchrl_il.objectives import build_learner
-from torchrl_il.trainers import BCTrainer, make_replay_buffer, resolve_lr_schedule
+from torchrl_il.run_dir import CHECKPOINT_FILE
+from torchrl_il.runs import check_identity, run_identity
+from torchrl_il.trainers import BCTrainer, load_checkpoint, make_replay_buffer, resolve_lr_schedule
 
 __all__ = ["run_bc", "get_demonstrations"]
+
+log = logging.getLogger(__name__)
 
 
 def get_demonstrations(ctx: RunContext) -> DemoDataset:
@@ -57,10 +61,18 @@ def run_bc(ctx: RunContext) -> AlgorithmResult:
 
     With ``algo.rounds > 0`` the expert's demonstrations come round by round, on
     the same label and gradient-step budget as the interactive algorithms.
+
+    A run asked to stop (SIGTERM, SIGUSR1) writes ``checkpoint.pt`` after its current
+    gradient step and stops (:class:`~torchrl_il.runs.RunStopped`); started again in the
+    same folder it collects the same demonstrations and trains on from that checkpoint
+    (its weights, optimizer, step and minibatch generator).
     """
     cfg = ctx.cfg
     if cfg.algo.rounds > 0:
         return run_interactive(ctx, ExpertDemonstrations())
+    checkpoint = ctx.output_dir / CHECKPOINT_FILE
+    resuming = checkpoint.is_file()
+    check_identity(ctx.output_dir, run_identity(cfg), resuming=resuming, holds="the checkpoint")
     start = time.perf_counter()
     dataset = get_demonstrations(ctx)
     train_data, val_data = split_by_episode(dataset, cfg.data.val_episodes)
@@ -88,11 +100,18 @@ def run_bc(ctx: RunContext) -> AlgorithmResult:
         lr_schedule=resolve_lr_schedule(cfg.train.lr_schedule, rounds=False),
         lr_final=cfg.train.lr_final,
         progress=cfg.train.progress,
+        stop_on_request=True,
     )
-    ctx.logger.log({"data/demo_episodes": cfg.data.num_demos,
-                    "data/expert_labels": train_data.shape[0]}, step=0)
+    if resuming:
+        state, _ = load_checkpoint(checkpoint, what="BC checkpoint")
+        trainer.load_state_dict(state, rng=True)
+        log.info("resuming bc at gradient step %d of %d", trainer.step, cfg.train.steps)
+    else:
+        ctx.logger.log({"data/demo_episodes": cfg.data.num_demos,
+                        "data/expert_labels": train_data.shape[0]}, step=0)
+        log.info("training bc for %d gradient steps", cfg.train.steps)
     train_start = time.perf_counter()
-    metrics = trainer.train(cfg.train.steps)
+    metrics = trainer.train(cfg.train.steps, start=trainer.step)
     train_s = time.perf_counter() - train_start
     final = ctx.evaluate(policy, final=True)
     final["val_loss"] = metrics["train/val_loss"]

@@ -17,7 +17,9 @@ round and the same evaluation:
    (``algo.warm_start``) or from scratch;
 4. the round's policy is saved (``interactive/policies/round_XXX.pt``) and handed
    over for evaluation, then the run state is committed: a run killed at any moment
-   resumes from its last finished round and ends with the same dataset.
+   resumes from its last finished round and ends with the same dataset. A run asked
+   to stop (SIGTERM, SIGUSR1: :func:`~torchrl_il.runs.stop_requested`) stops there,
+   once the round is committed.
 
 The evaluation of a round does not hold up the next one: where the run has a
 worker process (:mod:`torchrl_il.evaluation.background`) it evaluates round ``i``
@@ -52,7 +54,7 @@ from torchrl_il.data import RoundStore, spec_summary
 from torchrl_il.data.sources import DEMONSTRATION, SOURCE_NAMES, tag_round
 from torchrl_il.envs import episode_length
 from torchrl_il.objectives import build_learner
-from torchrl_il.runs import check_identity, run_identity
+from torchrl_il.runs import RunStopped, check_identity, run_identity, stop_requested
 from torchrl_il.trainers import BCTrainer, load_checkpoint, make_replay_buffer, resolve_lr_schedule, save_checkpoint
 
 __all__ = ["InteractiveRun", "run_interactive"]
@@ -292,6 +294,8 @@ def run_interactive(ctx: RunContext, collector: LabellingStrategy) -> AlgorithmR
             committed = {"round": r + 1, "records": records, "totals": totals, "trainer": trainer.state_dict(),
                          "collector": collector.state_dict(), "collect_s": collect_s, "train_s": train_s}
             store.commit(committed)
+            if r + 1 < algo.rounds and stop_requested() is not None:  # the committed round is the safe point
+                raise RunStopped(stop_requested(), f"round {r + 1} of {algo.rounds}, state {root / 'state.pt'}")
         if ctx.on_last_round is not None and start < algo.rounds:
             ctx.on_last_round(run.policy)
         trainer.save(ctx.output_dir / "checkpoint.pt")

@@ -394,6 +394,10 @@ def _serve(conn, settings: dict[str, Any], parent_end=None, locks: list[int] = (
         os.dup2(null, fd)
         os.close(null)
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # the run's process handles an interrupt and stops this one
+    # The run's process acts on a stop request (runs.STOP_SIGNALS) and stops this one; terminate() still ends it.
+    signal.signal(signal.SIGTERM, signal.SIG_DFL)
+    signal.signal(signal.SIGUSR1, signal.SIG_IGN)
+    signal.signal(signal.SIGUSR2, signal.SIG_IGN)
     torch.set_num_threads(settings["threads"])
     cfg = OmegaConf.create(settings["cfg"])
     task = cfg.env.name

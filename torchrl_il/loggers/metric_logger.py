@@ -71,6 +71,14 @@ class MetricLogger:
         """The wrapped TorchRL logger, for TorchRL components that take one (``VideoRecorder``)."""
         return self._logger
 
+    @property
+    def run_id(self) -> str | None:
+        """The wandb run's id (``None`` for the other loggers): a run started again passes it to
+        :func:`make_logger` to continue the same wandb run."""
+        if isinstance(self._logger, WandbLogger):
+            return self._logger.experiment.id
+        return None
+
     def log(self, metrics: Mapping[str, Any], step: int) -> None:
         """Logs scalar metrics at ``step``.
 
@@ -212,6 +220,7 @@ def make_logger(
     tags: Sequence[str] = (),
     config: dict[str, Any] | None = None,
     mode: Literal["offline", "online", "disabled"] = "offline",
+    run_id: str | None = None,
 ) -> MetricLogger:
     """Builds the :class:`MetricLogger` of one run.
 
@@ -225,6 +234,9 @@ def make_logger(
         tags: The wandb tags.
         config: The resolved run configuration, a plain dict.
         mode: The wandb mode; ``"online"`` syncs to the server as the run goes.
+        run_id: The wandb run id to continue (``resume="allow"``, TorchRL's default): a
+            run started again after a stop or a preemption logs to the same wandb run,
+            in a new offline folder of that id (``wandb sync`` both). ``None``: a new id.
 
     Returns:
         The logger; close it, or use it as a context manager.
@@ -258,6 +270,7 @@ def make_logger(
         return MetricLogger(
             WandbLogger(
                 exp_name,
+                id=run_id,
                 # ``mode`` is passed to wandb.init instead: TorchRL's
                 # ``offline=True`` sets WANDB_MODE for the whole process.
                 offline=False,

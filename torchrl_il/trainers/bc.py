@@ -28,7 +28,7 @@ from torchrl_il.objectives.backbone import BackboneLoss
 from torchrl_il.objectives.chunking import ActionChunkLoss
 from torchrl_il.objectives.ensemble import EnsembleBCLoss
 from torchrl_il.policies.networks import fit_input_normalizers
-from torchrl_il.runs import DivergenceError, nonfinite_value
+from torchrl_il.runs import DivergenceError, RunStopped, nonfinite_value, stop_requested
 from torchrl_il.trainers.checkpoint import save_checkpoint
 from torchrl_il.trainers.fast_paths import CompiledAdamStep, matmul_precision, summed_loss
 
@@ -242,6 +242,11 @@ class BCTrainer:
         lr_final: the fraction of ``lr`` the cosine schedule ends at.
         progress: show a tqdm progress bar.
         loss_data: the loss's data hook; defaults to ``LossData.of(loss_module)``.
+        stop_on_request: when the run is asked to stop
+            (:func:`~torchrl_il.runs.stop_requested`: SIGTERM or SIGUSR1), write the
+            checkpoint at the end of the current gradient step and raise
+            :class:`~torchrl_il.runs.RunStopped`; :meth:`train` with ``start`` then
+            continues from it. Needs ``checkpoint_path``.
 
     Example:
         >>> import torch
@@ -276,7 +281,10 @@ class BCTrainer:
         lr_final: float = 0.0,
         progress: bool = True,
         loss_data: LossData | None = None,
+        stop_on_request: bool = False,
     ) -> None:
+        if stop_on_request and checkpoint_path is None:
+            raise ValueError("stop_on_request needs a checkpoint_path to save the trainer's state to")
         if not grad_clip >= 0:
             raise ValueError(f"grad_clip must be non-negative (0: no clipping), got {grad_clip}")
         if lr_schedule not in LR_SCHEDULES:
@@ -317,6 +325,7 @@ class BCTrainer:
         self.logger = logger
         self.checkpoint_path = Path(checkpoint_path) if checkpoint_path is not None else None
         self.progress = progress
+        self.stop_on_request = stop_on_request
         self.step = 0
         #: Mean absolute error of the deterministic action on the validation data, at the
         #: last :meth:`validation_loss` (robust where a sharp likelihood makes the loss
@@ -449,25 +458,36 @@ class BCTrainer:
         self.val_action_error = error / count
         return total / count
 
-    def train(self, steps: int) -> dict[str, float]:
+    def train(self, steps: int, *, start: int = 0) -> dict[str, float]:
         """Runs ``steps`` gradient steps; returns the last training and validation metrics.
+
+        Args:
+            steps: the gradient steps of the training.
+            start: how many of them were made before (a training resumed from the
+                checkpoint it wrote when asked to stop): steps ``start`` to ``steps``
+                run, on the learning-rate schedule of the whole training.
 
         Raises:
             DivergenceError: a loss term, gradient or parameter became non-finite; the
                 message names the gradient step and the loss term. Nothing is saved.
+            RunStopped: (with ``stop_on_request``) the run was asked to stop; the
+                checkpoint holds the state after the last gradient step.
         """
         if steps < 0:
             raise ValueError(f"steps must be non-negative, got {steps}")
+        if not 0 <= start <= steps:
+            raise ValueError(f"start must be in [0, steps={steps}], got {start}")
         metrics: dict[str, float] = {}
+        first = start
         start = time.perf_counter()
-        bar = tqdm(total=steps, desc="bc", disable=not self.progress, leave=False)
+        bar = tqdm(total=steps, initial=first, desc="bc", disable=not self.progress, leave=False)
         running = None
         # The loss terms of the steps since the last check: references kept, checked
         # every 100 steps and before anything reads the weights, so that no step waits
         # on a host sync.
         recent: list[torch.Tensor] = []
         terms: list[str] | None = None
-        for i in range(steps):
+        for i in range(first, steps):
             if self.lr_schedule == "cosine":
                 self._set_lr(self.lr * (self.lr_final + (1 - self.lr_final) * 0.5 * (1 + math.cos(math.pi * i / steps))))
             out = self._update()
@@ -484,7 +504,7 @@ class BCTrainer:
                 metrics = {
                     "train/loss_bc": loss,
                     "train/action_error": out["action_error"].item(),
-                    "train/updates_per_s": self.step / (time.perf_counter() - start),
+                    "train/updates_per_s": (i + 1 - first) / (time.perf_counter() - start),
                 }
                 self._log(metrics)
             if self.val_every and self.step % self.val_every == 0:
@@ -493,6 +513,12 @@ class BCTrainer:
             if self.eval_every and self.eval_fn is not None and self.step % self.eval_every == 0:
                 self._check_finite(recent, terms)
                 self._log(self.eval_fn())
+            if self.stop_on_request and i + 1 < steps and stop_requested() is not None:
+                bar.close()
+                self._check_finite(recent, terms)
+                self.save(self.checkpoint_path)
+                raise RunStopped(stop_requested(), f"gradient step {self.step} of {steps}, "
+                                                   f"checkpoint {self.checkpoint_path}")
         bar.close()
         self._check_finite(recent, terms)
         metrics["train/val_loss"] = self.validation_loss()
@@ -551,6 +577,9 @@ class BCTrainer:
     def state_dict(self) -> dict:
         """Plain tensors and numbers only, so ``torch.load(weights_only=True)`` reads it.
 
+        ``"rng_state"`` is the state of the generator the minibatch indices are drawn
+        from (:attr:`generator`, else torch's global one), for a training that resumes.
+
         Raises:
             DivergenceError: a parameter is not finite (so that no checkpoint of NaN
                 weights replaces the last good one).
@@ -565,12 +594,20 @@ class BCTrainer:
             "policy": self.loss_module.actor_network.state_dict(),
             "optimizer": self.optimizer.state_dict(),
             "step": self.step,
+            "rng_state": self.generator.get_state() if self.generator is not None else torch.get_rng_state(),
         }
 
-    def load_state_dict(self, state: dict) -> None:
+    def load_state_dict(self, state: dict, *, rng: bool = False) -> None:
+        """Loads :meth:`state_dict`; with ``rng``, the minibatch generator's state too (a
+        training that continues where it stopped draws the batches it would have drawn)."""
         self.loss_module.actor_network.load_state_dict(state["policy"])
         self.optimizer.load_state_dict(state["optimizer"])
         self.step = int(state["step"])
+        if rng and "rng_state" in state:
+            if self.generator is not None:
+                self.generator.set_state(state["rng_state"])
+            else:
+                torch.set_rng_state(state["rng_state"])
 
     def save(self, path: str | Path) -> Path:
         """Writes the checkpoint (:func:`~torchrl_il.trainers.checkpoint.save_checkpoint`): the

@@ -56,7 +56,7 @@ from torchrl_il.data.tensor_files import (
 )
 from torchrl_il.io import CheckpointError, atomic_write_json
 from torchrl_il.loggers import MetricLogger
-from torchrl_il.runs import DivergenceError, nonfinite_value
+from torchrl_il.runs import DivergenceError, RunStopped, nonfinite_value, stop_requested
 from torchrl_il.trainers.settings import SACSettings
 from torchrl_il.trainers.checkpoint import (
     find_companion,
@@ -413,6 +413,10 @@ class SoftActorCritic:
 
         Returns:
             ``{"steps", "updates", "train_s", "history"}``, ``history`` holding each evaluation.
+
+        Raises:
+            RunStopped: the run was asked to stop (:func:`~torchrl_il.runs.stop_requested`);
+                the checkpoint holds the state after the last collected batch.
         """
         s = self.settings
         remaining = s.total_steps - self.steps
@@ -476,6 +480,9 @@ class SoftActorCritic:
                 last = time.perf_counter()
                 if self.steps >= s.total_steps:
                     break
+                if stop_requested() is not None:  # a collected batch is a safe point: saved, then stopped
+                    path = self.save()
+                    raise RunStopped(stop_requested(), f"{self.steps} environment steps, checkpoint {path}")
         finally:
             collector.shutdown()
             bar.close()
