@@ -21,8 +21,6 @@ train:
   threads: 1
 
 hydra:
-  launcher:
-    n_jobs: 2
   sweep:
     dir: multirun/adversarial
     subdir: ${env.name}_${algo.name}_s${seed}

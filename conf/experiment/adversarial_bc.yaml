@@ -12,8 +12,6 @@ train:
   threads: 1
 
 hydra:
-  launcher:
-    n_jobs: 2
   sweep:
     dir: multirun/adversarial_bc
     subdir: ${env.name}_${algo.name}_s${seed}

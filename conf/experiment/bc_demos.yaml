@@ -17,8 +17,6 @@ eval:
   sample: false
 
 hydra:
-  launcher:
-    n_jobs: 2
   sweep:
     dir: multirun/bc_demos
     subdir: ${env.name}_d${data.num_demos}_s${seed}

@@ -25,8 +25,6 @@ eval:
   sample: false
 
 hydra:
-  launcher:
-    n_jobs: 2
   sweep:
     dir: multirun/copycat/${env.name}
     subdir: ${algo.name}_${backbone.name}_${backbone.observation}_prev${backbone.previous_action}_drop${loss.action_dropout}_s${seed}

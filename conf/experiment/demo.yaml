@@ -16,8 +16,6 @@ train:
   threads: 1
 
 hydra:
-  launcher:
-    n_jobs: 2
   sweep:
     dir: multirun/demo
     subdir: ${env.name}_${algo.name}_s${seed}

@@ -18,8 +18,6 @@ train:
   threads: 1
 
 hydra:
-  launcher:
-    n_jobs: 2
   sweep:
     dir: multirun/interactive
     subdir: ${env.name}_${algo.name}_s${seed}

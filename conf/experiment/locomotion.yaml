@@ -17,8 +17,6 @@ train:
   threads: 1
 
 hydra:
-  launcher:
-    n_jobs: 2
   sweep:
     dir: multirun/locomotion
     subdir: ${env.name}_${algo.name}_s${seed}

@@ -24,8 +24,6 @@ train:
   threads: 1
 
 hydra:
-  launcher:
-    n_jobs: 2
   sweep:
     dir: multirun/memory
     subdir: ${backbone.name}_s${seed}

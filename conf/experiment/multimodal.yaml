@@ -16,8 +16,6 @@ train:
   threads: 1
 
 hydra:
-  launcher:
-    n_jobs: 2
   sweep:
     dir: multirun/multimodal
     subdir: ${policy.name}_d${data.num_demos}_s${seed}

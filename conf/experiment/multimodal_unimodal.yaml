@@ -25,8 +25,6 @@ train:
   threads: 1
 
 hydra:
-  launcher:
-    n_jobs: 2
   sweep:
     dir: multirun/multimodal_unimodal/${env.name}
     subdir: ${policy.name}_s${seed}

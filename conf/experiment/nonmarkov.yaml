@@ -24,8 +24,6 @@ eval:
   sample: false
 
 hydra:
-  launcher:
-    n_jobs: 2
   sweep:
     dir: multirun/nonmarkov/history/${env.name}
     subdir: ${expert.kind}_${backbone.name}${backbone.length}_s${seed}

@@ -8,6 +8,7 @@ with (see :func:`torchrl_il.config.instantiate`).
 
 from __future__ import annotations
 
+import warnings
 from dataclasses import dataclass, field
 from typing import Any, ClassVar
 from hydra.core.config_store import ConfigStore
@@ -808,6 +809,15 @@ class Config:
     seed: int = 0
 
 
+def _quiet_launcher_schema_matching() -> None:
+    """``conf/hydra/launcher/{joblib,submitit_local,submitit_slurm}.yaml`` are named after the plugins' schemas,
+    so Hydra 1.3 checks them against those (its "automatic schema matching", which warns that it is
+    deprecated): the check is wanted, the warning is not. The files are complete (with ``_target_``), so
+    they work the same where a later Hydra no longer matches them."""
+    warnings.filterwarnings("ignore", message=r"\n'hydra/launcher/(joblib|submitit_local|submitit_slurm)' is validated against "
+                            "ConfigStore schema", category=UserWarning)
+
+
 def register_configs() -> None:
     """Stores the schemas; YAML group files extend them through their ``defaults``.
 
@@ -818,6 +828,7 @@ def register_configs() -> None:
     """
     cs = ConfigStore.instance()
     cs.store(name="base_config", node=Config)
+    _quiet_launcher_schema_matching()
     for name, node in (
         ("schema_env", EnvConfig),
         ("schema_expert", ExpertConfig),

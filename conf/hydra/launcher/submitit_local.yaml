@@ -6,9 +6,8 @@
 #
 #   python scripts/train.py -m hydra/launcher=submitit_local env=cartpole_balance seed=0,1
 #
-# These keys replace the plugin's own submitit_local node (a config file shadows the
-# structured config of the same name); tests/config/test_launchers.py checks them
-# against the plugin's schema.
+# Hydra merges this file over the plugin's schema of the same name (LocalQueueConf), which
+# refuses a key it does not know.
 _target_: hydra_plugins.hydra_submitit_launcher.submitit_launcher.LocalLauncher
 # submitit's pickles and logs of each job (%j: its id), in the sweep folder beside the run folders
 submitit_folder: ${hydra.sweep.dir}/.submitit/%j
@@ -21,6 +20,3 @@ tasks_per_node: 1
 mem_gb: 4
 nodes: 1
 name: ${hydra.job.name}
-# run before each job: one thread for OpenMP and BLAS as for torch
-setup:
-  - export OMP_NUM_THREADS=1 MKL_NUM_THREADS=1

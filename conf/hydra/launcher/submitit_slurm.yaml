@@ -7,9 +7,8 @@
 #
 #   python scripts/train.py -m +experiment=bc_demos hydra/launcher=submitit_slurm hydra.launcher.partition=cpu
 #
-# These keys replace the plugin's own submitit_slurm node (a config file shadows the
-# structured config of the same name); tests/config/test_launchers.py checks them
-# against the plugin's schema.
+# Hydra merges this file over the plugin's schema of the same name (SlurmQueueConf), which
+# refuses a key it does not know.
 _target_: hydra_plugins.hydra_submitit_launcher.submitit_launcher.SlurmLauncher
 # on the shared filesystem: every node reads the pickled job and writes its log there
 submitit_folder: ${hydra.sweep.dir}/.submitit/%j
