@@ -74,11 +74,11 @@ def hydra_entry(cfg: DictConfig) -> dict:
 
     A run stopped by a signal of :data:`~torchrl_il.runs.STOP_SIGNALS` (SIGTERM, SIGUSR1,
     submitit's SIGUSR2; :class:`~torchrl_il.runs.RunStopped`: its state saved) prints one
-    line saying where it stopped, then hands the signal to the handler it found
-    (:func:`~torchrl_il.runs.pass_on`): by default the process ends as the signal ends
-    it, in a multirun too (the signal asked the whole process to stop, so no further job
-    starts); under submitit on SLURM its handler requeues the job. Where that handler
-    returns, the process exits with status ``128 + signal``. Started again with the
+    line saying where it stopped, hands the signal to the Python handler installed
+    before the run if any (:func:`~torchrl_il.runs.pass_on`: under submitit, its handler
+    requeues the job), and otherwise exits with status ``128 + signal`` (143 for
+    SIGTERM), as the signal would have ended the process, in a multirun too: the signal
+    asked the whole process to stop, so no further job starts. Started again with the
     same run folder (``hydra.run.dir``, or the sweep's ``hydra.sweep.dir``) it resumes.
     """
 
@@ -99,7 +99,7 @@ def hydra_entry(cfg: DictConfig) -> dict:
         return run(cfg, output_dir, group=group, multirun=multirun)
     except RunStopped as stopped:
         job = f"job {hc.job.num}: " if multirun else ""
-        print(f"stopped: {job}{stopped}; start it again with the same run folder ({output_dir}) to resume",
+        print(f"{job}{stopped}; start it again with the same run folder ({output_dir}) to resume",
               file=sys.stderr, flush=True)
         pass_on(stopped.signum)
         sys.exit(128 + stopped.signum)

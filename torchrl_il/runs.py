@@ -141,8 +141,7 @@ class StopRequest:
 
     Inside the context a signal sets :func:`stop_requested` instead of ending the
     process; the previous handlers come back on exit, and :func:`pass_on` then hands the
-    signal to them (a process ended by it, or submitit's handler, which requeues the
-    job on SLURM). Signal handlers can only be set
+    signal to a Python handler among them (submitit's, which requeues the job on SLURM). Signal handlers can only be set
     in the main thread: elsewhere (a thread of a launcher) the context does nothing
     and the signals keep their handlers.
 
@@ -174,13 +173,15 @@ class StopRequest:
 
 
 def pass_on(signum: int) -> None:
-    """Delivers ``signum`` to its handler now, once the run has saved its state and stopped.
+    """Hands ``signum`` to the handler installed before the run, once it has saved its state and stopped.
 
-    With the default handler the process ends as the signal ends it (status ``128 + signum``
-    in a shell); a handler installed before the run (submitit's) runs, and may end the
-    process itself; where the signal is ignored this returns.
+    A Python handler (submitit's, which requeues the job) runs now, and may end the
+    process itself; with the default handler or none this returns, and the caller exits
+    with status ``128 + signum``, as the signal would have ended the process, but after
+    the process's own cleanup.
     """
-    signal.raise_signal(signum)
+    if callable(signal.getsignal(signum)):
+        signal.raise_signal(signum)
 
 
 def nonfinite_value(value: float) -> str:

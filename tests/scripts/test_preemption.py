@@ -51,11 +51,11 @@ def test_a_bc_run_sent_sigterm_saves_a_checkpoint_and_resumes_the_same_wandb_run
     first = _train(run_dir)
     _signal_when(first, run_dir / "train.log", MARKER, signal.SIGTERM)
     out, err = first.communicate(timeout=120)
-    # Ended as SIGTERM ends a process, after one line saying where it stopped; no traceback, no results.
-    assert first.returncode == -signal.SIGTERM, err[-3000:]
-    assert "Traceback" not in err
-    (line,) = [x for x in err.splitlines() if x.startswith("stopped: ")]
-    assert "by SIGTERM at gradient step" in line and str(run_dir) in line
+    # Exit status 128 + SIGTERM, after one line saying where it stopped; no traceback, no warning, no results.
+    assert first.returncode == 128 + signal.SIGTERM, err[-3000:]
+    assert "Traceback" not in err and "Warning" not in err
+    (line,) = [x for x in err.splitlines() if "stopped by SIGTERM" in x]
+    assert line.startswith("stopped by SIGTERM at gradient step") and str(run_dir) in line
     assert not (run_dir / "results.json").exists()
     status = json.loads((run_dir / STATUS_FILE).read_text())
     assert status["status"] == "stopped" and status["signal"] == signal.SIGTERM
