@@ -195,3 +195,55 @@ def test_cosine_schedule_anneals_within_each_train_call(setup):
         _trainer(env, demos.data, lr_schedule="linear")
     with pytest.raises(ValueError, match=r"lr_final must be in \[0, 1\], got 2"):
         _trainer(env, demos.data, lr_schedule="cosine", lr_final=2)
+
+
+def _tiny_trainer(tmp_path, **kwargs):
+    from tensordict import TensorDict
+    from torchrl.data import Bounded, Unbounded
+
+    from torchrl_il.policies import make_gaussian_policy
+
+    torch.manual_seed(0)
+    loss = BehaviorCloningLoss(make_gaussian_policy(Unbounded(shape=(3,)), Bounded(-1, 1, shape=(1,))))
+    generator = torch.Generator().manual_seed(0)
+    demos = TensorDict({"observation": torch.randn(100, 3, generator=generator),
+                        "expert_action": torch.rand(100, 1, generator=generator) * 2 - 1}, [100])
+    return BCTrainer(loss, make_replay_buffer(demos, loss, batch_size=16), progress=False, lr_schedule="cosine",
+                     checkpoint_path=tmp_path / "checkpoint.pt", generator=torch.Generator().manual_seed(1), **kwargs)
+
+
+def test_a_stop_request_checkpoints_after_the_gradient_step_and_training_resumes_from_it(tmp_path):
+    import signal
+
+    from torchrl_il.io import load_torch_file
+    from torchrl_il.runs import RunStopped, StopRequest, stop_requested
+
+    whole = _tiny_trainer(tmp_path / "whole")
+    whole.train(40)
+
+    stopped = _tiny_trainer(tmp_path / "stopped", stop_on_request=True)
+    calls = {"n": 0}
+    original = stopped._update
+
+    def update_then_signal():
+        calls["n"] += 1
+        if calls["n"] == 15:
+            os.kill(os.getpid(), signal.SIGUSR1)
+        return original()
+
+    stopped._update = update_then_signal
+    before = signal.getsignal(signal.SIGUSR1)
+    with StopRequest(), pytest.raises(RunStopped, match="stopped by SIGUSR1 at gradient step 15 of 40"):
+        stopped.train(40)
+    assert signal.getsignal(signal.SIGUSR1) is before and stop_requested() is None  # handlers restored
+    state = load_torch_file(tmp_path / "stopped" / "checkpoint.pt", what="checkpoint")
+    assert state["step"] == 15
+
+    resumed = _tiny_trainer(tmp_path / "stopped", stop_on_request=True)
+    resumed.load_state_dict(state, rng=True)
+    resumed.train(40, start=resumed.step)
+    assert resumed.step == 40
+    for a, b in zip(resumed.loss_module.parameters(), whole.loss_module.parameters()):
+        assert torch.equal(a, b)  # the same weights as a training that was never stopped
+    with pytest.raises(ValueError, match="stop_on_request needs a checkpoint_path"):
+        BCTrainer(resumed.loss_module, resumed.buffer, stop_on_request=True)
