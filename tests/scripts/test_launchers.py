@@ -60,7 +60,7 @@ def test_a_killed_submitit_local_sweep_runs_only_its_unfinished_jobs_when_starte
     sweep = tmp_path / "sweep"
     args = ["train.steps=20,3000", "seed=0,1"]  # jobs 0 and 1 short, 2 and 3 long
     first = _sweep(sweep, "submitit_local", *args)
-    deadline = time.monotonic() + 300
+    deadline = time.monotonic() + 600  # four jobs at once on a busy 2-core machine
     while time.monotonic() < deadline and first.poll() is None:
         if all((sweep / j / "results.json").is_file() for j in "01"):
             break
