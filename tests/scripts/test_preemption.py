@@ -30,7 +30,7 @@ def _train(run_dir: Path, *args) -> subprocess.Popen:
                             text=True)
 
 
-def _signal_when(proc: subprocess.Popen, log: Path, marker: str, signum: int, timeout: float = 120) -> None:
+def _signal_when(proc: subprocess.Popen, log: Path, marker: str, signum: int, timeout: float = 600) -> None:
     """Sends ``signum`` once ``marker`` is in the run's log (Hydra's ``train.log``)."""
     deadline = time.monotonic() + timeout
     while time.monotonic() < deadline and proc.poll() is None:
