@@ -43,6 +43,8 @@ def test_a_submitit_local_sweep_gives_the_results_of_the_same_jobs_through_jobli
         out, err = proc.communicate(timeout=400)
         assert proc.returncode == 0, err[-3000:]
         assert _summary_line(err) == f"sweep {sweep}: 4 jobs: 4 finished, 0 skipped, 0 resumed, 0 failed, 0 missing"
+        # Quiet: the launcher configs' schema check warns in no process, the jobs' included.
+        assert "ConfigStore schema" not in err and "Warning" not in err, err[-3000:]
         runs[launcher] = _metrics(sweep)
     assert sorted(runs["joblib"]) == ["0", "1", "2", "3"]
     assert runs["submitit_local"] == runs["joblib"]

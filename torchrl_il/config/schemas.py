@@ -818,6 +818,11 @@ def _quiet_launcher_schema_matching() -> None:
                             "ConfigStore schema", category=UserWarning)
 
 
+# At import as well: a joblib worker composes each job's config again, in a process that
+# imported the library to unpickle the task but never called register_configs.
+_quiet_launcher_schema_matching()
+
+
 def register_configs() -> None:
     """Stores the schemas; YAML group files extend them through their ``defaults``.
 
