@@ -479,7 +479,7 @@ class BCTrainer:
             raise ValueError(f"start must be in [0, steps={steps}], got {start}")
         metrics: dict[str, float] = {}
         first = start
-        start = time.perf_counter()
+        began = time.perf_counter()
         bar = tqdm(total=steps, initial=first, desc="bc", disable=not self.progress, leave=False)
         running = None
         # The loss terms of the steps since the last check: references kept, checked
@@ -504,7 +504,7 @@ class BCTrainer:
                 metrics = {
                     "train/loss_bc": loss,
                     "train/action_error": out["action_error"].item(),
-                    "train/updates_per_s": (i + 1 - first) / (time.perf_counter() - start),
+                    "train/updates_per_s": (i + 1 - first) / (time.perf_counter() - began),
                 }
                 self._log(metrics)
             if self.val_every and self.step % self.val_every == 0:
