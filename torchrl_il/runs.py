@@ -35,6 +35,7 @@ from hydra.experimental.callback import Callback
 from omegaconf import DictConfig, OmegaConf
 
 from torchrl_il.io import atomic_write_json, json_safe
+from torchrl_il.run_dir import CHECKPOINT_FILE
 
 __all__ = [
     "IDENTITY_FILE",
@@ -56,6 +57,7 @@ __all__ = [
     "identity_differences",
     "nonfinite_value",
     "pass_on",
+    "resumable_checkpoint",
     "run_identity",
     "stop_requested",
 ]
@@ -332,6 +334,18 @@ def run_identity(cfg: DictConfig) -> dict:
         if isinstance(identity.get(group), dict):
             identity[group].pop(name, None)
     return identity
+
+
+def resumable_checkpoint(folder: str | Path) -> Path | None:
+    """The ``checkpoint.pt`` a BC run left in ``folder`` to resume from, or ``None``.
+
+    Only a checkpoint beside the ``identity.json`` its run recorded (:func:`check_identity`)
+    is resumed from; any other file of that name is left alone, and overwritten only by a
+    good checkpoint.
+    """
+    folder = Path(folder)
+    checkpoint = folder / CHECKPOINT_FILE
+    return checkpoint if checkpoint.is_file() and (folder / IDENTITY_FILE).is_file() else None
 
 
 def check_identity(folder: str | Path, identity: Mapping, *, resuming: bool, holds: str = "the saved rounds") -> None:

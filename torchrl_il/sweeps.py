@@ -36,8 +36,8 @@ from hydra.experimental.callback import Callback
 from omegaconf import DictConfig, OmegaConf
 
 from torchrl_il.io import atomic_write_json, json_safe
-from torchrl_il.runs import NEUTRAL_KEYS
-from torchrl_il.run_dir import CHECKPOINT_FILE, CONFIG_FILE, RESULTS_FILE, STATUS_FILE, RunDir, read_json_object
+from torchrl_il.runs import NEUTRAL_KEYS, resumable_checkpoint
+from torchrl_il.run_dir import CONFIG_FILE, RESULTS_FILE, STATUS_FILE, RunDir, read_json_object
 
 __all__ = [
     "IGNORED_KEYS",
@@ -72,9 +72,6 @@ IGNORED_KEYS = ("logger", "train.progress", "train.threads")
 BUDGET_KEYS = ("algo.rounds", "algo.env_steps")
 #: the saved state from which interactive runs (rounds) and GAIL runs (checkpoint) resume
 RESUMABLE_STATE = ("interactive/state.pt", "gail/checkpoint.pt")
-#: what a job resumes from: :data:`RESUMABLE_STATE`, and the checkpoint a BC run wrote when it
-#: was asked to stop (a BC run's budget is not raised on a finished run: it is not in the former)
-RESUMED_FROM = (*RESUMABLE_STATE, CHECKPOINT_FILE)
 #: the job statuses a sweep's summary counts
 _COUNTED = ("finished", "skipped", "resumed", "failed", "missing")
 
@@ -173,8 +170,8 @@ def _alive(pid: int) -> bool:
     return True
 
 
-def _resumable(output_dir: Path, saved: tuple[str, ...] = RESUMABLE_STATE) -> bool:
-    return any((output_dir / rel).is_file() for rel in saved)
+def _resumable(output_dir: Path) -> bool:
+    return any((output_dir / rel).is_file() for rel in RESUMABLE_STATE)
 
 
 def skip_if_finished(cfg: DictConfig, output_dir: str | Path) -> dict | None:
@@ -220,10 +217,12 @@ def skip_if_finished(cfg: DictConfig, output_dir: str | Path) -> dict | None:
 
 
 def start_job(cfg: DictConfig, output_dir: str | Path) -> None:
-    """Marks a job ``running``; ``resumed`` when a previous attempt left saved state to resume from."""
+    """Marks a job ``running``; ``resumed`` when a previous attempt left saved state to resume from
+    (:data:`RESUMABLE_STATE`, or the checkpoint a stopped BC run saved: :func:`~torchrl_il.runs.resumable_checkpoint`)."""
     output_dir = Path(output_dir)
     _write_status(output_dir, "running", config_hash=config_hash(cfg),
-                  resumed=_resumable(output_dir, RESUMED_FROM), pid=os.getpid())
+                  resumed=_resumable(output_dir) or resumable_checkpoint(output_dir) is not None,
+                  pid=os.getpid())
 
 
 def finish_job(output_dir: str | Path, digest: str) -> None:

@@ -15,7 +15,7 @@ from torchrl_il.data.minari_format import minari_dataset_path
 from torchrl_il.instantiate import ConfigError
 from torchrl_il.objectives import build_learner
 from torchrl_il.run_dir import CHECKPOINT_FILE
-from torchrl_il.runs import IDENTITY_FILE, check_identity, run_identity
+from torchrl_il.runs import check_identity, resumable_checkpoint, run_identity
 from torchrl_il.trainers import BCTrainer, load_checkpoint, make_replay_buffer, resolve_lr_schedule
 
 __all__ = ["run_bc", "get_demonstrations"]
@@ -71,9 +71,7 @@ def run_bc(ctx: RunContext) -> AlgorithmResult:
     if cfg.algo.rounds > 0:
         return run_interactive(ctx, ExpertDemonstrations())
     checkpoint = ctx.output_dir / CHECKPOINT_FILE
-    # A checkpoint is resumed from only where a run of this library recorded its identity
-    # beside it (any other file of that name is left alone, and overwritten only by a good one).
-    resuming = checkpoint.is_file() and (ctx.output_dir / IDENTITY_FILE).is_file()
+    resuming = resumable_checkpoint(ctx.output_dir) is not None
     check_identity(ctx.output_dir, run_identity(cfg), resuming=resuming, holds="the checkpoint")
     start = time.perf_counter()
     dataset = get_demonstrations(ctx)

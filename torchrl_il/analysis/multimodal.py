@@ -415,8 +415,10 @@ def start_share(run_dir: str | Path, *, samples: int = 200, seed: int = 0) -> fl
     the left (``y > 0``), averaged over the start states. The expert decides there by
     a fair coin: one half.
     """
-    cfg = read_run_config(run_dir)
-    policy = load_policy(run_dir)
+    return _start_share(load_policy(run_dir), read_run_config(run_dir), samples, seed)
+
+
+def _start_share(policy, cfg, samples: int, seed: int = 0) -> float:
     env = make_env(TASK, seed=int(cfg.eval.seed), num_envs=int(cfg.eval.episodes))
     starts = env.reset()[keys.OBSERVATION]
     env.close()
@@ -476,10 +478,12 @@ def obstacle_section(sweep: SweepContents, *, doc: Path | None = None, png: Path
         raise NoRunsSelectedError(f"no {TASK} runs below {sweep.root}")
     results = [res for _, res in runs]
     rows = obstacle_rows(results)
-    offsets = {(_demos(res), res["policy"], res["seed"]): start_offset(run_dir, offset_steps)
-               for run_dir, res in runs if "eval_sample" in res}
-    shares = {(_demos(res), res["policy"], res["seed"]): start_share(run_dir, samples=share_samples)
-              for run_dir, res in runs if "eval_sample" in res}
+    offsets, shares = {}, {}
+    for run_dir, res in runs:
+        if "eval_sample" in res:  # each trained head loaded once, for both measures
+            key, policy = (_demos(res), res["policy"], res["seed"]), load_policy(run_dir)
+            offsets[key] = _offset(policy, offset_steps)
+            shares[key] = _start_share(policy, read_run_config(run_dir), share_samples)
     checks = obstacle_checks(results, shares)
     first_dir, first = runs[0]
     cfg = read_run_config(first_dir)
