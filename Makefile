@@ -91,14 +91,17 @@ multimodal-results: setup
 	  hydra.sweep.dir=multirun/multimodal_unimodal/cartpole_swingup_bc_corrective
 	$(PY) scripts/multimodal.py unimodal multirun/multimodal_unimodal --doc docs/results.md --episodes 100 --jobs 2
 
-# The non-Markovian study: memory, history length and recurrence, copycat behaviour.
+# The non-Markovian study: memory, history length and recurrence, action chunks, copycat behaviour.
 nonmarkov-results: setup
-	rm -rf multirun/memory multirun/nonmarkov multirun/copycat
+	rm -rf multirun/memory multirun/nonmarkov multirun/chunking multirun/copycat
 	OMP_NUM_THREADS=1 $(PY) scripts/train.py -m +experiment=memory
 	$(PY) scripts/nonmarkov.py memory multirun/memory --doc docs/results.md --png docs/memory.png
 	OMP_NUM_THREADS=1 $(PY) scripts/train.py -m +experiment=nonmarkov
 	OMP_NUM_THREADS=1 $(PY) scripts/train.py -m +experiment=nonmarkov_recurrent
 	$(PY) scripts/nonmarkov.py history multirun/nonmarkov --doc docs/results.md --png docs/history.png
+	OMP_NUM_THREADS=1 $(PY) scripts/train.py -m +experiment=chunking
+	$(PY) scripts/nonmarkov.py chunks multirun/chunking --history multirun/nonmarkov --doc docs/results.md \
+	  --png docs/chunking.png
 	OMP_NUM_THREADS=1 $(PY) scripts/train.py -m +experiment=copycat
 	OMP_NUM_THREADS=1 $(PY) scripts/train.py -m +experiment=copycat backbone.previous_action=true loss.action_dropout=0.5
 	OMP_NUM_THREADS=1 $(PY) scripts/train.py -m +experiment=copycat env=point_mass_easy backbone.previous_action=true \

@@ -1,9 +1,10 @@
-"""The non-Markovian study: ``python scripts/nonmarkov.py memory|history|copycat MULTIRUN_DIR``.
+"""The non-Markovian study: ``python scripts/nonmarkov.py memory|history|copycat|chunks MULTIRUN_DIR``.
 
 ``memory``: success on ``point_mass_cue`` by backbone; ``history``: validation error
 and return against the history length k, beside the recurrent backbones; ``copycat``:
 return with and without the previous-action nuisance, and what each mitigation
-recovers (:mod:`torchrl_il.analysis.nonmarkov`). With ``--doc`` each writes its
+recovers; ``chunks``: validation error and return against the chunk length k, beside the
+history study's backbones (``--history``) (:mod:`torchrl_il.analysis.nonmarkov`). With ``--doc`` each writes its
 section of the results page (printed otherwise); with ``--png`` its figure.
 """
 
@@ -19,10 +20,11 @@ from torchrl_il.sweeps import read_sweep
 
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("study", choices=("memory", "history", "copycat"))
+    parser.add_argument("study", choices=tuple(SECTIONS))
     parser.add_argument("multirun_dir")
     parser.add_argument("--doc", help="results page to write the section into")
     parser.add_argument("--png", help="where to write the figure")
+    parser.add_argument("--history", help="chunks: the history study's multirun, shown beside the chunks")
     args = parser.parse_args(argv)
     if not Path(args.multirun_dir).is_dir():
         print(f"error: {args.multirun_dir} is not a directory", file=sys.stderr)
@@ -31,7 +33,10 @@ def main(argv=None) -> int:
         missing = read_sweep(args.multirun_dir).missing_line()
         if missing:
             print(missing, file=sys.stderr)
-        body = SECTIONS[args.study](args.multirun_dir, doc=args.doc, png=args.png)
+        if args.history is not None and args.study != "chunks":
+            parser.error("--history is read by the chunks study only")
+        extra = {"history": args.history} if args.history is not None else {}
+        body = SECTIONS[args.study](args.multirun_dir, doc=args.doc, png=args.png, **extra)
     except NoRunsSelectedError as err:
         raise SystemExit(f"error: {err}") from None
     except (ValueError, FileNotFoundError) as err:

@@ -10,6 +10,7 @@ import yaml
 
 from torchrl_il.analysis.nonmarkov import (
     backbone_label,
+    chunks_section,
     copycat_rows,
     copycat_section,
     history_section,
@@ -23,7 +24,8 @@ ROOT = Path(__file__).resolve().parents[2]
 
 
 def write_run(root: Path, name: str, *, task="cartpole_balance", algo="bc", backbone=None, value=1.0,
-              success=None, expert="scripted", seed=0, val_loss=-1.0, val_error=None, loss=None) -> None:
+              success=None, expert="scripted", seed=0, val_loss=-1.0, val_error=None, loss=None,
+              chunk=1) -> None:
     run = root / name
     (run / ".hydra").mkdir(parents=True)
     backbone = backbone or {"name": "mlp"}
@@ -33,7 +35,7 @@ def write_run(root: Path, name: str, *, task="cartpole_balance", algo="bc", back
               "data": {"demo_episodes": 10, "expert_labels": 10000}}
     (run / "results.json").write_text(json.dumps(result))
     cfg = {"expert": {"kind": expert}, "algo": {"name": algo, "mix_mode": "episode"}, "backbone": backbone,
-           "train": {"steps": 100, "batch_size": 64}, "loss": loss or {}}
+           "train": {"steps": 100, "batch_size": 64}, "loss": loss or {}, "policy": {"chunk": chunk}}
     (run / ".hydra" / "config.yaml").write_text(yaml.safe_dump(cfg))
 
 
@@ -105,6 +107,29 @@ def test_history_section_finds_the_history_length_that_suffices(tmp_path):
     assert line.startswith("- cartpole_balance, delayed expert: the validation action error is lowest at k=2 "
                            "(0.1005, k=1: 0.3005); it stops improving from k=2 on")
     assert line.endswith("Best return at k=2 (0.900), k=1 (Markov) 0.700; gru: action error 0.0500, return 0.500.")
+
+
+def test_chunks_section_tabulates_the_chunk_lengths_beside_the_history_windows(tmp_path):
+    for seed in range(2):
+        for k, value in ((1, 0.50), (4, 0.80), (16, 0.60)):
+            write_run(tmp_path / "chunks", f"c{k}_{seed}", expert="smoothed", seed=seed, chunk=k,
+                      value=value + seed / 100, val_error=k / 100)
+        for k, error in ((1, 0.3), (4, 0.1)):
+            write_run(tmp_path / "hist", f"h{k}_{seed}", expert="smoothed", seed=seed, value=0.4 + k / 10,
+                      val_error=error, backbone={"name": "history", "length": k})
+        write_run(tmp_path / "hist", f"d{seed}", expert="delayed", seed=seed, value=0.1, val_error=0.01,
+                  backbone={"name": "history", "length": 2})
+    text = chunks_section(tmp_path / "chunks", doc="page.md", history=tmp_path / "hist")
+    rows = [line for line in text.splitlines() if line.startswith("| cartpole_balance")]
+    assert [r.split(" | ")[2] for r in rows] == ["chunk k=1", "chunk k=4", "chunk k=16", "history k=1",
+                                                "history k=4 (lowest error)"]
+    assert rows[1] == "| cartpole_balance | smoothed | chunk k=4 | 2 | 0.0400 ± 0.0000 | 0.805 ± 0.064 |"
+    assert f"--history {tmp_path / 'hist'} --doc page.md" in text
+    line = next(l for l in text.splitlines() if l.startswith("- cartpole_balance, smoothed expert"))
+    assert line == ("- cartpole_balance, smoothed expert: best return at k=4 (0.805 ± 0.064), k=1 0.505 ± 0.064 "
+                    "(intervals apart); history k=1: 0.500 ± 0.000; history k=4 (lowest error): 0.800 ± 0.000.")
+    alone = chunks_section(tmp_path / "chunks")
+    assert "history k=1" not in alone and "| chunk k=16 |" in alone
 
 
 def test_copycat_section_reports_the_drop_and_the_best_mitigation(tmp_path):

@@ -35,6 +35,7 @@ STUDIES: dict[str, dict[str, str]] = {
     "adversarial_bc": {"algo": "the adversarial table's BC rows"},
     "adversarial_dagger": {"algo": "the adversarial table's DAgger rows"},
     "adversarial_bcinit": {"algo.bc_steps": "GAIL with its actor initialised by BC, the row it adds"},
+    "chunking": {"backbone": "the Markov backbone: the chunk, not a history, is what varies"},
     "copycat": {"backbone.length": "the shortest history that can copy the previous action",
                 "loss.action_dropout": "the mitigation its quoted commands compare"},
     "copycat_mitigation": {"algo": "DAgger as the mitigation of copycat",

@@ -27,6 +27,7 @@ __all__ = [
     "Run",
     "backbone_label",
     "copycat_rows",
+    "chunks_section",
     "copycat_section",
     "group_runs",
     "history_section",
@@ -463,7 +464,124 @@ def copycat_section(multirun_dir: str | Path, *, doc: str | Path | None = None,
     return "\n".join(lines) + "\n"
 
 
+def _chunk_of(run: Run) -> int:
+    return int((run.cfg.get("policy") or {}).get("chunk") or 1)
+
+
+def _expert_of(run: Run) -> str:
+    return run.cfg.get("expert", {}).get("kind", "scripted")
+
+
+def chunks_section(multirun_dir: str | Path, *, doc: str | Path | None = None,
+                   png: str | Path | None = None, history: str | Path | None = None) -> str:
+    """Validation error and return against the chunk length k (``+experiment=chunking``).
+
+    Beside each task and expert, with ``history`` (the history study's multirun), the
+    Markov backbone of that study and its history window of lowest validation action
+    error. Other arguments and the return as :func:`memory_section`.
+
+    Raises:
+        NoRunsSelectedError: no run below ``multirun_dir``.
+    """
+    runs = load_runs(multirun_dir)
+    if not runs:
+        raise NoRunsSelectedError(f"no runs below {multirun_dir}")
+    metrics = {"val_error": "eval.val_action_error", "return": "eval.normalized_return"}
+    groups = sorted(group_runs(runs, lambda r: (r.result["task"], _expert_of(r), _chunk_of(r)), metrics),
+                    key=lambda g: g.key)
+    beside: dict[tuple[str, str], list[tuple[str, Group]]] = {}
+    if history is not None:
+        hist = group_runs(load_runs(history), lambda r: (r.result["task"], _expert_of(r), backbone_label(r.backbone)),
+                          metrics)
+        for task, expert in {g.key[:2] for g in groups}:
+            windows = [g for g in hist if g.key[:2] == (task, expert) and g.key[2].startswith("history")]
+            if windows:
+                best = min(windows, key=lambda g: g.stat("val_error")[0])
+                beside[(task, expert)] = [(g.key[2], g) for g in windows if g.key[2] == "history k=1"] + \
+                    ([(f"{best.key[2]} (lowest error)", best)] if best.key[2] != "history k=1" else [])
+    cfg = runs[0].cfg
+    history_cmd = f" --history {history}" if history is not None else ""
+    lines = [
+        "## Non-Markovian experts: action chunks",
+        "",
+        "Produced by:",
+        "",
+        "```bash",
+        "OMP_NUM_THREADS=1 python scripts/train.py -m +experiment=chunking",
+        f"python scripts/nonmarkov.py chunks {multirun_dir}{history_cmd} --doc {doc or 'docs/results.md'} "
+        f"--png {png or 'docs/chunking.png'}",
+        "```",
+        "",
+        "The experts of the history study (the delayed one acts on the observation of 4 steps earlier, the "
+        "smoothed one outputs a moving average of its actions). BC from "
+        f"{runs[0].result['data']['demo_episodes']} demonstrations, {cfg['train']['steps']} gradient steps, "
+        "the Markov backbone under the Gaussian head predicting the next k actions (`policy.chunk=k`; targets "
+        "the next k labels of the episode, masked past its end) and executing them receding-horizon, the whole "
+        "chunk before planning again. Validation action error: the mean absolute error of the deterministic "
+        "chunk against the labels on 2 held-out demonstrations, over every unmasked step of the chunk (so a "
+        "longer chunk is scored on steps further ahead). Mean ± 95% CI over seeds."
+        + (" Beside them, from the history study's runs (the same demonstrations, budget and seeds): the "
+           "history backbone at k=1 (the Markov learner) and at the window of lowest validation action error "
+           "(its error is of one action)." if beside else ""),
+        "",
+        "| task | expert | learner | seeds | validation action error | normalized return |",
+        "|---|---|---|---|---|---|",
+    ]
+    for g in groups:
+        lines.append(f"| {g.key[0]} | {g.key[1]} | chunk k={g.key[2]} | {g.seeds} | "
+                     f"{_fmt(*g.stat('val_error'), 4)} | {_fmt(*g.stat('return'))} |")
+        last = g is groups[-1] or groups[groups.index(g) + 1].key[:2] != g.key[:2]
+        if last:
+            for label, h in beside.get(g.key[:2], []):
+                lines.append(f"| {g.key[0]} | {g.key[1]} | {label} | {h.seeds} | "
+                             f"{_fmt(*h.stat('val_error'), 4)} | {_fmt(*h.stat('return'))} |")
+    lines.append("")
+    panels = sorted({g.key[:2] for g in groups})
+    for task, expert in panels:
+        chunked = [g for g in groups if g.key[:2] == (task, expert)]
+        top = max(chunked, key=lambda g: g.stat("return")[0])
+        one = next((g for g in chunked if g.key[2] == 1), None)
+        text = f"- {task}, {expert} expert: best return at k={top.key[2]} ({_fmt(*top.stat('return'))})"
+        if one is not None and one is not top:
+            mean, half = one.stat("return")
+            top_mean, top_half = top.stat("return")
+            apart = not (math.isnan(half) or math.isnan(top_half)) and top_mean - top_half > mean + half
+            text += f", k=1 {_fmt(mean, half)} ({'intervals apart' if apart else 'intervals overlap'})"
+        for label, h in beside.get((task, expert), []):
+            text += f"; {label}: {_fmt(*h.stat('return'))}"
+        lines.append(text + ".")
+    if png:
+        plt = _plt()
+        fig, axes = plt.subplots(len(panels), 2, figsize=(10, 3.2 * len(panels)), squeeze=False)
+        for row, (task, expert) in enumerate(panels):
+            chunked = [g for g in groups if g.key[:2] == (task, expert)]
+            ks = [g.key[2] for g in chunked]
+            for col, metric, name in ((0, "val_error", "validation action error"), (1, "return", "normalized return")):
+                ax = axes[row, col]
+                stats = [g.stat(metric) for g in chunked]
+                ax.errorbar(ks, [m for m, _ in stats], yerr=[0 if math.isnan(h) else h for _, h in stats],
+                            marker="o", capsize=3, label="chunk k")
+                for color, (label, h) in zip(("tab:gray", "tab:green"), beside.get((task, expert), [])):
+                    m, half = h.stat(metric)
+                    ax.axhline(m, color=color, ls="--", label=label)
+                    if not math.isnan(half):
+                        ax.axhspan(m - half, m + half, color=color, alpha=0.1)
+                ax.set_xscale("log", base=2)
+                ax.set_xticks(ks, [str(k) for k in ks])
+                ax.set_xlabel("chunk length k")
+                ax.set_ylabel(name)
+                ax.set_title(f"{task}, {expert} expert")
+                ax.legend(fontsize=7)
+        fig.tight_layout()
+        fig.savefig(png, dpi=110)
+        plt.close(fig)
+        lines += ["", f"![validation error and return against the chunk length]({Path(png).name})"]
+    return "\n".join(lines) + "\n"
+
+
 #: Study name -> the function writing its section.
-SECTIONS = {"memory": memory_section, "history": history_section, "copycat": copycat_section}
+SECTIONS = {"memory": memory_section, "history": history_section, "copycat": copycat_section,
+            "chunks": chunks_section}
 #: Study name -> the name of its section in the results page.
-DOC_SECTIONS = {"memory": "nonmarkov-memory", "history": "nonmarkov-history", "copycat": "nonmarkov-copycat"}
+DOC_SECTIONS = {"memory": "nonmarkov-memory", "history": "nonmarkov-history", "copycat": "nonmarkov-copycat",
+                "chunks": "nonmarkov-chunks"}
