@@ -129,7 +129,9 @@ def test_lerobot_layout(demos, native, tmp_path):
     episodes = pq.read_table(out / "meta" / "episodes" / "chunk-000" / "file-000.parquet").to_pydict()
     assert episodes["dataset_from_index"] == [0, 1000, 2000] and episodes["length"] == [1000] * 3
     assert episodes["tasks"] == [[TASK]] * 3
-    assert pq.read_table(out / "meta" / "tasks.parquet").to_pydict() == {"task_index": [0], "task": [TASK]}
+    tasks = pq.read_table(out / "meta" / "tasks.parquet")  # a pandas frame indexed by the task, as LeRobot's
+    assert tasks.to_pydict() == {"task_index": [0], "__index_level_0__": [TASK]}
+    assert json.loads(tasks.schema.metadata[b"pandas"])["index_columns"] == ["__index_level_0__"]
     stats = json.loads((out / "meta" / "stats.json").read_text())
     assert stats["action"]["count"] == [len(demos)] and len(stats["observation.state"]["mean"]) == 5
 

@@ -15,7 +15,9 @@ columns ``episode_index``, ``frame_index``, ``index``, ``timestamp`` (``frame_in
 fps``, ``fps`` the task's agent steps per second) and ``task_index``, and the
 project's other per-step entries where the dataset has them (``action.executed``,
 ``episode``, ``round``, ``source``, ``expert_acted``). ``info.json`` keeps the project's
-metadata (task, expert, specs) under ``"torchrl_il"``.
+metadata (task, expert, specs) under ``"torchrl_il"``. Files, column names and arrow
+types are those ``lerobot`` 0.4.4 writes (``tests/fixtures/lerobot_v3``): a feature of
+shape ``[1]`` is a scalar column, a longer one a fixed-size list.
 
 Reading takes numeric columns only, as arrays (a string or object column is refused);
 nothing read runs code.
@@ -51,6 +53,8 @@ FEATURES = {
     "source": "source",
     "expert_acted": "expert_acted",
 }
+#: The columns of :mod:`~torchrl_il.data.steps` that are ``[N, size]`` whatever their size.
+_VECTORS = ("observation", "next_observation", "action", "executed_action")
 _REQUIRED = ("observation.state", "action", "episode_index", "frame_index")
 
 
@@ -67,15 +71,54 @@ def _feature(values: np.ndarray) -> dict:
 def _arrow(values: np.ndarray):
     import pyarrow as pa
 
-    if values.ndim == 1:
-        return pa.array(values)
+    if values.ndim == 1 or values.shape[1:] == (1,):  # LeRobot keeps a feature of shape [1] as a scalar column
+        return pa.array(values.reshape(len(values)))
     return pa.FixedSizeListArray.from_arrays(pa.array(values.reshape(-1)), values.shape[1])
 
 
+#: The quantiles LeRobot's statistics hold, by name.
+QUANTILES = {"q01": 0.01, "q10": 0.10, "q50": 0.50, "q90": 0.90, "q99": 0.99}
+
+
 def _stats(values: np.ndarray) -> dict:
-    v = values.astype(np.float64).reshape(len(values), -1)
-    return {"mean": v.mean(0).tolist(), "std": v.std(0).tolist(), "min": v.min(0).tolist(),
-            "max": v.max(0).tolist(), "count": [len(values)]}
+    """LeRobot's statistics of a feature: min and max in its own dtype, the rest as floats.
+
+    The quantiles are exact (LeRobot estimates them from a histogram of 5000 bins).
+    """
+    kept = values.reshape(len(values), -1)
+    v = kept.astype(np.float64)
+    stats = {"min": kept.min(0).tolist(), "max": kept.max(0).tolist(), "mean": v.mean(0).tolist(),
+             "std": v.std(0).tolist(), "count": [len(values)]}
+    stats.update({name: np.quantile(v, q, axis=0).tolist() for name, q in QUANTILES.items()})
+    return stats
+
+
+def _episode_stats(table: dict[str, np.ndarray], starts: np.ndarray, lengths: np.ndarray) -> dict:
+    """The ``stats/<feature>/<statistic>`` columns of LeRobot's episodes file: one list per episode."""
+    import pyarrow as pa
+
+    columns = {}
+    for name, values in table.items():
+        episodes = [_stats(values[a:a + n]) for a, n in zip(starts, lengths)]
+        kind = pa.bool_() if values.dtype == bool else pa.int64() if values.dtype.kind in "iu" else pa.float64()
+        for stat in episodes[0]:
+            element = kind if stat in ("min", "max") else pa.int64() if stat == "count" else pa.float64()
+            columns[f"stats/{name}/{stat}"] = pa.array([e[stat] for e in episodes], type=pa.list_(element))
+    return columns
+
+
+def _tasks_table(task: str):
+    """LeRobot's tasks file: a pandas frame of ``task_index`` indexed by the task, as pandas writes it."""
+    import pyarrow as pa
+
+    index = "__index_level_0__"
+    pandas_meta = {"index_columns": [index], "column_indexes": [], "columns": [
+        {"name": "task_index", "field_name": "task_index", "pandas_type": "int64", "numpy_type": "int64",
+         "metadata": None},
+        {"name": None, "field_name": index, "pandas_type": "unicode", "numpy_type": "object", "metadata": None}],
+        "attributes": {}, "creator": {"library": "pyarrow", "version": pa.__version__}}
+    table = pa.table({"task_index": pa.array([0], type=pa.int64()), index: pa.array([task], type=pa.large_string())})
+    return table.replace_schema_metadata({"pandas": json.dumps(pandas_meta)})
 
 
 def write_lerobot(columns: dict[str, np.ndarray], out: str | Path, *, metadata: dict, fps: float) -> Path:
@@ -123,10 +166,10 @@ def write_lerobot(columns: dict[str, np.ndarray], out: str | Path, *, metadata: 
             "data/chunk_index": zeros, "data/file_index": zeros,
             "dataset_from_index": pa.array(starts.astype(np.int64)),
             "dataset_to_index": pa.array((starts + lengths).astype(np.int64)),
+            **_episode_stats(table, starts, lengths),
             "meta/episodes/chunk_index": zeros, "meta/episodes/file_index": zeros,
         }), episodes_file)
-        pq.write_table(pa.table({"task_index": pa.array([0], type=pa.int64()), "task": pa.array([task])}),
-                       tmp / "meta" / "tasks.parquet")
+        pq.write_table(_tasks_table(task), tmp / "meta" / "tasks.parquet")
         info = {
             "codebase_version": CODEBASE_VERSION, "robot_type": "dm_control", "total_episodes": len(starts),
             "total_frames": n, "total_tasks": 1, "chunks_size": 1000, "data_files_size_in_mb": 100,
@@ -156,6 +199,22 @@ def _column(table, name: str, where: Path) -> np.ndarray:
                            f"(refused: only plain numeric columns are read)")
     array = values.to_numpy(zero_copy_only=False)
     return array.reshape(len(column), width) if width is not None else array
+
+
+def _single_task(path: Path) -> str | None:
+    """The task of a folder of one task, from ``meta/tasks.parquet`` (its index, as LeRobot writes it)."""
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+
+    try:
+        table = pq.read_table(path / "meta" / "tasks.parquet")
+    except (pa.ArrowException, OSError):
+        return None
+    for name in ("__index_level_0__", "task"):
+        if name in table.column_names and table.num_rows == 1:
+            task = table.column(name)[0].as_py()
+            return task if isinstance(task, str) else None
+    return None
 
 
 def read_lerobot(path: str | Path) -> tuple[dict[str, np.ndarray], dict]:
@@ -204,6 +263,9 @@ def read_lerobot(path: str | Path) -> tuple[dict[str, np.ndarray], dict]:
         if all(feature in t.column_names for t in tables):
             read[feature] = np.concatenate([_column(t, feature, f) for f, t in zip(files, tables)])
     columns = {name: read[feature] for name, feature in FEATURES.items() if feature in read}
+    for name in _VECTORS:  # a feature of shape [1] is a scalar column
+        if name in columns:
+            columns[name] = columns[name].reshape(len(columns[name]), -1)
     episode = read["episode_index"].astype(np.int64)
     columns.setdefault("episode", episode)
     if "next_observation" not in columns:
@@ -222,6 +284,6 @@ def read_lerobot(path: str | Path) -> tuple[dict[str, np.ndarray], dict]:
              "action_shape": list(columns["action"].shape[1:])}
     if not isinstance(features.get("action"), dict):
         raise DatasetError(f"LeRobot info {path / INFO_FILE} has no 'action' feature")
-    metadata = {**own, "task": own.get("task"), "expert": own.get("expert"),
+    metadata = {**own, "task": own.get("task") or _single_task(path), "expert": own.get("expert"),
                 "specs": own.get("specs") if isinstance(own.get("specs"), dict) else specs}
     return columns, metadata
