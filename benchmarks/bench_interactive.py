@@ -19,8 +19,17 @@ executed one, who acted, reward, next observation, done) is recorded.
 Each side runs its own warm-up batch before the clock starts; the best of
 ``--repeats`` measurements is kept, as the machine may be shared.
 
+With ``--paths``, the collection paths of ``algo.collector`` instead, on one batch of
+``--episodes`` episodes of ``--episode-steps`` steps over ``--num-envs`` environments in
+all (what a round collects, :func:`~torchrl_il.collectors.collect_rollouts`): in this
+process (TorchRL's ``Collector``, the baseline), ``MultiSyncCollector`` over
+``--workers`` processes and ``DistributedCollector(launcher="mp")`` over as many. Each
+figure counts the whole call, the workers' start included, as a round pays it; the
+three datasets are checked to be the same.
+
 Usage:
     python benchmarks/bench_interactive.py --frames 64000 --workers 2 --num-envs 16
+    python benchmarks/bench_interactive.py --paths --episodes 32 --episode-steps 250 --workers 2 --num-envs 16
 """
 
 import argparse
@@ -168,6 +177,36 @@ def bare_rate(frames: int, workers: int, num_envs: int) -> float:
     return total / (max(o[2] for o in out) - min(o[1] for o in out))
 
 
+def path_rates(episodes: int, episode_steps: int, workers: int, num_envs: int, repeats: int) -> list[str]:
+    """Frames per second of one round's collection by each ``algo.collector`` path, and a content check."""
+    from torchrl_il.collectors import collect_rollouts
+
+    policy = make_mixture()
+    paths = {"in this process (Collector), the baseline": {"workers": 0},
+             f"multi_sync (MultiSyncCollector, {workers} workers)": {"workers": workers, "collector": "multi_sync"},
+             f"distributed (DistributedCollector mp, {workers} workers)": {"workers": workers,
+                                                                          "collector": "distributed"}}
+    rates, datasets = {}, {}
+    for name, options in paths.items():
+        best = 0.0
+        for _ in range(repeats):
+            start = time.perf_counter()
+            data = collect_rollouts(TASK, policy, episodes, episode_steps=episode_steps, seed=0, num_envs=num_envs,
+                                    generator_seed=0, **options)
+            best = max(best, data.shape[0] / (time.perf_counter() - start))
+        rates[name], datasets[name] = best, data
+    baseline = next(iter(datasets.values()))
+    same = all((d == baseline).all() for d in datasets.values())
+    lines = [f"cartpole_swingup, one round: {episodes} episodes x {episode_steps} steps on {num_envs} envs in all, "
+             f"learner 2x256 MLP, scripted expert labelling every step, beta={BETA}, workers' start included, "
+             f"best of {repeats}"]
+    first = next(iter(rates.values()))
+    for name, rate in rates.items():
+        lines.append(f"  {name:<60s} {rate:8.0f} frames/s   {rate / first:5.2f} of the baseline")
+    lines.append(f"  the same {baseline.shape[0]} transitions on every path: {same}")
+    return lines
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--frames", type=int, default=64_000)
@@ -175,8 +214,14 @@ def main() -> None:
     parser.add_argument("--num-envs", type=int, default=16)
     parser.add_argument("--repeats", type=int, default=2)
     parser.add_argument("--doc", default=None, help="also write the output as a section of this page")
+    parser.add_argument("--paths", action="store_true", help="compare the algo.collector paths on one round")
+    parser.add_argument("--episodes", type=int, default=32)
+    parser.add_argument("--episode-steps", type=int, default=250)
     args = parser.parse_args()
     torch.set_num_threads(1)
+    if args.paths:
+        print("\n".join(path_rates(args.episodes, args.episode_steps, args.workers, args.num_envs, args.repeats)))
+        return
     sides = {
         "(c) bare dm-control loops": bare_rate,
         "(a) library: MultiSyncCollector + BatchedDMControlEnv + MixturePolicy": library_rate,

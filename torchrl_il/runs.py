@@ -67,12 +67,13 @@ __all__ = [
 #: added still skips its finished jobs and resumes its saved rounds (the action chunks,
 #: ``docs/policies.md``; the dataset formats, ``docs/datasets.md``)
 NEUTRAL_KEYS = {"policy.chunk": 1, "policy.execute": None, "policy.temporal_ensemble": None,
-                "data.format": "auto", "data.id": None}
+                "data.format": "auto", "data.id": None, "algo.collector": "multi_sync", "train.device": "auto"}
 
 LOCK_FILE = ".lock"
 IDENTITY_FILE = "identity.json"
-#: what may change when a run is resumed: its length, its parallelism, its progress bar
-UNCHECKED_ON_RESUME = ("algo.rounds", "algo.env_steps", "algo.workers", "train.threads", "train.progress")
+#: what may change when a run is resumed: its length, its parallelism and where it runs, its progress bar
+UNCHECKED_ON_RESUME = ("algo.rounds", "algo.env_steps", "algo.workers", "algo.collector", "train.threads",
+                       "train.device", "train.progress")
 
 
 class OutputPathError(ValueError):

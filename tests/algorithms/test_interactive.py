@@ -21,6 +21,7 @@ from torchrl_il.experts import make_expert
 from torchrl_il.envs import make_env
 from torchrl_il.policies import CHUNK_HEADS, POLICIES
 from torchrl_il.runs import IDENTITY_FILE, RunIdentityError
+from tests.collectors.test_rollouts import assert_same_transitions
 
 register_configs()
 ROOT = Path(__file__).resolve().parents[2]
@@ -315,3 +316,29 @@ def test_a_resume_under_another_identity_or_with_fewer_rounds_is_refused(tmp_pat
     # The run itself resumes, with more rounds.
     res = run(_cfg("env=point_mass_easy", "algo=dagger", "algo.rounds=3"), tmp_path)
     assert [r["round"] for r in res["rounds"]] == [0, 1, 2]
+
+
+def _canonical(data):
+    """The aggregated transitions in one order: by round, episode and step."""
+    order = (data.get(keys.ROUND) * 1_000_000 + data.get(keys.EPISODE) * 1_000
+             + data.get(keys.STEP_COUNT).reshape(-1))
+    return data[torch.argsort(order)]
+
+
+@pytest.mark.slow
+def test_dagger_mixture_collected_by_workers_gives_the_single_process_dataset(tmp_path):
+    """beta 0.5 every round, 3 episodes per round on 2 environments (one runs two back to back):
+    2 MultiSyncCollector workers and 2 mp-launched DistributedCollector workers aggregate what
+    one process does (exactly in episodes, steps, coins and sources; values up to the
+    rounding of the learner's matrix products, which BLAS picks by the number of rows)."""
+    mixed = ["env=cartpole_swingup", "algo=dagger", "algo.beta_schedule=constant", "algo.beta_schedule.beta=0.5",
+             "algo.rounds=2", "algo.labels_per_round=150", "env.num_envs=2", "algo.steps_per_round=20"]
+    run(_cfg(*mixed), tmp_path / "alone")
+    alone = _canonical(_dataset(tmp_path / "alone", 2))
+    assert alone.shape == (300,)
+    fraction = alone.get(keys.EXPERT_ACTED).float().mean().item()
+    assert 0.3 < fraction < 0.7
+    for collector in ("multi_sync", "distributed"):
+        out = tmp_path / collector
+        run(_cfg(*mixed, "algo.workers=2", f"algo.collector={collector}"), out)
+        assert_same_transitions(_canonical(_dataset(out, 2)), alone)

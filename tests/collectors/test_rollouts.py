@@ -6,7 +6,15 @@ import pytest
 import torch
 
 from torchrl_il import keys
-from torchrl_il.collectors import BetaMixtureRollouts, LinearBeta, RoundContext, collect_rollouts
+from torchrl_il.collectors import (
+    COLLECTORS,
+    BetaMixtureRollouts,
+    LinearBeta,
+    MixturePolicy,
+    RoundContext,
+    collect_rollouts,
+    environment_layout,
+)
 from torchrl_il.envs import make_env
 from torchrl_il.experts import make_expert
 from torchrl_il.policies import make_policy
@@ -57,3 +65,68 @@ def test_the_beta_mixture_is_built_once_per_learner_and_follows_the_schedule():
     other = make_policy("gaussian", env.observation_spec[keys.OBSERVATION], env.action_spec)
     strategy.collect(context(2, other))
     assert strategy._mixture is not mixture and strategy._mixture.learner is other
+
+
+def test_the_environments_of_a_batch_do_not_depend_on_the_workers():
+    assert environment_layout(32, 16, 2) == (16, 2, 8)
+    assert environment_layout(5, 16, 2) == (5, 2, 3)  # the second worker steps one spare environment
+    assert environment_layout(2, 16, 4) == (2, 2, 1)  # no worker without an environment
+    assert environment_layout(40, 16, 1) == (16, 1, 16)
+    with pytest.raises(ValueError, match="at least 1"):
+        environment_layout(4, 16, 0)
+
+
+def test_an_unknown_collector_is_refused_naming_the_choices():
+    with pytest.raises(ValueError, match="unknown collector 'spark'; valid choices: multi_sync, distributed"):
+        collect_rollouts(TASK, _expert(keys.ACTION), 1, workers=2, collector="spark")
+
+
+def assert_same_transitions(a, b):
+    """Equal structure and coins, exactly; equal values up to float rounding (a few ulps)."""
+    assert set(a.keys(True, True)) == set(b.keys(True, True))
+    for key in a.keys(True, True):
+        x, y = a.get(key), b.get(key)
+        if x.is_floating_point():
+            torch.testing.assert_close(x, y, rtol=1e-5, atol=1e-5, msg=lambda m: f"{key}: {m}")
+        else:
+            assert torch.equal(x, y), key
+
+
+def _beta_mixture(beta=0.5):
+    env = make_env(TASK)
+    torch.manual_seed(0)
+    learner = make_policy("gaussian", env.observation_spec[keys.OBSERVATION], env.action_spec, num_cells=[16])
+    return MixturePolicy(_expert(), learner, action_spec=env.action_spec, beta=beta, expert_noise=0.1)
+
+
+def test_each_environment_draws_from_its_own_generator():
+    mixture = _beta_mixture()
+    mixture.seed_environments(7, 0, 3)
+    td = make_env(TASK, num_envs=3).reset()
+    acted = torch.stack([mixture(td.clone()).get(keys.EXPERT_ACTED) for _ in range(40)])  # [step, env, 1]
+    # Environment 1 alone, keyed on its global index, draws the same coins.
+    mixture.seed_environments(7, 1, 1)
+    alone = torch.stack([mixture(td[1:2].clone()).get(keys.EXPERT_ACTED) for _ in range(40)])
+    assert torch.equal(alone[:, 0], acted[:, 1])
+    assert not torch.equal(acted[:, 0], acted[:, 1])
+    assert 0.25 < acted.float().mean().item() < 0.75
+    with pytest.raises(ValueError, match="1 environment generators for a batch of 3"):
+        mixture(td.clone())
+
+
+@pytest.mark.slow
+def test_workers_and_collectors_collect_what_one_process_collects():
+    """5 episodes on 3 environments (two back to back on two of them), beta 0.5 with DART's
+    noise: one process, 2 MultiSyncCollector workers and 2 mp-launched DistributedCollector
+    workers (one of them with a spare environment) give the same transitions: the same
+    episodes, steps and coins exactly, the same values up to the rounding of the learner's
+    matrix products, which BLAS picks by the number of rows (3 here, 2 in a worker)."""
+    mixture = _beta_mixture()
+    common = dict(episode_steps=30, seed=11, num_envs=3, generator_seed=4)
+    alone = collect_rollouts(TASK, mixture, 5, **common)
+    assert alone.shape == (150,)
+    acted = alone.get(keys.EXPERT_ACTED).float().mean().item()
+    assert 0.3 < acted < 0.7
+    for collector in COLLECTORS:
+        spread = collect_rollouts(TASK, mixture, 5, workers=2, collector=collector, **common)
+        assert_same_transitions(spread, alone)

@@ -227,3 +227,25 @@ def test_what_needs_dm_control_physics_is_refused_on_a_torchrl_task(overrides, m
 ])
 def test_a_torchrl_task_takes_what_needs_no_physics(overrides):
     validate(_compose(*overrides))
+
+
+@pytest.mark.parametrize("overrides, message", [
+    (["train.device=tpu"], "unknown train.device 'tpu'; valid choices: auto, cpu, cuda"),
+    (["algo=dagger", "algo.collector=spark"], "unknown algo.collector 'spark'; valid choices: multi_sync, distributed"),
+])
+def test_an_unknown_device_or_collector_is_refused_naming_the_choices(overrides, message):
+    with pytest.raises(ConfigError) as err:
+        validate(_compose("env=cartpole_swingup", *overrides))
+    assert str(err.value) == message
+
+
+def test_cuda_is_refused_in_one_line_where_torch_sees_no_gpu():
+    import torch
+
+    cfg = _compose("env=cartpole_swingup", "train.device=cuda")
+    if torch.cuda.is_available():
+        validate(cfg)
+        return
+    with pytest.raises(ConfigError) as err:
+        validate(cfg)
+    assert str(err.value) == "train.device=cuda, but torch sees no CUDA GPU here; use train.device=auto or cpu"

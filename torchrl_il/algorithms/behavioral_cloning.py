@@ -5,6 +5,8 @@ from __future__ import annotations
 import logging
 import time
 
+from omegaconf import OmegaConf
+
 from torchrl_il import keys
 from torchrl_il.algorithms.context import RunContext
 from torchrl_il.algorithms.interactive import run_interactive
@@ -16,7 +18,14 @@ from torchrl_il.instantiate import ConfigError
 from torchrl_il.objectives import build_learner
 from torchrl_il.run_dir import CHECKPOINT_FILE
 from torchrl_il.runs import check_identity, resumable_checkpoint, run_identity
-from torchrl_il.trainers import BCTrainer, load_checkpoint, make_replay_buffer, resolve_lr_schedule
+from torchrl_il.trainers import (
+    BCTrainer,
+    load_checkpoint,
+    make_replay_buffer,
+    on_host,
+    resolve_device,
+    resolve_lr_schedule,
+)
 
 __all__ = ["run_bc", "get_demonstrations"]
 
@@ -91,7 +100,7 @@ def run_bc(ctx: RunContext) -> AlgorithmResult:
         lr=cfg.train.lr,
         val_every=cfg.train.val_every,
         eval_every=cfg.train.eval_every,
-        eval_fn=lambda: {f"eval/{k}": v for k, v in ctx.evaluate(policy).items() if v is not None},
+        eval_fn=lambda: {f"eval/{k}": v for k, v in ctx.evaluate(on_host(policy)).items() if v is not None},
         logger=ctx.logger,
         checkpoint_path=ctx.output_dir / "checkpoint.pt",
         compile=cfg.train.compile,
@@ -101,6 +110,7 @@ def run_bc(ctx: RunContext) -> AlgorithmResult:
         lr_final=cfg.train.lr_final,
         progress=cfg.train.progress,
         stop_on_request=True,
+        device=resolve_device(OmegaConf.select(cfg, "train.device", default="auto")),
     )
     if resuming:
         state, _ = load_checkpoint(checkpoint, what="BC checkpoint")
@@ -113,6 +123,7 @@ def run_bc(ctx: RunContext) -> AlgorithmResult:
     train_start = time.perf_counter()
     metrics = trainer.train(cfg.train.steps, start=trainer.step)
     train_s = time.perf_counter() - train_start
+    policy = on_host(policy)  # evaluated, and handed on, where collection runs
     final = ctx.evaluate(policy, final=True)
     final["val_loss"] = metrics["train/val_loss"]
     final["val_action_error"] = metrics["train/val_action_error"]

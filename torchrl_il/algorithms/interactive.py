@@ -41,6 +41,7 @@ import time
 from dataclasses import replace
 
 import torch
+from omegaconf import OmegaConf
 from tensordict import TensorDictBase
 
 from torchrl_il import keys
@@ -55,7 +56,15 @@ from torchrl_il.data.sources import DEMONSTRATION, SOURCE_NAMES, tag_round
 from torchrl_il.envs import episode_length
 from torchrl_il.objectives import build_learner
 from torchrl_il.runs import RunStopped, check_identity, run_identity, stop_requested
-from torchrl_il.trainers import BCTrainer, load_checkpoint, make_replay_buffer, resolve_lr_schedule, save_checkpoint
+from torchrl_il.trainers import (
+    BCTrainer,
+    load_checkpoint,
+    make_replay_buffer,
+    on_host,
+    resolve_device,
+    resolve_lr_schedule,
+    save_checkpoint,
+)
 
 __all__ = ["InteractiveRun", "run_interactive"]
 
@@ -73,7 +82,9 @@ class InteractiveRun:
     Attributes:
         ctx: the run context (config, env, expert, logger, evaluation).
         collector: the labelling strategy.
-        policy: the current learner.
+        policy: the current learner, on ``device``.
+        device: where the learner trains (``train.device``); it collects and is evaluated
+            on the CPU (:meth:`acting`).
     """
 
     def __init__(self, ctx: RunContext, collector: LabellingStrategy) -> None:
@@ -83,7 +94,22 @@ class InteractiveRun:
         self.collector = collector
         self.task = ctx.cfg.env.name
         self.action_spec = ctx.env.action_spec
+        self.device = resolve_device(OmegaConf.select(ctx.cfg, "train.device", default="auto"))
         self.policy, self.loss = self.build_learner(0)
+        self._host: tuple | None = None
+
+    def acting(self):
+        """The learner as it collects and is evaluated: on the CPU, with the trained weights.
+
+        Where the learner trains on another device, one host copy per learner is kept and
+        the weights are copied into it each time it is asked for (after each round's
+        training), as TorchRL's collectors sync a trained policy's weights.
+        """
+        kept = self._host[1] if self._host is not None and self._host[0] is self.policy else None
+        host = on_host(self.policy, kept)
+        if host is not self.policy:
+            self._host = (self.policy, host)
+        return host
 
     def build_learner(self, round_index: int):
         """A fresh learner and its loss, initialized from the run seed and the round."""
@@ -111,9 +137,10 @@ class InteractiveRun:
         """What the labelling strategy needs to gather round ``round_index``."""
         return RoundContext(
             index=round_index, seed=self.seed(round_index), task=self.task, expert=self.ctx.expert,
-            learner=self.policy, action_spec=self.action_spec, labels=self.algo.labels_per_round,
+            learner=self.acting(), action_spec=self.action_spec, labels=self.algo.labels_per_round,
             episode_steps=self.episode_steps, episodes=self.episodes_per_round,
-            num_envs=self.cfg.env.num_envs, workers=self.algo.workers, envs=self.ctx.envs,
+            num_envs=self.cfg.env.num_envs, workers=self.algo.workers,
+            collector=self.algo.get("collector", "multi_sync"), envs=self.ctx.envs,
             last=round_index == self.algo.rounds - 1,
         )
 
@@ -198,7 +225,7 @@ class _Evaluations:
 
 def _round_policy(run: InteractiveRun, r: int):
     """Round ``r``'s learner, from the policy file it saved (a copy: the run's learner is not touched)."""
-    policy = copy.deepcopy(run.policy)
+    policy = copy.deepcopy(run.acting())
     state, _ = load_checkpoint(run.ctx.output_dir / "interactive" / "policies" / f"round_{r:03d}.pt",
                                what="round policy", with_metadata=False)
     policy.load_state_dict(state)
@@ -243,7 +270,7 @@ def run_interactive(ctx: RunContext, collector: LabellingStrategy) -> AlgorithmR
                              matmul_precision=cfg.train.matmul_precision, grad_clip=cfg.train.grad_clip,
                              lr_schedule=resolve_lr_schedule(cfg.train.lr_schedule, rounds=True),
                              lr_final=cfg.train.lr_final,
-                             progress=cfg.train.progress)
+                             progress=cfg.train.progress, device=run.device)
 
         state = store.load_state()
         _check_resumable(ctx, state)
@@ -277,12 +304,13 @@ def run_interactive(ctx: RunContext, collector: LabellingStrategy) -> AlgorithmR
                 trainer = new_trainer(store.aggregate(r + 1))
             trainer.generator = torch.Generator().manual_seed(run.seed(r) + TRAINER_STREAM)
             trainer.train(algo.steps_per_round)
-            collector.after_training(replace(context, learner=run.policy), data)
+            acting = run.acting()  # the trained weights, on the CPU
+            collector.after_training(replace(context, learner=acting), data)
             train_s += time.perf_counter() - t1
             # Each round's learner, for analyses across rounds (a plain state dict).
-            save_checkpoint(root / "policies" / f"round_{r:03d}.pt", run.policy.state_dict())
+            save_checkpoint(root / "policies" / f"round_{r:03d}.pt", acting.state_dict())
             # The last round's evaluation is the run's final one, on all the evaluation episodes.
-            later = ctx.evaluate_soon(run.policy, final=r == algo.rounds - 1)
+            later = ctx.evaluate_soon(acting, final=r == algo.rounds - 1)
             sources = _add_counts(totals, data, transitions)
             record = {"round": r, "eval": None, "data": {**totals, **_chunk_counts(run, totals),
                                                          "round_labels": data.labels, "sources": sources},
@@ -297,7 +325,7 @@ def run_interactive(ctx: RunContext, collector: LabellingStrategy) -> AlgorithmR
             if r + 1 < algo.rounds and stop_requested() is not None:  # the committed round is the safe point
                 raise RunStopped(stop_requested(), f"round {r + 1} of {algo.rounds}, state {root / 'state.pt'}")
         if ctx.on_last_round is not None and start < algo.rounds:
-            ctx.on_last_round(run.policy)
+            ctx.on_last_round(run.acting())
         trainer.save(ctx.output_dir / "checkpoint.pt")
         if evaluations.pending:
             evaluations.settle(wait=True)
@@ -305,5 +333,5 @@ def run_interactive(ctx: RunContext, collector: LabellingStrategy) -> AlgorithmR
         data = {key: totals[key] for key in ("demo_episodes", "expert_labels", "expert_queries", "env_steps",
                                             "takeovers")} | {"transitions": len(trainer.buffer)}
         data |= _chunk_counts(run, totals)
-        return AlgorithmResult(eval=dict(records[-1]["eval"]), data=data, policy=run.policy, train_s=train_s,
+        return AlgorithmResult(eval=dict(records[-1]["eval"]), data=data, policy=run.acting(), train_s=train_s,
                                collect_s=collect_s, step=trainer.step, rounds=records)

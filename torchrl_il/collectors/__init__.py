@@ -14,8 +14,14 @@ from torchrl_il.collectors.gates import (
     ExpertGate,
     Gate,
 )
-from torchrl_il.collectors.mixture import MIXTURE_STATE, MixturePolicy, add_primers
-from torchrl_il.collectors.rollouts import TRANSITION_KEYS, collect_rollouts, make_multiprocess_collector
+from torchrl_il.collectors.mixture import MIXTURE_STATE, MixturePolicy, add_primers, environment_generators
+from torchrl_il.collectors.rollouts import (
+    COLLECTORS,
+    TRANSITION_KEYS,
+    collect_rollouts,
+    environment_layout,
+    make_multiprocess_collector,
+)
 from torchrl_il.collectors.rounds import LabellingStrategy, RoundContext, RoundData
 from torchrl_il.collectors.schedules import (
     BETA_SCHEDULES,
@@ -40,6 +46,7 @@ __all__ = [
     "BETA_SCHEDULES",
     "BetaMixtureRollouts",
     "BetaSchedule",
+    "COLLECTORS",
     "ChunkLabeller",
     "ConstantBeta",
     "CorrectiveLabels",
@@ -68,6 +75,8 @@ __all__ = [
     "collect_demonstrations",
     "collect_episodes",
     "collect_rollouts",
+    "environment_generators",
+    "environment_layout",
     "episodes_from_batch",
     "make_beta_schedule",
     "make_multiprocess_collector",

@@ -10,8 +10,10 @@ of a coin (see :mod:`torchrl_il.collectors.gates`).
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from typing import Literal
 
+import numpy as np
 import torch
 from tensordict import TensorDictBase
 from tensordict.nn import InteractionType, TensorDictModuleBase, set_interaction_type
@@ -25,7 +27,7 @@ from torchrl_il.envs.registry import action_bounds
 from torchrl_il.policies.mode_function import deterministic_action_fn
 from torchrl_il.policies.seeding import reseed_hooks
 
-__all__ = ["MIXTURE_STATE", "MixturePolicy", "add_primers"]
+__all__ = ["MIXTURE_STATE", "MixturePolicy", "add_primers", "environment_generators"]
 
 #: Where the mixture keeps what it remembers across steps of an episode.
 MIXTURE_STATE = "mixture"
@@ -45,6 +47,26 @@ def _primers_of(module) -> list[TensorDictPrimer]:
     if primer is None:
         return []
     return list(primer) if isinstance(primer, (list, tuple)) else [primer]
+
+
+def environment_generators(seed: int, first: int, count: int) -> list[torch.Generator]:
+    """One generator per environment: environment ``g`` (its global index) gets one seeded from ``(seed, g)``.
+
+    The seed mixes both numbers (numpy's ``SeedSequence``), so neighbouring seeds or
+    indices give unrelated streams. Environments ``first .. first + count - 1`` get
+    theirs: a collection worker builds only its own, and what environment ``g`` draws
+    is the same however many processes share the environments.
+
+    Example:
+        >>> a = environment_generators(3, 0, 4)
+        >>> b = environment_generators(3, 2, 2)
+        >>> torch.equal(torch.rand(2, generator=a[2]), torch.rand(2, generator=b[0]))
+        True
+    """
+    if first < 0 or count < 0:
+        raise ValueError(f"first and count must be non-negative, got first={first}, count={count}")
+    return [torch.Generator().manual_seed(int(np.random.SeedSequence([seed, g]).generate_state(1, np.uint64)[0]))
+            for g in range(first, first + count)]
 
 
 def add_primers(env: EnvBase, *modules) -> EnvBase:
@@ -90,7 +112,10 @@ class MixturePolicy(TensorDictModuleBase):
         learner_interaction: the learner acts with its mode (``"deterministic"``) or
             samples (``"random"``).
         generator: random numbers for the coin and the noise; ``None`` uses torch's
-            global generator (which multi-process collectors seed per worker).
+            global generator. A list of generators gives each environment of the batch
+            its own (row ``i`` draws from ``generator[i]``; see :func:`environment_generators`
+            and :meth:`seed_environments`), so that what an environment draws does not
+            depend on the others beside it.
 
     Example:
         >>> from torchrl_il.envs import make_env
@@ -117,7 +142,7 @@ class MixturePolicy(TensorDictModuleBase):
         hold: int = 0,
         expert_noise: float | torch.Tensor = 0.0,
         learner_interaction: Literal["deterministic", "random"] = "deterministic",
-        generator: torch.Generator | None = None,
+        generator: torch.Generator | Sequence[torch.Generator] | None = None,
     ) -> None:
         super().__init__()
         if mode not in ("step", "episode"):
@@ -181,8 +206,25 @@ class MixturePolicy(TensorDictModuleBase):
             primers.append(TensorDictPrimer(Composite(spec), expand_specs=True))
         return primers
 
+    def seed_environments(self, seed: int, first: int, count: int) -> None:
+        """Gives environments ``first .. first + count - 1`` (the rows of the batches this
+        copy steps) generators keyed on their global index (:func:`environment_generators`)."""
+        self.generator = environment_generators(seed, first, count)
+
+    def _draw(self, sample, shape: torch.Size) -> torch.Tensor:
+        """``sample(shape)`` from the generator, or row by row from each environment's own."""
+        generator = self.generator
+        if generator is None or isinstance(generator, torch.Generator):
+            return sample(shape, generator=generator)
+        shape = torch.Size(shape)
+        rows = shape[:-1].numel()
+        if rows != len(generator):
+            raise ValueError(f"the mixture has {len(generator)} environment generators for a batch of {rows} "
+                             "environments; seed_environments with the batch's size")
+        return torch.stack([sample(shape[-1:], generator=g) for g in generator]).reshape(shape)
+
     def _uniform(self, shape: torch.Size) -> torch.Tensor:
-        return torch.rand(shape, generator=self.generator)
+        return self._draw(torch.rand, shape)
 
     def _state(self, tensordict: TensorDictBase, key, batch, dtype, is_init) -> torch.Tensor:
         value = tensordict.get(key, None)
@@ -222,7 +264,7 @@ class MixturePolicy(TensorDictModuleBase):
             expert_acts = self._uniform((*batch, 1)) < self.beta
         executed_expert = expert_action
         if bool((self.expert_noise > 0).any()):
-            noise = torch.randn(expert_action.shape, generator=self.generator) * self.expert_noise
+            noise = self._draw(torch.randn, expert_action.shape) * self.expert_noise
             executed_expert = torch.clamp(expert_action + noise, self.low, self.high)
         action = torch.where(expert_acts, executed_expert, learner_action)
         tensordict.set(keys.ACTION, action)

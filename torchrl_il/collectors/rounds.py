@@ -35,8 +35,8 @@ __all__ = [
     "MIXTURE_STREAM",
     "RoundContext",
     "RoundData",
+    "ENVIRONMENT_STREAM",
     "TRAINER_STREAM",
-    "WORKER_STREAM",
 ]
 
 # A round's random streams are seeded at fixed offsets from the round's seed, each
@@ -45,8 +45,10 @@ __all__ = [
 # the round's seed itself and up (one per episode).
 #: The mixture's coin and DART's noise on the executed expert action.
 MIXTURE_STREAM = 1
-#: The policy copies of collection workers (worker ``w`` adds ``w``).
-WORKER_STREAM = 2
+#: The mixture's per-environment generators in a batch of episodes: environment ``g``
+#: draws from one keyed on (the batch's first task seed plus this, ``g``), in this
+#: process or in the collection worker that steps it.
+ENVIRONMENT_STREAM = 2
 #: The trainer's minibatch draws.
 TRAINER_STREAM = 3
 #: Corrective labels: the draws of demonstration steps and of their perturbations.
@@ -106,8 +108,10 @@ class RoundContext:
         labels: the round's budget of expert labels.
         episode_steps: steps per episode (episodes are cut there).
         episodes: episodes per batch, ``labels // episode_steps`` (at least 1).
-        num_envs: environments stepped together in each process.
+        num_envs: environments stepped together (in all collection processes).
         workers: collection processes (0: this one).
+        collector: with ``workers``, the TorchRL collector they run under
+            (:data:`~torchrl_il.collectors.COLLECTORS`).
         envs: the run's :class:`~torchrl_il.envs.EnvPool`; in one process the
             round's environments come from it (the same episodes, without
             rebuilding them every round). ``None`` builds them for the round.
@@ -139,6 +143,7 @@ class RoundContext:
     episodes: int
     num_envs: int = 16
     workers: int = 0
+    collector: str = "multi_sync"
     envs: EnvPool | None = None
     last: bool = False
 
@@ -158,7 +163,9 @@ class RoundContext:
 
         The generators the policy keeps of its own (a diffusion learner's held noise)
         restart from the batch's seed (:data:`LEARNER_STREAM`), so a resumed round draws
-        what the killed one drew. With a ``labeller``, each visited state also gets the
+        what the killed one drew. A mixture draws each environment's coins and noise from
+        a generator of its own (:data:`ENVIRONMENT_STREAM`), so the batch is the same in
+        this process and over any number of workers. With a ``labeller``, each visited state also gets the
         expert's own chunk of labels from it (:class:`ChunkLabeller`), in this process
         only, where the environments' physics can be copied.
 
@@ -188,7 +195,8 @@ class RoundContext:
         with torch.no_grad():
             return collect_rollouts(
                 env, policy, self.episodes, episode_steps=self.episode_steps, seed=seed,
-                num_envs=self.num_envs, workers=self.workers, generator_seed=seed + WORKER_STREAM,
+                num_envs=self.num_envs, workers=self.workers, generator_seed=seed + ENVIRONMENT_STREAM,
+                collector=self.collector,
             )
 
     def held_out(self, policy: TensorDictModuleBase, episodes: int) -> TensorDictBase:

@@ -95,7 +95,8 @@ class BetaMixtureRollouts(LabellingStrategy):
         if self._mixture is None or self._mixture.learner is not context.learner:
             self._mixture = context.mixture(beta=beta, mode=self.mode)
         self._mixture.beta = beta
-        self._mixture.generator.manual_seed(context.seed + MIXTURE_STREAM)
+        # The round's stream; collection in rounds gives each environment its own from it.
+        self._mixture.generator = torch.Generator().manual_seed(context.seed + MIXTURE_STREAM)
         return self._mixture
 
     def _labeller_for(self, context: RoundContext, chunk: int) -> ChunkLabeller:

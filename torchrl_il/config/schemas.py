@@ -427,7 +427,14 @@ class AlgoConfig:
     ``rounds: 0`` trains once on ``data.num_demos`` full demonstrations for
     ``train.steps`` steps; ``rounds > 0`` collects expert demonstrations round by
     round on the same budget as the interactive algorithms. ``workers > 0``
-    collects in that many processes (``MultiSyncCollector``).
+    collects in that many processes, through the TorchRL collector ``collector``
+    names: ``multi_sync`` (``MultiSyncCollector``, worker processes of this one)
+    or ``distributed`` (``torchrl.collectors.distributed.DistributedCollector`` with its
+    ``mp`` launcher: worker processes joined by ``torch.distributed``). Whatever the
+    collector and the number of workers, a batch of episodes runs on the same
+    ``env.num_envs`` environments in all (split between the workers), each on its own
+    task seed and with its own mixture coins, so the aggregated dataset has the same
+    content as one collected in this process (``docs/cluster.md``).
     """
 
     name: str = "bc"
@@ -438,6 +445,7 @@ class AlgoConfig:
     warm_start: bool = True
     refit_normalizers: bool = False
     workers: int = 0
+    collector: str = "multi_sync"
 
     #: Whether the algorithm runs in rounds (``algo.rounds`` of at least 1).
     interactive = False
@@ -451,6 +459,9 @@ class AlgoConfig:
             raise ConfigError(f"unknown algo.name {node.name!r}; valid choices: {', '.join(ALGORITHMS)}")
         _at_least(node, "algo", {"rounds": 0, "labels_per_round": 1, "episode_steps": 1, "steps_per_round": 0,
                                  "workers": 0})
+        from torchrl_il.collectors import COLLECTORS
+
+        _one_of(node, "algo", {"collector": COLLECTORS})
         if cls.interactive and node.rounds < 1:
             raise ConfigError(f"algo.rounds must be at least 1 for algo={node.name}, got {node.rounds}")
 
@@ -738,6 +749,11 @@ class TrainConfig:
     lr_schedule: str = "auto"
     lr_final: float = 0.0
     progress: bool = True
+    #: where the learner trains (its parameters, its optimizer state, its minibatches):
+    #: ``auto`` (a GPU where one is present, else the CPU), ``cpu`` or ``cuda``. Collection
+    #: and evaluation stay on the CPU, with the trained weights copied there after each
+    #: round; checkpoints load on either device.
+    device: str = "auto"
     #: torch's intra-op threads for the run; 0 keeps torch's default (one per core).
     #: The networks here are small: a second thread costs more than it gives (a default
     #: DAgger run on 2 cores: 30.6 s with one, 40.3 s with two), parallel sweeps want one
@@ -746,12 +762,21 @@ class TrainConfig:
 
     @staticmethod
     def check(node: Any) -> None:
-        """Refuses counts out of range, a non-positive learning rate and an unknown precision."""
+        """Refuses counts out of range, a non-positive learning rate, an unknown precision and
+        ``device=cuda`` where torch sees no GPU."""
         _at_least(node, "train", {"steps": 0, "batch_size": 1, "val_every": 0, "eval_every": 0, "threads": 0,
                                   "grad_clip": 0})
         if not 0 < node.lr:
             raise ConfigError(f"train.lr must be positive, got {node.lr}")
-        _one_of(node, "train", {"matmul_precision": ("float32", "bfloat16"), "lr_schedule": ("auto", "constant", "cosine")})
+        from torchrl_il.trainers.device import DEVICES, resolve_device
+
+        _one_of(node, "train", {"matmul_precision": ("float32", "bfloat16"), "lr_schedule": ("auto", "constant", "cosine"),
+                                "device": DEVICES})
+        if node.get("device") is not None:
+            try:
+                resolve_device(node.device)
+            except ValueError as err:
+                raise ConfigError(str(err)) from None
         if not 0 <= node.lr_final <= 1:
             raise ConfigError(f"train.lr_final must be in [0, 1], got {node.lr_final}")
 

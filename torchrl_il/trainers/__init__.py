@@ -12,6 +12,7 @@ from torchrl_il.lazy import lazy_exports
 __getattr__, __dir__, __all__ = lazy_exports(__name__, {
     "bc": ("BCTrainer", "LR_SCHEDULES", "LossData", "make_replay_buffer", "resolve_lr_schedule"),
     "checkpoint": ("load_checkpoint", "save_checkpoint"),
+    "device": ("DEVICES", "on_host", "resolve_device"),
     "fast_paths": ("CompiledAdamStep", "matmul_precision"),
     "sac": ("SoftActorCritic", "make_sac_actor", "make_sac_qvalue"),
     "settings": ("SACSettings",),

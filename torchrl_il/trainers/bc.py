@@ -193,6 +193,13 @@ def make_replay_buffer(
     return buffer
 
 
+def _device_of(module: torch.nn.Module) -> torch.device:
+    """The device of ``module``'s first parameter or buffer (the host for one with neither)."""
+    for tensor in (*module.parameters(), *module.buffers()):
+        return tensor.device
+    return torch.device("cpu")
+
+
 class BCTrainer:
     """Trains a policy by minimizing a BC loss over minibatches of a replay buffer.
 
@@ -242,6 +249,11 @@ class BCTrainer:
         lr_final: the fraction of ``lr`` the cosine schedule ends at.
         progress: show a tqdm progress bar.
         loss_data: the loss's data hook; defaults to ``LossData.of(loss_module)``.
+        device: where the learner trains: the loss module (the policy in it) is moved
+            there before the optimizer is built, so its state lives there too, and every
+            minibatch is gathered from the buffer's storage (host memory) and moved there.
+            ``None`` trains where the loss module already is. Input normalizers are fitted
+            on the host, so a run's statistics are the same on any device.
         stop_on_request: when the run is asked to stop
             (:func:`~torchrl_il.runs.stop_requested`: SIGTERM or SIGUSR1), write the
             checkpoint at the end of the current gradient step and raise
@@ -282,6 +294,7 @@ class BCTrainer:
         progress: bool = True,
         loss_data: LossData | None = None,
         stop_on_request: bool = False,
+        device: torch.device | str | None = None,
     ) -> None:
         if stop_on_request and checkpoint_path is None:
             raise ValueError("stop_on_request needs a checkpoint_path to save the trainer's state to")
@@ -301,6 +314,10 @@ class BCTrainer:
             )
         if len(buffer) == 0:
             raise ValueError("the replay buffer is empty; extend it with the training transitions first")
+        if device is not None:
+            loss_module.to(device)
+        #: Where the learner trains and its minibatches go.
+        self.device = torch.device(device) if device is not None else _device_of(loss_module)
         self.loss_module = loss_module
         self.loss_data = loss_data if loss_data is not None else LossData.of(loss_module)
         self.buffer = buffer
@@ -317,7 +334,7 @@ class BCTrainer:
         self.refit_normalizers()
         if val_data is not None:
             val_data = self.loss_data.prepared(val_data)
-        self.val_data = val_data.select(*in_keys, strict=False) if val_data is not None else None
+        self.val_data = val_data.select(*in_keys, strict=False).to(self.device) if val_data is not None else None
         self.optimizer = torch.optim.Adam(loss_module.parameters(), lr=lr, fused=True)
         self.val_every = val_every
         self.eval_every = eval_every
@@ -340,7 +357,8 @@ class BCTrainer:
         batch_keys = [key for key in in_keys if key in stored.keys(True)]
         self._columns = [stored.get(key) for key in batch_keys]
         self._step = CompiledAdamStep(loss_module, self.optimizer, batch_keys, grad_clip=self.grad_clip,
-                                      compile=compile and self.sequence_length is None)
+                                      compile=compile and self.sequence_length is None,
+                                      device=None if self.device == torch.device("cpu") else self.device)
         self._param_names = self._step.param_names
         self._params = self._step.params
         # What follows each optimizer step: a module that keeps state of its own weights
@@ -389,11 +407,11 @@ class BCTrainer:
         """``[num_slices, sequence_length]`` slices, each inside one episode."""
         length = self.sequence_length
         if self.slice_from == "random":
-            return self.buffer.sample().reshape(self.num_slices, length)
+            return self.buffer.sample().reshape(self.num_slices, length).to(self.device)
         # Each slice is the first ``length`` steps of an episode drawn uniformly.
         pick = torch.randint(self._episode_starts.shape[0], (self.num_slices,), generator=self.generator)
         index = self._episode_starts[pick, None] + torch.arange(length)
-        return self.buffer.storage[index.reshape(-1)].reshape(self.num_slices, length)
+        return self.buffer.storage[index.reshape(-1)].reshape(self.num_slices, length).to(self.device)
 
     def _update(self) -> dict[str, torch.Tensor]:
         out = self._gradient_step()

@@ -187,6 +187,8 @@ class CompiledAdamStep:
         grad_clip: rescale the gradient to at most this global norm (0: never).
         compile: compile the whole step; ``False`` compiles nothing (only
             :meth:`loss_terms` is then used, eagerly).
+        device: where the minibatch goes once gathered (the loss module's device);
+            ``None`` leaves it on the columns' device.
 
     Example:
         >>> import torch
@@ -211,8 +213,10 @@ class CompiledAdamStep:
         *,
         grad_clip: float = 0.0,
         compile: bool = True,
+        device: torch.device | str | None = None,
     ) -> None:
         self.loss_module = loss_module
+        self.device = None if device is None else torch.device(device)
         self.optimizer = optimizer
         self.batch_keys = list(batch_keys)
         self.grad_clip = float(grad_clip)
@@ -243,6 +247,10 @@ class CompiledAdamStep:
         batch = TensorDict(batch_size=index.shape)
         for key, column in zip(self.batch_keys, columns):
             batch.set(key, column[index])
+        if self.device is not None:
+            # The storage stays in host memory (memory-mapped where the run keeps it on disk);
+            # only the drawn rows travel.
+            batch = batch.to(self.device, non_blocking=True)
         out = self.loss_module(batch)
         return summed_loss(out), dict(out.items())
 
