@@ -338,7 +338,12 @@ def test_dagger_mixture_collected_by_workers_gives_the_single_process_dataset(tm
     assert alone.shape == (300,)
     fraction = alone.get(keys.EXPERT_ACTED).float().mean().item()
     assert 0.3 < fraction < 0.7
-    for collector in ("multi_sync", "distributed"):
-        out = tmp_path / collector
-        run(_cfg(*mixed, "algo.workers=2", f"algo.collector={collector}"), out)
-        assert_same_transitions(_canonical(_dataset(out, 2)), alone)
+    run(_cfg(*mixed, "algo.workers=2", "algo.collector=multi_sync"), tmp_path / "multi_sync")
+    assert_same_transitions(_canonical(_dataset(tmp_path / "multi_sync", 2)), alone)
+    # The distributed collector's mp launcher, from the script as a user starts it.
+    env = {**os.environ, "OMP_NUM_THREADS": "1", "WANDB_MODE": "offline", "WANDB_SILENT": "true"}
+    cmd = [sys.executable, str(ROOT / "scripts" / "train.py"), *SMALL, *mixed, "algo.workers=2",
+           "algo.collector=distributed", f"hydra.run.dir={tmp_path / 'distributed'}"]
+    done = subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=600)
+    assert done.returncode == 0, done.stderr[-2000:]
+    assert_same_transitions(_canonical(_dataset(tmp_path / "distributed", 2)), alone)

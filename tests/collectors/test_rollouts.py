@@ -1,9 +1,13 @@
 """collect_rollouts on a task name, an environment or a factory; DAgger's mixture built once per learner."""
 
 import functools
+import subprocess
+import sys
+from pathlib import Path
 
 import pytest
 import torch
+from tensordict import TensorDict
 
 from torchrl_il import keys
 from torchrl_il.collectors import (
@@ -114,19 +118,37 @@ def test_each_environment_draws_from_its_own_generator():
         mixture(td.clone())
 
 
+_DISTRIBUTED = """
+import sys
+
+sys.path.insert(0, {tests!r})
+from test_rollouts import TASK, _beta_mixture
+
+from torchrl_il.collectors import collect_rollouts
+
+if __name__ == "__main__":
+    data = collect_rollouts(TASK, _beta_mixture(), 5, workers=2, collector="distributed", **{common!r})
+    data.memmap({out!r})
+"""
+
+
 @pytest.mark.slow
-def test_workers_and_collectors_collect_what_one_process_collects():
+def test_workers_and_collectors_collect_what_one_process_collects(tmp_path):
     """5 episodes on 3 environments (two back to back on two of them), beta 0.5 with DART's
     noise: one process, 2 MultiSyncCollector workers and 2 mp-launched DistributedCollector
     workers (one of them with a spare environment) give the same transitions: the same
     episodes, steps and coins exactly, the same values up to the rounding of the learner's
-    matrix products, which BLAS picks by the number of rows (3 here, 2 in a worker)."""
-    mixture = _beta_mixture()
+    matrix products, which BLAS picks by the number of rows (3 here, 2 in a worker).
+
+    The distributed collection runs in a fresh interpreter, as a run starts it (its mp
+    launcher spawns workers that pytest's captured file descriptors would follow)."""
     common = dict(episode_steps=30, seed=11, num_envs=3, generator_seed=4)
-    alone = collect_rollouts(TASK, mixture, 5, **common)
+    alone = collect_rollouts(TASK, _beta_mixture(), 5, **common)
     assert alone.shape == (150,)
-    acted = alone.get(keys.EXPERT_ACTED).float().mean().item()
-    assert 0.3 < acted < 0.7
-    for collector in COLLECTORS:
-        spread = collect_rollouts(TASK, mixture, 5, workers=2, collector=collector, **common)
-        assert_same_transitions(spread, alone)
+    assert 0.3 < alone.get(keys.EXPERT_ACTED).float().mean().item() < 0.7
+    assert_same_transitions(collect_rollouts(TASK, _beta_mixture(), 5, workers=2, **common), alone)
+    script, out = tmp_path / "distributed.py", tmp_path / "distributed"
+    script.write_text(_DISTRIBUTED.format(tests=str(Path(__file__).parent), common=common, out=str(out)))
+    done = subprocess.run([sys.executable, str(script)], capture_output=True, text=True, timeout=600)
+    assert done.returncode == 0, done.stderr[-2000:]
+    assert_same_transitions(TensorDict.load_memmap(out), alone)

@@ -25,7 +25,7 @@ def _trainer(device, *, sequence=False):
 def _devices_after_training(device):
     policy, loss, trainer = _trainer(device)
     batches = []
-    loss.register_forward_pre_hook(lambda module, args: batches.append(args[0].device))
+    loss.register_forward_pre_hook(lambda module, args: batches.append(args[0].get("observation").device))
     metrics = trainer.train(20)
     states = [t for state in trainer.optimizer.state.values() for t in state.values() if torch.is_tensor(t)]
     return policy, trainer, metrics, batches, states

@@ -185,6 +185,18 @@ class MixturePolicy(TensorDictModuleBase):
             )
         )
 
+    def __getstate__(self) -> dict:
+        # The learner's mode function is a closure: a worker process rebuilds it (a
+        # DistributedCollector's mp launcher pickles the policy factory as it stands).
+        state = self.__dict__.copy()
+        state["_direct"] = None
+        return state
+
+    def __setstate__(self, state: dict) -> None:
+        self.__dict__.update(state)
+        if self._interaction == InteractionType.DETERMINISTIC:
+            self._direct = deterministic_action_fn(self.learner)
+
     @property
     def draws_random(self) -> bool:
         """Whether a step draws random numbers (the coin, DART's noise, a sampling learner, or a
