@@ -183,9 +183,9 @@ def path_rates(episodes: int, episode_steps: int, workers: int, num_envs: int, r
 
     policy = make_mixture()
     paths = {"in this process (Collector), the baseline": {"workers": 0},
-             f"multi_sync (MultiSyncCollector, {workers} workers)": {"workers": workers, "collector": "multi_sync"},
              f"distributed (DistributedCollector mp, {workers} workers)": {"workers": workers,
-                                                                          "collector": "distributed"}}
+                                                                          "collector": "distributed"},
+             f"multi_sync (MultiSyncCollector, {workers} workers)": {"workers": workers, "collector": "multi_sync"}}
     rates, datasets = {}, {}
     for name, options in paths.items():
         best = 0.0

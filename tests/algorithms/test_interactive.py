@@ -331,7 +331,7 @@ def test_dagger_mixture_collected_by_workers_gives_the_single_process_dataset(tm
     2 MultiSyncCollector workers and 2 mp-launched DistributedCollector workers aggregate what
     one process does (exactly in episodes, steps, coins and sources; values up to the
     rounding of the learner's matrix products, which BLAS picks by the number of rows)."""
-    mixed = ["env=cartpole_swingup", "algo=dagger", "algo.beta_schedule=constant", "algo.beta_schedule.beta=0.5",
+    mixed = ["env=cartpole_swingup", "algo=dagger", "algo/beta_schedule=constant", "algo.beta_schedule.beta=0.5",
              "algo.rounds=2", "algo.labels_per_round=150", "env.num_envs=2", "algo.steps_per_round=20"]
     run(_cfg(*mixed), tmp_path / "alone")
     alone = _canonical(_dataset(tmp_path / "alone", 2))
