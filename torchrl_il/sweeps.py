@@ -71,7 +71,7 @@ IGNORED_KEYS = ("logger", "train.progress", "train.threads")
 #: budget keys an algorithm that resumes may raise on a finished run: it continues from its saved state
 BUDGET_KEYS = ("algo.rounds", "algo.env_steps")
 #: the saved state from which interactive runs (rounds) and GAIL runs (checkpoint) resume
-RESUMABLE_STATE = ("interactive/state.pt", "gail/checkpoint.pt")
+RESUMABLE_STATE = ("interactive/state.pt", "gail/checkpoint.pt", "airl/checkpoint.pt", "sqil/checkpoint.pt")
 #: the job statuses a sweep's summary counts
 _COUNTED = ("finished", "skipped", "resumed", "failed", "missing")
 

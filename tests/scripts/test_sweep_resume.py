@@ -180,9 +180,10 @@ def test_a_folder_with_another_configs_results_is_refused(tmp_path):
 
 
 def test_resumable_state_is_where_the_algorithms_keep_it():
-    from torchrl_il.algorithms.gail import STATE_DIR
+    from torchrl_il.config.schemas import OFF_POLICY_ALGOS
     from torchrl_il.trainers.sac import CHECKPOINT_FILE
     from torchrl_il.data.aggregation import STATE_FILE
     from torchrl_il.sweeps import RESUMABLE_STATE
 
-    assert set(RESUMABLE_STATE) == {f"interactive/{STATE_FILE}", f"{STATE_DIR}/{CHECKPOINT_FILE}"}
+    # An off-policy run (gail, airl, sqil) keeps its checkpoint in a folder named after the algorithm.
+    assert set(RESUMABLE_STATE) == {f"interactive/{STATE_FILE}", *(f"{name}/{CHECKPOINT_FILE}" for name in OFF_POLICY_ALGOS)}

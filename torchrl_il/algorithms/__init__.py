@@ -1,5 +1,6 @@
 """Algorithms: each a Hydra ``algo`` choice that turns expert access into a policy."""
 
+from torchrl_il.algorithms.airl import run_airl
 from torchrl_il.algorithms.behavioral_cloning import get_demonstrations, run_bc
 from torchrl_il.algorithms.context import RunContext
 from torchrl_il.algorithms.corrective import run_bc_corrective
@@ -10,9 +11,11 @@ from torchrl_il.algorithms.gail import run_gail
 from torchrl_il.algorithms.hg_dagger import run_hg_dagger
 from torchrl_il.algorithms.interactive import InteractiveRun, run_interactive
 from torchrl_il.algorithms.result import AlgorithmResult
+from torchrl_il.algorithms.sqil import run_sqil
 
 #: name -> ``algorithm(ctx) -> AlgorithmResult``.
 ALGORITHMS = {
+    "airl": run_airl,
     "bc": run_bc,
     "bc_corrective": run_bc_corrective,
     "dagger": run_dagger,
@@ -21,6 +24,7 @@ ALGORITHMS = {
     "gail": run_gail,
     "hg_dagger": run_hg_dagger,
     "hg_dagger_ensemble": run_hg_dagger,
+    "sqil": run_sqil,
 }
 
 __all__ = [
@@ -29,6 +33,7 @@ __all__ = [
     "InteractiveRun",
     "RunContext",
     "get_demonstrations",
+    "run_airl",
     "run_bc",
     "run_bc_corrective",
     "run_dagger",
@@ -37,4 +42,5 @@ __all__ = [
     "run_gail",
     "run_hg_dagger",
     "run_interactive",
+    "run_sqil",
 ]

@@ -35,7 +35,12 @@ __all__ = [
     "DAggerConfig",
     "DARTConfig",
     "HGDAggerConfig",
+    "AIRLConfig",
+    "AdversarialConfig",
     "GAILConfig",
+    "OFF_POLICY_ALGOS",
+    "OffPolicyConfig",
+    "SQILConfig",
     "Config",
     "DataConfig",
     "DeterministicPolicyConfig",
@@ -636,19 +641,23 @@ class EnsembleDAggerConfig(AlgoConfig):
         _one_of(node, "algo", {"gate": ("ensemble_dagger",)})
 
 
+#: the algorithms that train a SAC learner on a reward made of the demonstrations
+OFF_POLICY_ALGOS = ("gail", "airl", "sqil")
+
+
 @dataclass
-class GAILConfig(AlgoConfig):
-    """``gail``: a discriminator between expert and learner transitions, SAC on its log-odds.
+class OffPolicyConfig(AlgoConfig):
+    """What ``gail``, ``airl`` and ``sqil`` share: a SAC learner on a reward made of the demonstrations.
 
     The learner runs ``env_steps`` environment steps (summed over ``env.num_envs``
     environments), the first ``init_random_steps`` with uniform random actions, with
-    ``updates_per_frame`` SAC updates per step after them, and one discriminator update
-    (``GAILLoss``, gradient penalty weight ``grad_penalty``) every ``disc_every`` steps.
-    ``bc_steps > 0`` first trains the actor by BC on the same demonstrations. The actor is
-    the ``policy`` (``gaussian``); the critics are ``critic_num_cells`` MLPs.
+    ``updates_per_frame`` SAC updates per step after them; ``compile`` runs each update
+    as one compiled graph (``false``: TorchRL's ``SACLoss``, eagerly). ``bc_steps > 0``
+    first trains the actor by BC on the same demonstrations. The actor is the ``policy``
+    (``gaussian``); the critics are ``critic_num_cells`` MLPs.
     """
 
-    name: str = "gail"
+    name: str = MISSING
     env_steps: int = 100_000
     init_random_steps: int = 5_000
     frames_per_batch: int = 128
@@ -659,11 +668,7 @@ class GAILConfig(AlgoConfig):
     gamma: float = 0.99
     tau: float = 0.005
     alpha_init: float = 0.1
-    disc_num_cells: list[int] = field(default_factory=lambda: [256, 256])
-    disc_lr: float = 3e-4
-    disc_every: int = 8
-    grad_penalty: float = 1.0
-    reward_clip: float = 10.0
+    compile: bool = True
     bc_steps: int = 0
     eval_every: int = 10_000
     checkpoint_every: int = 10_000
@@ -671,8 +676,57 @@ class GAILConfig(AlgoConfig):
     @classmethod
     def check(cls, node: Any) -> None:
         super().check(node)
-        _at_least(node, "algo", {"env_steps": 1, "frames_per_batch": 1, "disc_every": 1, "eval_every": 1,
-                                 "init_random_steps": 0, "bc_steps": 0, "grad_penalty": 0, "checkpoint_every": 0})
+        _at_least(node, "algo", {"env_steps": 1, "frames_per_batch": 1, "eval_every": 1,
+                                 "init_random_steps": 0, "bc_steps": 0, "checkpoint_every": 0})
+
+
+@dataclass
+class AdversarialConfig(OffPolicyConfig):
+    """``gail`` and ``airl``: one discriminator update every ``disc_every`` steps, with the
+    gradient penalty on its logits (weight ``grad_penalty``), the reward clipped to
+    ``[-reward_clip, reward_clip]``."""
+
+    disc_num_cells: list[int] = field(default_factory=lambda: [256, 256])
+    disc_lr: float = 3e-4
+    disc_every: int = 8
+    grad_penalty: float = 1.0
+    reward_clip: float = 10.0
+
+    @classmethod
+    def check(cls, node: Any) -> None:
+        super().check(node)
+        _at_least(node, "algo", {"disc_every": 1, "grad_penalty": 0})
+
+
+@dataclass
+class GAILConfig(AdversarialConfig):
+    """``gail``: a discriminator ``D(s, a)`` between expert and learner transitions
+    (``GAILLoss``), SAC on its log-odds."""
+
+    name: str = "gail"
+
+
+@dataclass
+class AIRLConfig(AdversarialConfig):
+    """``airl`` (Fu et al., 2018): ``f = g(s) + gamma h(s') - h(s)``, ``D = exp(f) / (exp(f) + pi(a|s))``,
+    SAC on ``log D - log(1 - D) = f - log pi(a|s)``."""
+
+    name: str = "airl"
+
+
+@dataclass
+class SQILConfig(OffPolicyConfig):
+    """``sqil`` (Reddy et al., 2020): demonstrations with reward 1, the learner's transitions
+    with reward 0, each batch ``demo_fraction`` demonstrations."""
+
+    name: str = "sqil"
+    demo_fraction: float = 0.5
+
+    @classmethod
+    def check(cls, node: Any) -> None:
+        super().check(node)
+        if not 0.0 < node.demo_fraction < 1.0:
+            raise ConfigError(f"algo.demo_fraction must be in (0, 1), got {node.demo_fraction}")
 
 
 @dataclass
@@ -863,6 +917,8 @@ def register_configs() -> None:
         ("schema_algo_hg_dagger", HGDAggerConfig),
         ("schema_algo_ensemble_dagger", EnsembleDAggerConfig),
         ("schema_algo_gail", GAILConfig),
+        ("schema_algo_airl", AIRLConfig),
+        ("schema_algo_sqil", SQILConfig),
         ("schema_logger", LoggerConfig),
     ):
         cs.store(name=name, node=node)

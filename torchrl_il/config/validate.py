@@ -16,6 +16,7 @@ from omegaconf import DictConfig, OmegaConf
 from omegaconf.errors import OmegaConfBaseException
 from yaml import YAMLError
 
+from torchrl_il.config.schemas import OFF_POLICY_ALGOS
 from torchrl_il.instantiate import ConfigError, find_targets, resolve_target
 
 __all__ = ["ALLOWED_TARGETS", "check_beta_schedule_target", "check_policy_target", "read_run_config", "validate"]
@@ -158,7 +159,7 @@ def _check_batch_size(cfg: DictConfig) -> None:
 def _warn_untrained(cfg: DictConfig) -> None:
     algo = OmegaConf.select(cfg, "algo.name")
     rounds = OmegaConf.select(cfg, "algo.rounds", default=0) or 0
-    if algo == "gail":
+    if algo in OFF_POLICY_ALGOS:
         return
     if algo == "bc" and rounds == 0 and OmegaConf.select(cfg, "train.steps") == 0:
         log.warning("train.steps=0: the policy is not trained; it is evaluated and saved as initialized")
@@ -203,14 +204,14 @@ def _check_across_groups(cfg: DictConfig) -> None:
         raise ConfigError(f"policy.chunk={chunk} needs the steps that follow each labelled state, and "
                           "algo=bc_corrective labels perturbed states that no trajectory continues; use "
                           "policy.chunk=1")
-    if chunk > 1 and cfg.algo.name == "gail":
-        raise ConfigError(f"policy.chunk={chunk} is not available with algo=gail (its actor is a one-step "
+    if chunk > 1 and cfg.algo.name in OFF_POLICY_ALGOS:
+        raise ConfigError(f"policy.chunk={chunk} is not available with algo={cfg.algo.name} (its actor is a one-step "
                           "Gaussian); use policy.chunk=1")
     if chunk > 1 and cfg.algo.name == "dagger" and (OmegaConf.select(cfg, "algo.workers") or 0) > 0:
         raise ConfigError(f"policy.chunk={chunk} with algo=dagger labels each state with the expert's own "
                           "rollout from a copy of its environment, made in the collecting process; use "
                           "algo.workers=0")
-    if cfg.algo.name == "gail" and cfg.algo.frames_per_batch % cfg.env.num_envs:
+    if cfg.algo.name in OFF_POLICY_ALGOS and cfg.algo.frames_per_batch % cfg.env.num_envs:
         raise ConfigError(f"algo.frames_per_batch ({cfg.algo.frames_per_batch}) must be a multiple of "
                           f"env.num_envs ({cfg.env.num_envs})")
 

@@ -1,6 +1,7 @@
 """Loss modules: what each policy family is trained to minimize, and the learner a run trains."""
 
 from torchrl_il.objectives.act import ACTLoss
+from torchrl_il.objectives.adversarial import logit_gradient_penalty
 from torchrl_il.objectives.autoregressive import AutoregressiveLoss
 from torchrl_il.objectives.backbone import BackboneLoss
 from torchrl_il.objectives.bc import BehaviorCloningLoss, shrink_into_bounds
@@ -34,6 +35,7 @@ __all__ = [
     "build_learner",
     "chunk_targets",
     "loss_options",
+    "logit_gradient_penalty",
     "make_loss",
     "shrink_into_bounds",
     "svgd_direction",

@@ -10,6 +10,9 @@ stands in for, and is tested against it (``tests/trainers/test_fast_paths.py``):
   ``torch.func.grad`` and the update), equal to ``loss.backward()`` followed by
   ``torch.optim.Adam.step`` and written into that optimizer's own state tensors, so that
   a checkpoint is the same ``torch.optim.Adam`` state either way.
+- :class:`~torchrl_il.trainers.sac_step.CompiledSACStep`: the whole SAC update (both
+  critics, the actor, the temperature, Adam and the target networks) as one graph, equal
+  to ``SACLoss`` with ``torch.optim.Adam`` and ``SoftUpdate``, in its own module.
 - :func:`tanh_normal_log_prob`: the closed form of
   ``torchrl.modules.TanhNormal(loc, scale, low=..., high=...).log_prob``, used by
   :class:`~torchrl_il.objectives.BehaviorCloningLoss` for a plain ``params -> TanhNormal``
@@ -44,6 +47,7 @@ from torchrl_il.policies.mode_function import deterministic_action_fn
 __all__ = [
     "CompiledAdamStep",
     "LossParameterHolder",
+    "adam_state_tensors",
     "adam_update_",
     "deterministic_action_fn",
     "is_plain_adam",
@@ -147,6 +151,37 @@ def adam_update_(
         bias_correction2 = 1 - beta2**step
         denom = exp_avg_sq.sqrt() / bias_correction2.sqrt() + eps
         param.sub_(lr / bias_correction1 * exp_avg / denom)
+
+
+def adam_state_tensors(
+    optimizer: torch.optim.Optimizer,
+    params: Sequence[torch.Tensor],
+    cached: tuple[list[torch.Tensor], ...] | None = None,
+) -> tuple[list[torch.Tensor], ...]:
+    """``params`` (detached aliases) and ``optimizer``'s ``exp_avg``, ``exp_avg_sq`` and ``step``
+    tensors of each, created as ``torch.optim.Adam`` creates them on its first step.
+
+    ``cached`` (what an earlier call returned) is returned as it is unless the optimizer's
+    state was replaced since (a checkpoint load), so that a compiled step reads the
+    optimizer's own tensors.
+    """
+    state = optimizer.state
+    first = state.get(params[0]) if params else None
+    if cached is not None and first is not None and first["exp_avg"] is cached[1][0]:
+        return cached
+    for param in params:
+        if not state[param]:
+            state[param] = {
+                "step": torch.tensor(0.0),
+                "exp_avg": torch.zeros_like(param, memory_format=torch.preserve_format),
+                "exp_avg_sq": torch.zeros_like(param, memory_format=torch.preserve_format),
+            }
+    return (
+        [param.detach() for param in params],
+        [state[param]["exp_avg"] for param in params],
+        [state[param]["exp_avg_sq"] for param in params],
+        [state[param]["step"] for param in params],
+    )
 
 
 def persistent_compile_cache() -> None:
@@ -278,28 +313,8 @@ class CompiledAdamStep:
         return out
 
     def adam_state(self) -> tuple[list[torch.Tensor], ...]:
-        """The parameters (detached aliases) and Adam's state tensors, created as Adam would.
-
-        Cached: rebuilt only when the optimizer's state was replaced (a checkpoint load).
-        """
-        cached = self._adam_cache
-        state = self.optimizer.state
-        first = state.get(self.params[0]) if self.params else None
-        if cached is not None and first is not None and first["exp_avg"] is cached[1][0]:
-            return cached
-        for param in self.params:
-            if not state[param]:
-                state[param] = {
-                    "step": torch.tensor(0.0),
-                    "exp_avg": torch.zeros_like(param, memory_format=torch.preserve_format),
-                    "exp_avg_sq": torch.zeros_like(param, memory_format=torch.preserve_format),
-                }
-        self._adam_cache = (
-            [param.detach() for param in self.params],
-            [state[param]["exp_avg"] for param in self.params],
-            [state[param]["exp_avg_sq"] for param in self.params],
-            [state[param]["step"] for param in self.params],
-        )
+        """The parameters (detached aliases) and Adam's state tensors (:func:`adam_state_tensors`)."""
+        self._adam_cache = adam_state_tensors(self.optimizer, self.params, self._adam_cache)
         return self._adam_cache
 
     def fused(self, index: torch.Tensor, columns: list[torch.Tensor]) -> dict[str, torch.Tensor] | None:

@@ -57,6 +57,7 @@ from torchrl_il.data.tensor_files import (
 from torchrl_il.io import CheckpointError, atomic_write_json
 from torchrl_il.loggers import MetricLogger
 from torchrl_il.runs import DivergenceError, RunStopped, nonfinite_value, stop_requested
+from torchrl_il.trainers.sac_step import CompiledSACStep, sac_step_unsupported
 from torchrl_il.trainers.settings import SACSettings
 from torchrl_il.trainers.checkpoint import (
     find_companion,
@@ -185,6 +186,14 @@ class SoftActorCritic:
         )
         self._replay = ReplayBufferTrainer(self.buffer)
         self._update_targets = TargetNetUpdaterHook(self.target_updater)
+        #: the whole update as one compiled graph (settings.compile), or ``None``: the eager update
+        self.compiled_step: CompiledSACStep | None = None
+        if s.compile:
+            reason = sac_step_unsupported(self.loss, self.optimizer, self.target_updater)
+            if reason is None:
+                self.compiled_step = CompiledSACStep(self.loss, self.optimizer, self.target_updater)
+            else:
+                log.info("SAC updates eagerly: %s", reason)
         self._evaluate = evaluate or self._default_evaluate
         self.steps = 0
         self.updates = 0
@@ -381,28 +390,42 @@ class SoftActorCritic:
     def after_collect(self, batch) -> None:
         """Called with each collected batch once it is in the buffer."""
 
+    def sample_batch(self):
+        """The batch of one SAC update: a replay sample, relabelled (:meth:`relabel`)."""
+        return self.relabel(self._replay.sample(None))
+
+    def _diverged(self, what: str) -> DivergenceError:
+        return DivergenceError(f"training diverged at SAC update {self.updates + 1}: {what} "
+                               f"(the learning rate {self.settings.lr} may be too high)")
+
     def _update(self) -> dict[str, torch.Tensor]:
-        batch = self.relabel(self._replay.sample(None))
-        losses = self.loss(batch)
+        batch = self.sample_batch()
         terms = ("loss_actor", "loss_qvalue", "loss_alpha")
+        if self.compiled_step is not None:
+            out = self.compiled_step(batch)
+            if out is None:  # it could not compile: eager from now on
+                self.compiled_step = None
+            else:
+                # The step wrote nothing where a loss or a gradient was not finite.
+                if not bool(out["finite"]):
+                    bad = next((k for k in terms if not bool(torch.isfinite(out[k]))), None)
+                    raise self._diverged("a gradient is not finite" if bad is None
+                                         else f"{bad} is {nonfinite_value(out[bad].item())}")
+                self.updates += 1
+                return out
+        losses = self.loss(batch)
         total = losses["loss_actor"] + losses["loss_qvalue"] + losses["loss_alpha"]
         # Checked before the step, so that a diverged update leaves the weights as they were.
         if not bool(torch.isfinite(total)):
             bad = next((k for k in terms if not bool(torch.isfinite(losses[k]))), "the summed loss")
             value = losses[bad].item() if bad in terms else total.item()
-            raise DivergenceError(
-                f"training diverged at SAC update {self.updates + 1}: {bad} is {nonfinite_value(value)} "
-                f"(the learning rate {self.settings.lr} may be too high)"
-            )
+            raise self._diverged(f"{bad} is {nonfinite_value(value)}")
         self.optimizer.zero_grad(set_to_none=True)
         total.backward()
         grads = [param.grad for group in self.optimizer.param_groups for param in group["params"]
                  if param.grad is not None]
         if not bool(torch.isfinite(torch.nn.utils.get_total_norm(grads, foreach=True))):
-            raise DivergenceError(
-                f"training diverged at SAC update {self.updates + 1}: a gradient is not finite "
-                f"(the learning rate {self.settings.lr} may be too high)"
-            )
+            raise self._diverged("a gradient is not finite")
         self.optimizer.step()
         self._update_targets()
         self.updates += 1
