@@ -24,6 +24,7 @@ Usage:
 from __future__ import annotations
 
 import argparse
+import logging
 import math
 import statistics
 import tempfile
@@ -136,6 +137,7 @@ def main() -> None:
     parser.add_argument("--block", type=int, default=100, help="updates per timed block")
     parser.add_argument("--warmup", type=int, default=20)
     args = parser.parse_args()
+    logging.getLogger("torchrl").setLevel(logging.WARNING)  # quiet: no storage-initialised lines
     if args.threads is not None:
         torch.set_num_threads(args.threads)
     torch.manual_seed(0)

@@ -228,7 +228,7 @@ GAIL = ["env=pendulum_swingup", "algo=gail", "algo.env_steps=64", "algo.init_ran
         "algo.frames_per_batch=32", "algo.eval_every=64", "algo.checkpoint_every=64", "env.num_envs=2",
         "data.num_demos=1", "data.val_episodes=1", "eval.episodes=1", "eval.sample=false",
         "train.batch_size=16", "policy.num_cells=[16,16]", "algo.critic_num_cells=[16,16]",
-        "algo.disc_num_cells=[16,16]", "algo.buffer_size=200"]
+        "algo.disc_num_cells=[16,16]", "algo.buffer_size=200", "algo.compile=false"]
 
 
 @pytest.mark.slow

@@ -16,7 +16,8 @@ from torchrl_il.loggers import MetricLogger
 
 register_configs()
 SETTINGS = SACSettings(total_steps=64, init_random_steps=64, num_envs=2, frames_per_batch=32, batch_size=128,
-                       num_cells=[32, 32], eval_every=0, checkpoint_every=0, progress=False)
+                       num_cells=[32, 32], eval_every=0, checkpoint_every=0, progress=False,
+                       compile=False)
 
 
 def _toy_trainer(tmp_path, grad_penalty=1.0):
@@ -62,7 +63,8 @@ SMALL = ["env=pendulum_swingup", "algo=gail", "algo.env_steps=256", "algo.init_r
          "algo.frames_per_batch=32", "algo.eval_every=128", "algo.checkpoint_every=128", "env.num_envs=2",
          "data.num_demos=1", "data.val_episodes=1", "eval.episodes=2", "eval.sample=false", "logger=none",
          "train.progress=false", "train.batch_size=32", "policy.num_cells=[32,32]",
-         "algo.critic_num_cells=[32,32]", "algo.disc_num_cells=[32,32]", "algo.buffer_size=1000"]
+         "algo.critic_num_cells=[32,32]", "algo.disc_num_cells=[32,32]", "algo.buffer_size=1000",
+         "algo.compile=false"]
 
 
 def _cfg(*overrides):

@@ -33,7 +33,7 @@ SMALL = ["env=pendulum_swingup", f"algo.env_steps={BUDGET}", "algo.init_random_s
          "algo.frames_per_batch=32", f"algo.eval_every={EVERY}", f"algo.checkpoint_every={EVERY}", "env.num_envs=2",
          "data.num_demos=1", "data.val_episodes=1", "eval.episodes=1", "eval.sample=false", "logger=none",
          "train.progress=false", "train.batch_size=32", "policy.num_cells=[32,32]",
-         "algo.critic_num_cells=[32,32]", "algo.buffer_size=2000"]
+         "algo.critic_num_cells=[32,32]", "algo.buffer_size=2000", "algo.compile=false"]
 
 
 def _overrides(algo: str) -> list[str]:

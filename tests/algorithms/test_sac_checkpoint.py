@@ -16,7 +16,8 @@ from torchrl_il.io import CheckpointError
 from torchrl_il.loggers import MetricLogger
 
 SETTINGS = SACSettings(total_steps=96, init_random_steps=32, num_envs=2, frames_per_batch=32, batch_size=16,
-                       num_cells=[16, 16], buffer_size=80, eval_every=0, checkpoint_every=0, progress=False)
+                       num_cells=[16, 16], buffer_size=80, eval_every=0, checkpoint_every=0, progress=False,
+                       compile=False)
 
 
 def _trained(tmp_path, name="run"):

@@ -72,7 +72,7 @@ SMALL = ["env=cartpole_swingup", "algo=sqil", "algo.env_steps=256", "algo.init_r
          "algo.frames_per_batch=32", "algo.eval_every=128", "algo.checkpoint_every=128", "env.num_envs=2",
          "data.num_demos=1", "data.val_episodes=1", "eval.episodes=1", "eval.sample=false", "logger=none",
          "train.progress=false", "train.batch_size=32", "policy.num_cells=[32,32]",
-         "algo.critic_num_cells=[32,32]", "algo.buffer_size=1000"]
+         "algo.critic_num_cells=[32,32]", "algo.buffer_size=1000", "algo.compile=false"]
 
 
 def _cfg(*overrides):

@@ -19,7 +19,7 @@ from torchrl_il.loggers import MetricLogger
 
 CONF = str(Path(__file__).parents[2] / "conf")
 TINY = dict(init_random_steps=64, num_envs=2, frames_per_batch=32, batch_size=32, num_cells=[32, 32],
-            eval_every=100, eval_episodes=1, checkpoint_every=0, progress=False)
+            eval_every=100, eval_episodes=1, checkpoint_every=0, progress=False, compile=False)
 
 
 def _cfg(run_dir, *overrides):
@@ -29,7 +29,7 @@ def _cfg(run_dir, *overrides):
             "env=pendulum_swingup", "logger=none", f"run_dir={run_dir}", "sac.total_steps=200",
             "sac.init_random_steps=64", "sac.num_envs=2", "sac.frames_per_batch=32", "sac.batch_size=32",
             "sac.num_cells=[32,32]", "sac.eval_every=100", "sac.eval_episodes=1", "sac.progress=false",
-            "sac.checkpoint_every=0", "final_episodes=2", "check_steps=20", "check_episodes=2", *overrides,
+            "sac.checkpoint_every=0", "sac.compile=false", "final_episodes=2", "check_steps=20", "check_episodes=2", *overrides,
         ])
 
 

@@ -110,3 +110,20 @@ def test_unsupported_forms_are_named():
     assert sac_step_unsupported(loss, sgd, updater) == "the optimizer is not plain torch.optim.Adam"
     with pytest.raises(ValueError, match="CompiledSACStep cannot compute this update: the optimizer"):
         CompiledSACStep(loss, sgd, updater)
+
+
+@pytest.mark.slow
+def test_the_trainer_updates_through_the_compiled_step_by_default(tmp_path):
+    from torchrl_il.loggers import MetricLogger
+    from torchrl_il.trainers import SACSettings, SoftActorCritic
+
+    settings = SACSettings(total_steps=96, init_random_steps=32, num_envs=2, frames_per_batch=32, batch_size=32,
+                           num_cells=[32, 32], eval_every=0, checkpoint_every=0, progress=False)
+    assert settings.compile
+    trainer = SoftActorCritic("pendulum_swingup", settings, tmp_path, MetricLogger(None))
+    before = {k: v.clone() for k, v in trainer.loss.state_dict().items()}
+    assert trainer.train()["updates"] == 96 - 32
+    assert trainer.compiled_step is not None and trainer.compiled_step._compiled_once  # no eager fallback
+    after = trainer.loss.state_dict()
+    assert all(not torch.equal(after[k], before[k]) for k in before if k.startswith("qvalue_network_params"))
+    assert int(next(iter(trainer.optimizer.state.values()))["step"]) == 96 - 32

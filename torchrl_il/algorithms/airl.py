@@ -25,7 +25,7 @@ from torch.nn import functional as F
 
 from torchrl_il import keys
 from torchrl_il.algorithms.context import RunContext
-from torchrl_il.algorithms.off_policy import AdversarialSAC, run_off_policy, sac_settings
+from torchrl_il.algorithms.off_policy import AdversarialSAC, adversarial_options, run_off_policy
 from torchrl_il.algorithms.result import AlgorithmResult
 from torchrl_il.envs import action_bounds
 from torchrl_il.objectives import shrink_into_bounds
@@ -139,14 +139,4 @@ class AIRLTrainer(AdversarialSAC):
 
 def run_airl(ctx: RunContext) -> AlgorithmResult:
     """Demonstrations, then SAC on AIRL's reward; resumes a run found in its directory."""
-    algo = ctx.cfg.algo
-
-    def make_trainer(ctx, state_dir, demos, actor):
-        return AIRLTrainer(
-            ctx.cfg.env.name, sac_settings(ctx.cfg), state_dir, ctx.logger, demonstrations=demos,
-            seed=ctx.cfg.seed, evaluate=ctx.evaluate, actor=actor, disc_num_cells=tuple(algo.disc_num_cells),
-            disc_lr=algo.disc_lr, disc_every=algo.disc_every, grad_penalty=algo.grad_penalty,
-            reward_clip=algo.reward_clip,
-        )
-
-    return run_off_policy(ctx, make_trainer, settings=("grad_penalty",))
+    return run_off_policy(ctx, AIRLTrainer, adversarial_options(ctx.cfg.algo), settings=("grad_penalty",))

@@ -42,7 +42,7 @@ from torchrl_il.trainers import BCTrainer, SACSettings, SoftActorCritic, make_re
 from torchrl_il.trainers.checkpoint import none_to_nan
 from torchrl_il.trainers.sac import CHECKPOINT_FILE
 
-__all__ = ["AdversarialSAC", "ImitationSAC", "run_off_policy", "sac_settings"]
+__all__ = ["AdversarialSAC", "ImitationSAC", "adversarial_options", "run_off_policy", "sac_settings"]
 
 log = logging.getLogger(__name__)
 
@@ -254,16 +254,21 @@ def _bc_pretrain(ctx: RunContext, loss, demos, steps: int) -> None:
     trainer.train(steps)
 
 
-#: ``make_trainer(ctx, state_dir, demonstrations, actor) -> ImitationSAC``
-TrainerFactory = Callable[[RunContext, Path, TensorDictBase, ProbabilisticActor], ImitationSAC]
+def adversarial_options(algo) -> dict:
+    """The discriminator's options of an ``algo`` node (``gail``, ``airl``), as the trainers take them."""
+    return {"disc_num_cells": tuple(algo.disc_num_cells), "disc_lr": algo.disc_lr, "disc_every": algo.disc_every,
+            "grad_penalty": algo.grad_penalty, "reward_clip": algo.reward_clip}
 
 
-def run_off_policy(ctx: RunContext, make_trainer: TrainerFactory, *, settings: tuple[str, ...] = ()) -> AlgorithmResult:
+def run_off_policy(ctx: RunContext, trainer_class: type[ImitationSAC], options: dict, *,
+                   settings: tuple[str, ...] = ()) -> AlgorithmResult:
     """Demonstrations, then SAC on the trainer's reward; resumes a run found in its directory.
 
     Args:
         ctx: the run.
-        make_trainer: builds the algorithm's trainer, its checkpoints in ``state_dir``.
+        trainer_class: the algorithm's trainer, built on the run's task, SAC settings
+            (:func:`sac_settings`), demonstrations and actor, with its checkpoints in ``<algo>/``.
+        options: the trainer's own keyword arguments.
         settings: the ``algo`` options recorded in the result besides the budgets.
     """
     cfg = ctx.cfg
@@ -289,7 +294,8 @@ def run_off_policy(ctx: RunContext, make_trainer: TrainerFactory, *, settings: t
         )
     fit_input_normalizers(actor, demos.get(keys.OBSERVATION))
     algo = cfg.algo
-    trainer = make_trainer(ctx, state_dir, demos, actor)
+    trainer = trainer_class(cfg.env.name, sac_settings(cfg), state_dir, ctx.logger, demonstrations=demos,
+                            seed=cfg.seed, evaluate=ctx.evaluate, actor=actor, **options)
     labels = trainer.expert_labels
     ctx.logger.log({"data/demo_episodes": cfg.data.num_demos, "data/expert_labels": labels}, step=0)
     if (state_dir / CHECKPOINT_FILE).exists():

@@ -15,7 +15,7 @@ from tensordict import TensorDict, TensorDictBase
 
 from torchrl_il import keys
 from torchrl_il.algorithms.context import RunContext
-from torchrl_il.algorithms.off_policy import ImitationSAC, run_off_policy, sac_settings
+from torchrl_il.algorithms.off_policy import ImitationSAC, run_off_policy
 from torchrl_il.algorithms.result import AlgorithmResult
 from torchrl_il.trainers import SACSettings
 
@@ -84,10 +84,4 @@ class SQILTrainer(ImitationSAC):
 
 def run_sqil(ctx: RunContext) -> AlgorithmResult:
     """Demonstrations, then SAC on SQIL's rewards; resumes a run found in its directory."""
-    algo = ctx.cfg.algo
-
-    def make_trainer(ctx, state_dir, demos, actor):
-        return SQILTrainer(ctx.cfg.env.name, sac_settings(ctx.cfg), state_dir, ctx.logger, demonstrations=demos,
-                           seed=ctx.cfg.seed, evaluate=ctx.evaluate, actor=actor, demo_fraction=algo.demo_fraction)
-
-    return run_off_policy(ctx, make_trainer, settings=("demo_fraction",))
+    return run_off_policy(ctx, SQILTrainer, {"demo_fraction": ctx.cfg.algo.demo_fraction}, settings=("demo_fraction",))

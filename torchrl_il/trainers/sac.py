@@ -140,7 +140,7 @@ class SoftActorCritic:
         >>> from torchrl_il.loggers import MetricLogger
         >>> trainer = SoftActorCritic("pendulum_swingup", SACSettings(total_steps=64, init_random_steps=32,
         ...     num_envs=2, frames_per_batch=32, batch_size=16, eval_every=0, checkpoint_every=0,
-        ...     eval_episodes=1, progress=False), tempfile.mkdtemp(), MetricLogger(None))
+        ...     eval_episodes=1, progress=False, compile=False), tempfile.mkdtemp(), MetricLogger(None))
         >>> trainer.train()["steps"]
         64
     """
