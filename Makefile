@@ -34,6 +34,7 @@ duplicates: $(VENV)/.dev-installed
 
 bench: setup
 	$(PY) benchmarks/bench_bc.py
+	$(PY) benchmarks/bench_sac.py
 	$(PY) benchmarks/bench_collect.py
 	$(PY) benchmarks/bench_eval.py
 
@@ -49,6 +50,9 @@ bench-docs: setup
 	  $(PY) benchmarks/bench_bc.py --steps 3000 --threads 2 2>/dev/null | grep -v 'Initialized LazyTensorStorage'; \
 	  echo; echo '$$ python benchmarks/bench_bc.py --steps 3000 --threads 1'; \
 	  $(PY) benchmarks/bench_bc.py --steps 3000 --threads 1 2>/dev/null | grep -v 'Initialized LazyTensorStorage'; echo '```'; echo; \
+	  echo '## SAC updates per second'; echo; echo '```'; \
+	  echo '$$ python benchmarks/bench_sac.py --updates 1500 --threads 1'; \
+	  $(PY) benchmarks/bench_sac.py --updates 1500 --threads 1 2>/dev/null; echo '```'; echo; \
 	  echo '## Collection frames per second'; echo; echo '```'; \
 	  echo '$$ python benchmarks/bench_collect.py --repeats 3'; \
 	  $(PY) benchmarks/bench_collect.py --repeats 3 2>/dev/null; echo '```'; \

@@ -8,7 +8,7 @@ cartpole_swingup's shapes (5 observations, 1 action):
 - (a) ``SoftActorCritic(compile=False)``: one update is the replay sample, TorchRL's
   ``SACLoss`` forward, ``backward``, ``torch.optim.Adam.step`` and ``SoftUpdate``, the
   loop the trainer ran before the compiled step;
-- (b) ``SoftActorCritic(compile=True)``, the default: the same sample, then the whole
+- (b) ``SoftActorCritic(compile=True)``: the same sample, then the whole
   update as one ``torch.compile`` graph (:class:`torchrl_il.trainers.sac_step.CompiledSACStep`);
 - (c) a bare eager PyTorch SAC update written out here, with ``torch.optim.Adam``.
 
@@ -145,7 +145,7 @@ def main() -> None:
     bs = args.batch_size
 
     eager = "(a) SoftActorCritic eager: SACLoss + Adam + SoftUpdate"
-    compiled = "(b) SoftActorCritic compiled (the default)"
+    compiled = "(b) SoftActorCritic compiled"
     bare = "(c) bare eager PyTorch SAC, Adam"
     variants = {eager: trainer_loop(data, bs, compile=False), compiled: trainer_loop(data, bs, compile=True),
                 bare: bare_loop(data, bs)}

@@ -39,7 +39,7 @@ def _trainer(tmp_path, reward_clip=10.0):
     demos = TensorDict({keys.OBSERVATION: obs, keys.EXPERT_ACTION: torch.tanh(2 * obs[:, :1]),
                         keys.NEXT: {keys.OBSERVATION: obs + 0.1}}, [500])
     trainer = AIRLTrainer("pendulum_swingup", SETTINGS, tmp_path, MetricLogger(None), demonstrations=demos,
-                          disc_num_cells=(32, 32), reward_clip=reward_clip)
+                          disc_num_cells=(32, 32), disc_lr=3e-3, reward_clip=reward_clip)
     n = 500
     trainer.buffer.extend(TensorDict({
         keys.OBSERVATION: torch.randn(n, 3, generator=gen), keys.ACTION: torch.rand(n, 1, generator=gen) * 2 - 1,
@@ -100,9 +100,9 @@ def test_relabel_replaces_the_environment_reward(tmp_path):
 def test_the_discriminator_learns_the_expert_transitions(tmp_path):
     # The expert's next state is its state moved by 0.1, the buffer's is unrelated: f can tell them apart.
     trainer = _trainer(tmp_path)
-    for _ in range(150):
+    for _ in range(60):
         stats = trainer.discriminator_step()
-    assert stats["grad_penalty"] > 0 and trainer.disc_updates == 150
+    assert stats["grad_penalty"] > 0 and trainer.disc_updates == 60
     assert stats["accuracy"] > 0.8, stats
 
 

@@ -113,13 +113,12 @@ def test_unsupported_forms_are_named():
 
 
 @pytest.mark.slow
-def test_the_trainer_updates_through_the_compiled_step_by_default(tmp_path):
+def test_the_trainer_updates_through_the_compiled_step(tmp_path):
     from torchrl_il.loggers import MetricLogger
     from torchrl_il.trainers import SACSettings, SoftActorCritic
 
     settings = SACSettings(total_steps=96, init_random_steps=32, num_envs=2, frames_per_batch=32, batch_size=32,
-                           num_cells=[32, 32], eval_every=0, checkpoint_every=0, progress=False)
-    assert settings.compile
+                           num_cells=[32, 32], eval_every=0, checkpoint_every=0, progress=False, compile=True)
     trainer = SoftActorCritic("pendulum_swingup", settings, tmp_path, MetricLogger(None))
     before = {k: v.clone() for k, v in trainer.loss.state_dict().items()}
     assert trainer.train()["updates"] == 96 - 32

@@ -668,7 +668,7 @@ class OffPolicyConfig(AlgoConfig):
     gamma: float = 0.99
     tau: float = 0.005
     alpha_init: float = 0.1
-    compile: bool = True
+    compile: bool = False
     bc_steps: int = 0
     eval_every: int = 10_000
     checkpoint_every: int = 10_000
