@@ -34,17 +34,18 @@ class Linear(nn.Module):
 
 
 def _trainer(tmp_path, reward_clip=10.0):
+    """The expert's states lie around +1, the replay buffer's around -1: g(s) can tell them apart."""
     gen = torch.Generator().manual_seed(0)
-    obs = torch.randn(500, 3, generator=gen)
-    demos = TensorDict({keys.OBSERVATION: obs, keys.EXPERT_ACTION: torch.tanh(2 * obs[:, :1]),
+    obs = torch.randn(500, 3, generator=gen) * 0.3 + 1.0
+    demos = TensorDict({keys.OBSERVATION: obs, keys.EXPERT_ACTION: torch.tanh(2 * obs[:, :1] - 2),
                         keys.NEXT: {keys.OBSERVATION: obs + 0.1}}, [500])
     trainer = AIRLTrainer("pendulum_swingup", SETTINGS, tmp_path, MetricLogger(None), demonstrations=demos,
                           disc_num_cells=(32, 32), disc_lr=3e-3, reward_clip=reward_clip)
     n = 500
+    learner_obs = torch.randn(n, 3, generator=gen) * 0.3 - 1.0
     trainer.buffer.extend(TensorDict({
-        keys.OBSERVATION: torch.randn(n, 3, generator=gen), keys.ACTION: torch.rand(n, 1, generator=gen) * 2 - 1,
-        keys.NEXT: {keys.OBSERVATION: torch.randn(n, 3, generator=gen),
-                    keys.TERMINATED: torch.zeros(n, 1, dtype=torch.bool)}}, [n]))
+        keys.OBSERVATION: learner_obs, keys.ACTION: torch.rand(n, 1, generator=gen) * 2 - 1,
+        keys.NEXT: {keys.OBSERVATION: learner_obs - 0.1, keys.TERMINATED: torch.zeros(n, 1, dtype=torch.bool)}}, [n]))
     return trainer
 
 
@@ -98,12 +99,19 @@ def test_relabel_replaces_the_environment_reward(tmp_path):
 
 
 def test_the_discriminator_learns_the_expert_transitions(tmp_path):
-    # The expert's next state is its state moved by 0.1, the buffer's is unrelated: f can tell them apart.
     trainer = _trainer(tmp_path)
     for _ in range(60):
         stats = trainer.discriminator_step()
     assert stats["grad_penalty"] > 0 and trainer.disc_updates == 60
-    assert stats["accuracy"] > 0.8, stats
+    assert stats["accuracy"] > 0.9, stats
+    # The reward's sign on held-out transitions: the expert's earn more than the learner's.
+    expert_like, learner_like = _batch(64, seed=2), _batch(64, seed=2)
+    for batch, shift in ((expert_like, 1.0), (learner_like, -1.0)):
+        batch[keys.OBSERVATION] = batch[keys.OBSERVATION] * 0.3 + shift
+        batch[keys.NEXT, keys.OBSERVATION] = batch[keys.OBSERVATION] + 0.1 * shift
+    expert_r, learner_r = trainer.reward_of(expert_like), trainer.reward_of(learner_like)
+    assert expert_r.mean() > 0 > learner_r.mean()
+    assert (expert_r > learner_r).float().mean() > 0.9
 
 
 SMALL = ["env=cartpole_swingup", "algo=airl", "algo.env_steps=256", "algo.init_random_steps=64",
