@@ -33,12 +33,15 @@ def _toy_trainer(tmp_path, grad_penalty=1.0):
     return trainer
 
 
-@pytest.mark.parametrize("grad_penalty", [0.0, 1.0])
-def test_discriminator_separates_expert_from_random_transitions(tmp_path, grad_penalty):
+# The penalty holds the logits' slope near 1, so on this toy (the expert's actions a curve, the
+# learner's uniform around it) the logits cannot rise as steeply off the curve: a lower accuracy.
+@pytest.mark.parametrize(("grad_penalty", "accuracy"), [(0.0, 0.8), (1.0, 0.7)])
+def test_discriminator_separates_expert_from_random_transitions(tmp_path, grad_penalty, accuracy):
     trainer = _toy_trainer(tmp_path, grad_penalty)
     for _ in range(300):
         stats = trainer.discriminator_step()
-    assert stats["accuracy"] > 0.8, stats
+    assert stats["accuracy"] > accuracy, stats
+    assert (stats["grad_penalty"] > 0) == (grad_penalty > 0)
     # Held-out transitions, and the reward's sign: expert-like transitions earn more.
     gen = torch.Generator().manual_seed(1)
     obs = torch.randn(500, 3, generator=gen)
