@@ -105,7 +105,8 @@ class CompiledSACStep:
         >>> from torchrl.objectives import SACLoss, SoftUpdate, ValueEstimators
         >>> from torchrl_il.trainers.sac import make_sac_actor, make_sac_qvalue
         >>> spec = Bounded(-1, 1, shape=(1,))
-        >>> loss = SACLoss(make_sac_actor(3, spec, (8,)), make_sac_qvalue(3, 1, (8,)), action_spec=spec)
+        >>> loss = SACLoss(make_sac_actor(3, spec, (8,)), make_sac_qvalue(3, 1, (8,)), loss_function="l2",
+        ...                action_spec=spec)
         >>> _ = loss.make_value_estimator(ValueEstimators.TD0, gamma=0.99)
         >>> step = CompiledSACStep(loss, torch.optim.Adam(loss.parameters()), SoftUpdate(loss, tau=0.005),
         ...                        compile=False)
