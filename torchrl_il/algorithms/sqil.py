@@ -78,7 +78,8 @@ class SQILTrainer(ImitationSAC):
     def sample_batch(self):
         k = self.demo_batch_size
         demos = self.demo_transitions[torch.randint(self.expert_labels, (k,))]
-        learner = self.buffer.sample(batch_size=self.settings.batch_size - k)
+        # Uniform over the buffer, as its sampler draws, in the batch's other part.
+        learner = self.buffer[torch.randint(len(self.buffer), (self.settings.batch_size - k,))]
         return balanced_batch(demos, learner)
 
 
