@@ -67,9 +67,15 @@ def _assert_same(eager, fast):
 
 
 @pytest.mark.parametrize("compiled", [False, True])
-def test_one_fast_update_equals_one_eager_update(compiled, monkeypatch):
+def test_one_fast_update_equals_one_eager_update(compiled):
     # Compiled random draws match eager ones only with inductor's fallback to aten's RNG.
-    monkeypatch.setattr(torch._inductor.config, "fallback_random", True)
+    import torch._inductor.config as inductor_config
+
+    with inductor_config.patch(fallback_random=True):
+        _check_fast_equals_eager(compiled)
+
+
+def _check_fast_equals_eager(compiled):
     loss, optimizer, updater = _agent()
     fast_loss, fast_optimizer, fast_updater = _agent()  # the same seed: the same initial weights
     step = CompiledSACStep(fast_loss, fast_optimizer, fast_updater, compile=compiled)
