@@ -836,9 +836,10 @@ def _parquet_nan_label(table):
     import pyarrow as pa
 
     values = table.column("action").combine_chunks()
-    flat = values.flatten().to_numpy().copy()
+    listed = pa.types.is_fixed_size_list(values.type)  # a 1-D action is a scalar column, as LeRobot writes it
+    flat = (values.flatten() if listed else values).to_numpy(zero_copy_only=False).copy()
     flat[5] = float("nan")
-    column = pa.FixedSizeListArray.from_arrays(pa.array(flat), values.type.list_size)
+    column = pa.FixedSizeListArray.from_arrays(pa.array(flat), values.type.list_size) if listed else pa.array(flat)
     return table.set_column(table.column_names.index("action"), "action", column)
 
 
