@@ -2,6 +2,7 @@
 
 import json
 import os
+import re
 import signal
 import subprocess
 import sys
@@ -77,7 +78,11 @@ def test_a_killed_submitit_local_sweep_runs_only_its_unfinished_jobs_when_starte
     again = _sweep(sweep, "submitit_local", *args)
     out, err = again.communicate(timeout=400)
     assert again.returncode == 0, err[-3000:]
-    assert _summary_line(err) == f"sweep {sweep}: 4 jobs: 2 finished, 2 skipped, 0 resumed, 0 failed, 0 missing"
+    # The long jobs run again: from the start, or from a checkpoint one of them had written
+    # before the kill (how far each got depends on the load).
+    counts = re.fullmatch(rf"sweep {re.escape(str(sweep))}: 4 jobs: (\d) finished, 2 skipped, (\d) resumed, "
+                          r"0 failed, 0 missing", _summary_line(err))
+    assert counts and int(counts[1]) + int(counts[2]) == 2, _summary_line(err)
     for job, files in kept.items():
         assert _snapshot(sweep / job, files) == files, job  # bytes and mtimes untouched
         assert json.loads((sweep / job / STATUS_FILE).read_text())["status"] == "skipped"

@@ -28,6 +28,7 @@ from tensordict import TensorDictBase
 from tensordict.nn import TensorDictModuleBase
 from torchrl.collectors import Collector, MultiSyncCollector
 from torchrl.collectors.distributed import DistributedCollector
+from torchrl.data.utils import CloudpickleWrapper
 from torchrl.envs import EnvBase
 
 from torchrl_il import keys
@@ -177,8 +178,11 @@ def make_multiprocess_collector(
     # Workers joined by torch.distributed (gloo), started here by the mp launcher; sync
     # stacks their batches as MultiSyncCollector does. The port is a free one, so that two
     # collections on one machine do not meet.
+    # The policy copies travel by value (cloudpickle, as TorchRL sends the env factories): by
+    # torch's shared-memory file descriptors, tensors a run had shared with its background
+    # evaluator did not open in the spawned workers ("unable to resize file").
     return DistributedCollector(
-        envs, policy_factory=policies, frames_per_batch=frames_per_batch, total_frames=total_frames,
+        envs, policy_factory=[CloudpickleWrapper(p) for p in policies], frames_per_batch=frames_per_batch, total_frames=total_frames,
         collector_class=Collector, collector_kwargs={"trust_policy": True}, sync=True, launcher="mp",
         tcp_port=_free_port(),
     )
@@ -276,8 +280,10 @@ def collect_rollouts(
         collector=collector,
     )
     try:
-        # [worker, env, time] -> [env, time], environment w * per_worker + j.
-        batches = [batch.clone().reshape(workers * per_worker, -1) for batch in multiprocess]
+        # [worker, env, time] -> [env, time], environment w * per_worker + j. The distributed
+        # collector's batches are lazy stacks of the workers', whose reshape keeps the worker
+        # dimension apart: they are made dense first.
+        batches = [batch.clone().contiguous().reshape(workers * per_worker, -1) for batch in multiprocess]
     finally:
         multiprocess.shutdown()
     data = torch.cat(batches, 1) if len(batches) > 1 else batches[0]
