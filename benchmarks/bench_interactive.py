@@ -220,7 +220,13 @@ def main() -> None:
     args = parser.parse_args()
     torch.set_num_threads(1)
     if args.paths:
-        print("\n".join(path_rates(args.episodes, args.episode_steps, args.workers, args.num_envs, args.repeats)))
+        lines = path_rates(args.episodes, args.episode_steps, args.workers, args.num_envs, args.repeats)
+        print("\n".join(lines))
+        if args.doc:
+            command = (f"python benchmarks/bench_interactive.py --paths --episodes {args.episodes} --episode-steps "
+                       f"{args.episode_steps} --workers {args.workers} --num-envs {args.num_envs} "
+                       f"--repeats {args.repeats} --doc {args.doc}")
+            _write_section(args.doc, "collection-paths", "Collection paths, frames per second", command, lines)
         return
     sides = {
         "(c) bare dm-control loops": bare_rate,
@@ -236,17 +242,20 @@ def main() -> None:
         lines.append(f"  {name:<80s} {rate:8.0f} frames/s   {rate / bare:5.2f} of bare")
     print("\n".join(lines))
     if args.doc:
-        import os
-
-        from torchrl_il.io import write_doc_section
-
         command = (f"python benchmarks/bench_interactive.py --frames {args.frames} --workers {args.workers} "
                    f"--num-envs {args.num_envs} --repeats {args.repeats} --doc {args.doc}")
-        body = "\n".join(["## Interactive collection frames per second", "", "```", f"$ {command}", *lines, "```",
-                          "", f"nproc: {os.cpu_count()}, load average after: "
-                          f"{' '.join(f'{x:.2f}' for x in os.getloadavg())}"])
-        write_doc_section(args.doc, "interactive-collection", body)
+        _write_section(args.doc, "interactive-collection", "Interactive collection frames per second", command, lines)
 
+
+def _write_section(doc: str, name: str, title: str, command: str, lines: list[str]) -> None:
+    import os
+
+    from torchrl_il.io import write_doc_section
+
+    body = "\n".join([f"## {title}", "", "```", f"$ {command}", *lines, "```",
+                      "", f"nproc: {os.cpu_count()}, load average after: "
+                      f"{' '.join(f'{x:.2f}' for x in os.getloadavg())}"])
+    write_doc_section(doc, name, body)
 
 if __name__ == "__main__":
     main()

@@ -136,6 +136,7 @@ def main() -> None:
     parser.add_argument("--threads", type=int, default=None, help="torch.set_num_threads")
     parser.add_argument("--block", type=int, default=100, help="updates per timed block")
     parser.add_argument("--warmup", type=int, default=20)
+    parser.add_argument("--doc", default=None, help="also write the output as a section of this page")
     args = parser.parse_args()
     logging.getLogger("torchrl").setLevel(logging.WARNING)  # quiet: no storage-initialised lines
     if args.threads is not None:
@@ -163,14 +164,26 @@ def main() -> None:
             run(args.block)
             rates[name].append(args.block / (time.perf_counter() - start))
 
-    print(f"threads={torch.get_num_threads()} batch={bs} obs_dim={OBS_DIM} act_dim={ACT_DIM} "
-          f"updates/variant={rounds * args.block} in {rounds} interleaved blocks")
-    print(f"{'variant':56s} {'updates/s':>9s} {'min':>6s} {'max':>6s} {'x (a)':>6s} {'warm-up s':>9s}")
+    lines = [f"threads={torch.get_num_threads()} batch={bs} obs_dim={OBS_DIM} act_dim={ACT_DIM} "
+             f"updates/variant={rounds * args.block} in {rounds} interleaved blocks",
+             f"{'variant':56s} {'updates/s':>9s} {'min':>6s} {'max':>6s} {'x (a)':>6s} {'warm-up s':>9s}"]
     for name, rate in rates.items():
         ratio = statistics.median(r / e for r, e in zip(rate, rates[eager]))
-        print(f"{name:56s} {statistics.median(rate):9.1f} {min(rate):6.1f} {max(rate):6.1f} "
-              f"{ratio:6.2f} {warmup_s[name]:9.1f}")
+        lines.append(f"{name:56s} {statistics.median(rate):9.1f} {min(rate):6.1f} {max(rate):6.1f} "
+                     f"{ratio:6.2f} {warmup_s[name]:9.1f}")
+    print("\n".join(lines))
+    if args.doc:
+        import os
 
+        from torchrl_il.io import write_doc_section
+
+        command = (f"python benchmarks/bench_sac.py --updates {args.updates} --batch-size {bs} --block {args.block} "
+                   f"--warmup {args.warmup}" + (f" --threads {args.threads}" if args.threads is not None else "")
+                   + f" --doc {args.doc}")
+        body = "\n".join(["## SAC updates per second", "", "```", f"$ {command}", *lines, "```", "",
+                          f"nproc: {os.cpu_count()}, load average after: "
+                          f"{' '.join(f'{x:.2f}' for x in os.getloadavg())}"])
+        write_doc_section(args.doc, "sac-updates", body)
 
 if __name__ == "__main__":
     main()
