@@ -79,11 +79,7 @@ Status = Literal["same", "close", "DIFFERS", "expected difference", "missing"]
 # metrics must not.
 CONFIG_KEYS = frozenset({"config", "config_hash", "backbone", "algo_settings"})
 
-EXPECTED: dict[str, str] = {
-    "dart": "DART's noise is drawn per environment, from a generator keyed on the global environment index "
-            "(the same in one process and over any number of collection workers); rerecord with "
-            "`python scripts/behaviour.py record --only dart`",
-}
+EXPECTED: dict[str, str] = {}
 """Case name -> why its metrics are meant to change; such a case shows ``expected difference``."""
 
 
