@@ -31,7 +31,8 @@ from torchrl_il.loggers import MetricLogger
 ROOT = Path(__file__).resolve().parents[2]
 TASK = "point_mass_easy"
 SETTINGS = SACSettings(total_steps=64, init_random_steps=64, num_envs=2, frames_per_batch=32, batch_size=16,
-                       num_cells=[16, 16], buffer_size=100, eval_every=0, checkpoint_every=0, progress=False)
+                       num_cells=[16, 16], buffer_size=100, eval_every=0, checkpoint_every=0, progress=False,
+                       compile=False)
 
 
 class _Payload:

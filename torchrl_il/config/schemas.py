@@ -662,8 +662,9 @@ class OffPolicyConfig(AlgoConfig):
 
     The learner runs ``env_steps`` environment steps (summed over ``env.num_envs``
     environments), the first ``init_random_steps`` with uniform random actions, with
-    ``updates_per_frame`` SAC updates per step after them; ``compile`` runs each update
-    as one compiled graph (``false``: TorchRL's ``SACLoss``, eagerly). ``bc_steps > 0``
+    ``updates_per_frame`` SAC updates per step after them; ``compile`` (default) runs each
+    update as one compiled graph, 1.9x TorchRL's eager ``SACLoss`` loop (``docs/benchmarks.md``),
+    eager where it cannot compile (``false``: ``SACLoss``, eagerly). ``bc_steps > 0``
     first trains the actor by BC on the same demonstrations. The actor is the ``policy``
     (``gaussian``); the critics are ``critic_num_cells`` MLPs.
     """
@@ -679,7 +680,7 @@ class OffPolicyConfig(AlgoConfig):
     gamma: float = 0.99
     tau: float = 0.005
     alpha_init: float = 0.1
-    compile: bool = False
+    compile: bool = True
     bc_steps: int = 0
     eval_every: int = 10_000
     checkpoint_every: int = 10_000

@@ -258,7 +258,7 @@ DAGGER = (*ROUNDS, "env=reacher_easy", "algo=dagger", "algo.rounds=3")
 GAIL = (*QUIET, "env=pendulum_swingup", "algo=gail", "algo.env_steps=256", "algo.init_random_steps=64",
         "algo.frames_per_batch=32", "algo.eval_every=128", "algo.checkpoint_every=128", "data.num_demos=1",
         "data.val_episodes=1", "eval.sample=false", "train.batch_size=32", "algo.critic_num_cells=[32,32]",
-        "algo.disc_num_cells=[32,32]", "algo.buffer_size=1000", "algo.bc_steps=20")
+        "algo.disc_num_cells=[32,32]", "algo.buffer_size=1000", "algo.bc_steps=20", "algo.compile=false")
 HEADS = ("gaussian", "deterministic", "mog", "cvae", "realnvp", "svgd", "autoregressive", "diffusion", "act")
 
 CASES: tuple[Case, ...] = (

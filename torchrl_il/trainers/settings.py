@@ -37,8 +37,9 @@ class SACSettings:
     checkpoint_every: int = 25_000
     progress: bool = True
     #: the whole update as one compiled graph (:class:`~torchrl_il.trainers.sac_step.CompiledSACStep`,
-    #: equal to the eager update); ``False``: TorchRL's ``SACLoss`` and ``torch.optim.Adam``, eagerly
-    compile: bool = False
+    #: equal to the eager update, eager where it cannot compile); ``False``: TorchRL's ``SACLoss`` and
+    #: ``torch.optim.Adam``, eagerly
+    compile: bool = True
 
     def __post_init__(self) -> None:
         for name in ("updates_per_frame", "lr", "gamma", "tau", "alpha_init"):
