@@ -27,6 +27,7 @@ from collections.abc import Callable
 
 import numpy as np
 import torch
+import torchrl_il  # noqa: F401, I001 - first: it picks a headless MUJOCO_GL before dm_control loads
 from dm_control import suite
 from tensordict.nn import TensorDictModule
 from torch import nn

@@ -39,6 +39,7 @@ import time
 
 import numpy as np
 import torch
+import torchrl_il  # noqa: F401, I001 - first: it picks a headless MUJOCO_GL before dm_control loads
 from dm_control import suite
 from tensordict.nn import TensorDictModule
 from torch import nn
@@ -177,6 +178,20 @@ def bare_rate(frames: int, workers: int, num_envs: int) -> float:
     return total / (max(o[2] for o in out) - min(o[1] for o in out))
 
 
+def _same_transitions(a, b) -> bool:
+    """The same keys, steps, episodes and coins exactly, the same values up to float rounding
+    (BLAS rounds the learner's matrix products by the number of rows a process steps)."""
+    if set(a.keys(True, True)) != set(b.keys(True, True)):
+        return False
+    for key in a.keys(True, True):
+        x, y = a.get(key), b.get(key)
+        if x.shape != y.shape:
+            return False
+        if not (torch.allclose(x, y, rtol=1e-5, atol=1e-5) if x.is_floating_point() else torch.equal(x, y)):
+            return False
+    return True
+
+
 def path_rates(episodes: int, episode_steps: int, workers: int, num_envs: int, repeats: int) -> list[str]:
     """Frames per second of one round's collection by each ``algo.collector`` path, and a content check."""
     from torchrl_il.collectors import collect_rollouts
@@ -196,14 +211,14 @@ def path_rates(episodes: int, episode_steps: int, workers: int, num_envs: int, r
             best = max(best, data.shape[0] / (time.perf_counter() - start))
         rates[name], datasets[name] = best, data
     baseline = next(iter(datasets.values()))
-    same = all((d == baseline).all() for d in datasets.values())
+    same = all(_same_transitions(d, baseline) for d in datasets.values())
     lines = [f"cartpole_swingup, one round: {episodes} episodes x {episode_steps} steps on {num_envs} envs in all, "
              f"learner 2x256 MLP, scripted expert labelling every step, beta={BETA}, workers' start included, "
              f"best of {repeats}"]
     first = next(iter(rates.values()))
     for name, rate in rates.items():
         lines.append(f"  {name:<60s} {rate:8.0f} frames/s   {rate / first:5.2f} of the baseline")
-    lines.append(f"  the same {baseline.shape[0]} transitions on every path: {same}")
+    lines.append(f"  the same {baseline.shape[0]} transitions on every path (values up to float rounding): {same}")
     return lines
 
 
