@@ -60,6 +60,7 @@ from torchrl_il.collectors import MixturePolicy, add_primers, make_multiprocess_
 from torchrl_il.envs import make_env
 from torchrl_il.experts import make_expert
 from torchrl_il.experts.scripted import CartpoleSwingupController
+from torchrl_il.io import write_benchmark_section
 from torchrl_il.keys import ACTION, OBSERVATION
 
 TASK = "cartpole_swingup"
@@ -241,7 +242,7 @@ def main() -> None:
             command = (f"python benchmarks/bench_interactive.py --paths --episodes {args.episodes} --episode-steps "
                        f"{args.episode_steps} --workers {args.workers} --num-envs {args.num_envs} "
                        f"--repeats {args.repeats} --doc {args.doc}")
-            _write_section(args.doc, "collection-paths", "Collection paths, frames per second", command, lines)
+            write_benchmark_section(args.doc, "collection-paths", "Collection paths, frames per second", command, lines)
         return
     sides = {
         "(c) bare dm-control loops": bare_rate,
@@ -259,18 +260,9 @@ def main() -> None:
     if args.doc:
         command = (f"python benchmarks/bench_interactive.py --frames {args.frames} --workers {args.workers} "
                    f"--num-envs {args.num_envs} --repeats {args.repeats} --doc {args.doc}")
-        _write_section(args.doc, "interactive-collection", "Interactive collection frames per second", command, lines)
+        write_benchmark_section(args.doc, "interactive-collection", "Interactive collection frames per second", command,
+                                lines)
 
-
-def _write_section(doc: str, name: str, title: str, command: str, lines: list[str]) -> None:
-    import os
-
-    from torchrl_il.io import write_doc_section
-
-    body = "\n".join([f"## {title}", "", "```", f"$ {command}", *lines, "```",
-                      "", f"nproc: {os.cpu_count()}, load average after: "
-                      f"{' '.join(f'{x:.2f}' for x in os.getloadavg())}"])
-    write_doc_section(doc, name, body)
 
 if __name__ == "__main__":
     main()

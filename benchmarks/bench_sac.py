@@ -36,6 +36,7 @@ from tensordict import TensorDict
 from torch import nn
 from torch.nn import functional as F
 
+from torchrl_il.io import write_benchmark_section
 from torchrl_il.loggers import MetricLogger
 from torchrl_il.trainers import SACSettings, SoftActorCritic
 
@@ -173,17 +174,10 @@ def main() -> None:
                      f"{ratio:6.2f} {warmup_s[name]:9.1f}")
     print("\n".join(lines))
     if args.doc:
-        import os
-
-        from torchrl_il.io import write_doc_section
-
         command = (f"python benchmarks/bench_sac.py --updates {args.updates} --batch-size {bs} --block {args.block} "
                    f"--warmup {args.warmup}" + (f" --threads {args.threads}" if args.threads is not None else "")
                    + f" --doc {args.doc}")
-        body = "\n".join(["## SAC updates per second", "", "```", f"$ {command}", *lines, "```", "",
-                          f"nproc: {os.cpu_count()}, load average after: "
-                          f"{' '.join(f'{x:.2f}' for x in os.getloadavg())}"])
-        write_doc_section(args.doc, "sac-updates", body)
+        write_benchmark_section(args.doc, "sac-updates", "SAC updates per second", command, lines)
 
 if __name__ == "__main__":
     main()

@@ -8,7 +8,14 @@ from fractions import Fraction
 import pytest
 import torch
 
-from torchrl_il.io import CheckpointError, atomic_torch_save, atomic_write_json, load_torch_file
+from torchrl_il.io import (
+    CheckpointError,
+    atomic_torch_save,
+    atomic_write_json,
+    load_torch_file,
+    read_doc_section,
+    write_benchmark_section,
+)
 
 
 def test_atomic_json_replaces_whole_file(tmp_path):
@@ -85,3 +92,13 @@ def test_load_torch_file_refuses_anything_but_plain_tensors_in_one_line(tmp_path
         with pytest.raises(CheckpointError, match="cannot be read safely"):
             load_torch_file(path)
     assert not caught, [str(w.message) for w in caught]
+
+
+def test_a_benchmark_section_holds_its_command_lines_and_load_and_is_rewritten_in_place(tmp_path):
+    page = tmp_path / "benchmarks.md"
+    page.write_text("# Benchmarks\n\n<!-- speed -->\nold\n<!-- /speed -->\n\ntail\n")
+    write_benchmark_section(page, "speed", "Speed", "python bench.py --doc x", ["a  1.00", "b  2.00"])
+    section = read_doc_section(page, "speed")
+    assert section.splitlines()[1:7] == ["## Speed", "", "```", "$ python bench.py --doc x", "a  1.00", "b  2.00"]
+    assert f"nproc: {os.cpu_count()}, load average after: " in section and "old" not in section
+    assert page.read_text().startswith("# Benchmarks\n") and page.read_text().endswith("\ntail\n")

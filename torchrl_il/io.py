@@ -26,6 +26,7 @@ __all__ = [
     "load_torch_file",
     "read_doc_section",
     "user_mode",
+    "write_benchmark_section",
     "write_doc_section",
 ]
 
@@ -151,3 +152,12 @@ def write_doc_section(path: str | Path, name: str, body: str) -> Path:
         text = text.rstrip() + ("\n\n" if text else "") + block + "\n"
     data = text.encode()
     return _atomic(path, lambda f: f.write(data))
+
+
+def write_benchmark_section(path: str | Path, name: str, title: str, command: str, lines: list[str]) -> Path:
+    """Writes a benchmark's output as section ``name`` of a page: its title, the command that
+    printed it, the lines, and the cores and load it ran under (:func:`write_doc_section`)."""
+    load = " ".join(f"{x:.2f}" for x in os.getloadavg())
+    body = "\n".join([f"## {title}", "", "```", f"$ {command}", *lines, "```", "",
+                      f"nproc: {os.cpu_count()}, load average after: {load}"])
+    return write_doc_section(path, name, body)
