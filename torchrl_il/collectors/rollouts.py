@@ -182,9 +182,9 @@ def make_multiprocess_collector(
     # torch's shared-memory file descriptors, tensors a run had shared with its background
     # evaluator did not open in the spawned workers ("unable to resize file").
     return DistributedCollector(
-        envs, policy_factory=[CloudpickleWrapper(p) for p in policies], frames_per_batch=frames_per_batch, total_frames=total_frames,
-        collector_class=Collector, collector_kwargs={"trust_policy": True}, sync=True, launcher="mp",
-        tcp_port=_free_port(),
+        envs, policy_factory=[CloudpickleWrapper(p) for p in policies], frames_per_batch=frames_per_batch,
+        total_frames=total_frames, collector_class=Collector, collector_kwargs={"trust_policy": True}, sync=True,
+        launcher="mp", tcp_port=_free_port(),
     )
 
 
