@@ -50,9 +50,6 @@ bench-docs: setup
 	  $(PY) benchmarks/bench_bc.py --steps 3000 --threads 2 2>/dev/null | grep -v 'Initialized LazyTensorStorage'; \
 	  echo; echo '$$ python benchmarks/bench_bc.py --steps 3000 --threads 1'; \
 	  $(PY) benchmarks/bench_bc.py --steps 3000 --threads 1 2>/dev/null | grep -v 'Initialized LazyTensorStorage'; echo '```'; echo; \
-	  echo '## SAC updates per second'; echo; echo '```'; \
-	  echo '$$ python benchmarks/bench_sac.py --updates 1500 --threads 1'; \
-	  $(PY) benchmarks/bench_sac.py --updates 1500 --threads 1 2>/dev/null; echo '```'; echo; \
 	  echo '## Collection frames per second'; echo; echo '```'; \
 	  echo '$$ python benchmarks/bench_collect.py --repeats 3'; \
 	  $(PY) benchmarks/bench_collect.py --repeats 3 2>/dev/null; echo '```'; \
@@ -62,6 +59,10 @@ bench-docs: setup
 	$(PY) benchmarks/bench_eval.py --repeats 3 --doc docs/benchmarks.md 2>/dev/null
 	$(PY) benchmarks/bench_run.py --baseline $(BASELINE) --repeats 3 --doc docs/benchmarks.md
 	$(PY) benchmarks/bench_preset.py --baseline $(BASELINE) --doc docs/benchmarks.md
+	$(PY) benchmarks/bench_interactive.py --paths --episodes 8 --episode-steps 250 --workers 2 --num-envs 4 --repeats 1 \
+	  --doc docs/benchmarks.md 2>/dev/null
+	$(PY) benchmarks/bench_sac.py --updates 1500 --threads 1 --doc docs/benchmarks.md 2>/dev/null
+	$(PY) benchmarks/bench_heads.py --threads 1 --repeats 3 --doc docs/benchmarks.md 2>/dev/null
 
 # docs/results.md: BC against the number of demonstrations, six tasks, three seeds.
 BC_DEMOS_NOTE := The preset (conf/experiment/bc_demos.yaml) sets only the demonstrations and the seeds: the learner is the default one (docs/defaults.md).

@@ -16,11 +16,13 @@ them alike; the table reports the median over blocks. Nothing is written to disk
 
 Usage:
     python benchmarks/bench_heads.py --threads 1 --repeats 3
+    python benchmarks/bench_heads.py --threads 1 --repeats 3 --doc docs/benchmarks.md  # also the page's section
 """
 
 from __future__ import annotations
 
 import argparse
+import logging
 import os
 import platform
 import statistics
@@ -34,6 +36,7 @@ from torchrl_il import keys
 from torchrl_il.envs import make_env
 from torchrl_il.envs.registry import action_bounds
 from torchrl_il.evaluation.evaluate import LabelledPolicy
+from torchrl_il.io import write_benchmark_section
 from torchrl_il.objectives import make_loss
 from torchrl_il.policies import POLICIES, make_policy
 from torchrl_il.trainers import BCTrainer, make_replay_buffer
@@ -92,8 +95,10 @@ def main() -> None:
     parser.add_argument("--steps", type=int, default=200, help="gradient steps timed per block")
     parser.add_argument("--repeats", type=int, default=3, help="interleaved blocks")
     parser.add_argument("--threads", type=int, default=1, help="torch intra-op threads")
+    parser.add_argument("--doc", default=None, help="also write the output as a section of this page")
     args = parser.parse_args()
     torch.set_num_threads(args.threads)
+    logging.getLogger("torchrl").setLevel(logging.WARNING)  # quiet: no storage-initialised lines
     torch.manual_seed(0)
     env = make_env(args.task)
     observation_spec, action_spec = env.observation_spec[keys.OBSERVATION], env.action_spec
@@ -119,21 +124,29 @@ def main() -> None:
             results[name]["train"].append(updates_per_s(trainers[name], args.steps))
             policy.eval()
 
-    print(f"# Policy heads on {args.task} (observation {tuple(observation_spec.shape)}, action "
-          f"{tuple(action_spec.shape)}), hidden widths {args.num_cells}, each head's defaults otherwise")
-    print(f"# torch {torch.__version__}, {args.threads} thread(s), {platform.processor() or platform.machine()}, "
-          f"nproc {os.cpu_count()}, load average {' '.join(f'{x:.2f}' for x in os.getloadavg())}")
-    print(f"# acting: deterministic rule, one call per step, median of {args.repeats} blocks of {args.calls} calls; "
-          f"training: BCTrainer, eager, batch {args.batch_size}, median of {args.repeats} blocks of {args.steps} steps")
+    lines = [
+        f"# Policy heads on {args.task} (observation {tuple(observation_spec.shape)}, action "
+        f"{tuple(action_spec.shape)}), hidden widths {args.num_cells}, each head's defaults otherwise",
+        f"# torch {torch.__version__}, {args.threads} thread(s), {platform.processor() or platform.machine()}, "
+        f"nproc {os.cpu_count()}, load average {' '.join(f'{x:.2f}' for x in os.getloadavg())}",
+        f"# acting: deterministic rule, one call per step, median of {args.repeats} blocks of {args.calls} calls; "
+        f"training: BCTrainer, eager, batch {args.batch_size}, median of {args.repeats} blocks of {args.steps} steps",
+    ]
     header = f"{'head':<16}{'act, 1 env (us/step)':>24}{f'act, {args.num_envs} envs (us/step)':>26}" \
              f"{'train (updates/s)':>20}"
-    print(header)
-    print("-" * len(header))
+    lines += [header, "-" * len(header)]
     for name in heads:
         row = results[name]
-        print(f"{name:<16}{statistics.median(row['one']):>24.0f}{statistics.median(row['many']):>26.0f}"
-              f"{statistics.median(row['train']):>20.0f}")
-
+        lines.append(f"{name:<16}{statistics.median(row['one']):>24.0f}{statistics.median(row['many']):>26.0f}"
+                     f"{statistics.median(row['train']):>20.0f}")
+    print("\n".join(lines))
+    if args.doc:
+        command = (f"python benchmarks/bench_heads.py --task {args.task} --num-cells "
+                   f"{' '.join(map(str, args.num_cells))} --num-envs {args.num_envs} --batch-size {args.batch_size} "
+                   f"--calls {args.calls} --steps {args.steps} --repeats {args.repeats} --threads {args.threads} "
+                   f"--doc {args.doc}")
+        write_benchmark_section(args.doc, "policy-heads", "Policy heads: acting latency and training speed",
+                                command, lines)
 
 if __name__ == "__main__":
     main()
