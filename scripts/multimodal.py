@@ -39,7 +39,12 @@ def main(argv=None) -> int:
     parser.add_argument("--episodes", type=int, default=0,
                         help="unimodal: evaluate each run's final policy again on this many episodes")
     parser.add_argument("--jobs", type=int, default=1, help="unimodal: runs evaluated at a time (processes)")
+    parser.add_argument("--section", default=None,
+                        help="obstacle: the page's section to write (default: multimodal-obstacle), "
+                             "for a table of some heads beside the study's")
     args = parser.parse_args(argv)
+    if args.section is not None and args.study != "obstacle":
+        parser.error("--section is read by the obstacle study only")
     if not args.multirun_dir.is_dir():
         print(f"error: {args.multirun_dir} is not a directory", file=sys.stderr)
         return 2
@@ -61,7 +66,8 @@ def main(argv=None) -> int:
         if args.study == "obstacle":
             body = obstacle_section(sweep, doc=args.doc, png=args.png, figure_seed=args.figure_seed,
                                     figure_demos=args.figure_demos,
-                                    figure_episodes=args.figure_episodes, samples=args.samples)
+                                    figure_episodes=args.figure_episodes, samples=args.samples,
+                                    section=args.section)
         else:
             body = unimodal_section(sweep, doc=args.doc, episodes=args.episodes, jobs=args.jobs)
     except NoRunsSelectedError as err:
@@ -72,7 +78,7 @@ def main(argv=None) -> int:
         fail(str(err))
     print(body)
     if args.doc:
-        write_doc_section(args.doc, f"multimodal-{args.study}", body)
+        write_doc_section(args.doc, args.section or f"multimodal-{args.study}", body)
     return 0
 
 

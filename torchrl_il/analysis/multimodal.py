@@ -68,7 +68,7 @@ __all__ = [
 #: The bimodal task of the study.
 TASK = "point_mass_obstacle"
 #: The heads in the order the tables list them: the unimodal baseline first.
-HEADS = ("gaussian", "mog", "cvae", "realnvp", "svgd", "autoregressive")
+HEADS = ("gaussian", "mog", "cvae", "realnvp", "svgd", "autoregressive", "diffusion", "act")
 
 
 def _order(name: str) -> tuple[int, str]:
@@ -441,7 +441,8 @@ def _per_seed(values, fmt) -> str:
 
 def obstacle_section(sweep: SweepContents, *, doc: Path | None = None, png: Path | None = None,
                      figure_seed: int = 0, figure_demos: int | None = None, figure_episodes: int = 20,
-                     samples: int = 500, offset_steps: int = 20, share_samples: int = 200) -> str:
+                     samples: int = 500, offset_steps: int = 20, share_samples: int = 200,
+                     section: str | None = None) -> str:
     """The results page's section on ``point_mass_obstacle`` (runs of ``+experiment=multimodal``).
 
     Per number of demonstrations and head: success by acting rule (mean ± 95% CI over
@@ -465,6 +466,8 @@ def obstacle_section(sweep: SweepContents, *, doc: Path | None = None, png: Path
         samples: actions sampled at the start state per head.
         offset_steps: the step at which the offset from the axis is measured.
         share_samples: actions sampled per start state for :func:`start_share`.
+        section: the section's name on the page where it is not ``multimodal-obstacle`` (named in
+            the command line the section quotes).
 
     Returns:
         The markdown section.
@@ -499,15 +502,17 @@ def obstacle_section(sweep: SweepContents, *, doc: Path | None = None, png: Path
             rates.setdefault(float(lr), set()).add(res["policy"])
     rate_text = "" if len(rates) < 2 else " (learning rates: " + "; ".join(
         f"{lr:g} for {', '.join(sorted(heads, key=_order))}" for lr, heads in sorted(rates.items())) + ")"
+    preset = _preset_of(RunDir(first_dir))
+    heads = sorted({r.policy for r in rows}, key=_order)
     lines = [
-        "## Multimodal policies on point_mass_obstacle",
+        "## Multimodal policies on point_mass_obstacle" + ("" if preset == "multimodal" else f": {', '.join(heads)}"),
         "",
         "Produced by:",
         "",
         "```bash",
-        "OMP_NUM_THREADS=1 python scripts/train.py -m +experiment=multimodal",
+        f"OMP_NUM_THREADS=1 python scripts/train.py -m +experiment={preset}",
         f"python scripts/multimodal.py obstacle {sweep.root}" + (f" --doc {doc}" if doc else "")
-        + (f" --png {png}" if png else ""),
+        + (f" --png {png}" if png else "") + (f" --section {section}" if section else ""),
         "```",
         "",
         f"Every head is cloned (BC) from the same demonstrations, {demo_text}, with the same hidden "
@@ -517,7 +522,9 @@ def obstacle_section(sweep: SweepContents, *, doc: Path | None = None, png: Path
         "and by sampling. Deterministic rules: the Gaussian's mode; the most probable mixture component's "
         "mean (`mog`); the best of 32 samples by log-likelihood, from fixed noise (`realnvp`, "
         "`autoregressive`); a latent drawn at the episode's start, the best of 16 prior draws by the "
-        "marginal likelihood of its decoded action, and held (`cvae`, `svgd`). Success: the "
+        "marginal likelihood of its decoded action, and held (`cvae`, `svgd`); a noise drawn at the "
+        "episode's start and held, denoised by DDIM (`diffusion`); the chunk decoded from the prior's "
+        "mean style latent (`act`). Success: the "
         "goal reached without touching the obstacle. Success rates are mean ± 95% CI over seeds; sides "
         "are the successful episodes pooled over seeds. The offset is how far the deterministic rule "
         f"has moved the mass off the axis after {offset_steps} steps from task seed 0's start, per seed "
@@ -566,6 +573,14 @@ def obstacle_section(sweep: SweepContents, *, doc: Path | None = None, png: Path
                   f"0-{figure_episodes - 1} with the deterministic rule and by sampling; the grey "
                   "ring is the touching distance."]
     return "\n".join(lines)
+
+
+def _preset_of(run: RunDir) -> str:
+    """The ``+experiment=`` preset a run was launched with (``multimodal`` when none is named)."""
+    for override in run.overrides or []:
+        if override.startswith(("+experiment=", "experiment=")):
+            return override.split("=", 1)[1]
+    return "multimodal"
 
 
 def _names(heads: list[str]) -> str:
