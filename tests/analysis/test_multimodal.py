@@ -10,6 +10,7 @@ from hydra import compose, initialize
 from omegaconf import OmegaConf
 
 from torchrl_il.analysis.multimodal import (
+    _preset_of,
     obstacle_checks,
     obstacle_rows,
     obstacle_section,
@@ -21,7 +22,7 @@ from torchrl_il.analysis.multimodal import (
 )
 from torchrl_il.config import register_configs
 from torchrl_il.experiment import run
-from torchrl_il.run_dir import NoRunsSelectedError
+from torchrl_il.run_dir import NoRunsSelectedError, RunDir
 from torchrl_il.sweeps import read_sweep
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -177,6 +178,7 @@ def test_obstacle_study_on_tiny_runs(tmp_path):
         assert f"| 2 | {policy} | 1 |" in text
     assert "The expert on the same seeds" in text
     assert "left share at the start" in text
+    assert "python scripts/train.py -m +experiment=multimodal\n" in text  # no preset named: the study's
     assert (tmp_path / "m.png").stat().st_size > 10_000
     # The left share at the start is a share, and the settings table compares sweeps with it.
     share = start_share(tmp_path / "runs" / "mog", samples=20)
@@ -194,3 +196,11 @@ def test_obstacle_study_on_tiny_runs(tmp_path):
     bad = subprocess.run([sys.executable, str(ROOT / "scripts" / "multimodal.py"), "sideways", str(tmp_path)],
                          capture_output=True, text=True, timeout=300)
     assert bad.returncode == 2 and "invalid choice: 'sideways'" in bad.stderr
+
+
+def test_the_section_names_the_preset_its_runs_were_launched_with(tmp_path):
+    (tmp_path / "a" / ".hydra").mkdir(parents=True)
+    (tmp_path / "a" / ".hydra" / "overrides.yaml").write_text("- policy=act\n- +experiment=multimodal_diffusion_act\n")
+    (tmp_path / "b").mkdir()
+    assert _preset_of(RunDir(tmp_path / "a")) == "multimodal_diffusion_act"
+    assert _preset_of(RunDir(tmp_path / "b")) == "multimodal"
