@@ -106,6 +106,14 @@ def test_obstacle_checks_judge_each_block_of_five_seeds_and_demo_count_apart():
                               + [_demo_result("mog", s, 20, 10, 5, 5) for s in range(4)],
                               {(20, "mog", s): 0.5 for s in range(4)})[0]
     assert not partial.complete and not partial.holds
+    # Without the Gaussian among the runs (a table of some heads beside the study's), the claims
+    # judged are the heads': success and balance.
+    heads_only = [_demo_result("mog", s, 20, 10, 5, 5) for s in range(5)]
+    alone = obstacle_checks(heads_only, {(20, "mog", s): 0.5 for s in range(5)})[0]
+    assert alone.gaussian is None and alone.holds
+    weak = obstacle_checks([_demo_result("mog", s, 20, 8, 5, 5) for s in range(5)],
+                           {(20, "mog", s): 0.5 for s in range(5)})[0]
+    assert weak.below == ["mog"] and not weak.holds
 
 
 def test_unimodal_rows_give_the_ratio_to_the_gaussian():

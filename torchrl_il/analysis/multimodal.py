@@ -201,8 +201,10 @@ class ObstacleCheck:
 
     @property
     def holds(self) -> bool:
-        return self.complete and self.gaussian_fails and bool(self.multimodal) and not self.below \
-            and not self.unbalanced
+        """The claims on the heads run: the Gaussian's where it is among them (a table of some
+        multimodal heads beside the study's judges theirs)."""
+        return self.complete and (self.gaussian is None or self.gaussian_fails) and bool(self.multimodal) \
+            and not self.below and not self.unbalanced
 
 
 def obstacle_checks(results: list[dict],
@@ -608,6 +610,8 @@ def _obstacle_verdicts(checks: list[ObstacleCheck]) -> list[str]:
         first, last = check.seeds
         out.append(f"| {check.demos if check.demos is not None else '-'} | {first}-{last} | {gauss} | "
                    f"{below} | {unbalanced} | {verdict} |")
+    if all(c.gaussian is None for c in checks):
+        out += ["", "- The Gaussian head is not among these runs: its claim is judged in the study's table."]
     holding = [f"{c.demos} demonstrations, seeds {c.seeds[0]}-{c.seeds[1]}" for c in checks if c.holds]
     failing = [f"{c.demos} demonstrations, seeds {c.seeds[0]}-{c.seeds[1]}" for c in checks if not c.holds]
     out += ["", f"- The claims hold on: {'; '.join(holding) or 'none'}. They do not on: "
