@@ -85,12 +85,15 @@ interactive-results: setup
 	  --command "OMP_NUM_THREADS=1 python scripts/train.py -m +experiment=imperfect"
 
 # docs/results.md, the multimodal sections: every head on the bimodal obstacle task (120
-# BC runs: 10 and 20 demonstrations, seeds 0-9), then every head by DAgger on reacher hard and by
-# corrective BC on cartpole swing-up.
+# BC runs: 10 and 20 demonstrations, seeds 0-9) and the diffusion and ACT heads there (40),
+# then every head by DAgger on reacher hard and by corrective BC on cartpole swing-up.
 multimodal-results: setup
-	rm -rf multirun/multimodal multirun/multimodal_unimodal
+	rm -rf multirun/multimodal multirun/multimodal_diffusion_act multirun/multimodal_unimodal
 	OMP_NUM_THREADS=1 $(PY) scripts/train.py -m +experiment=multimodal
 	$(PY) scripts/multimodal.py obstacle multirun/multimodal --doc docs/results.md --png docs/multimodal.png
+	OMP_NUM_THREADS=1 $(PY) scripts/train.py -m +experiment=multimodal_diffusion_act
+	$(PY) scripts/multimodal.py obstacle multirun/multimodal_diffusion_act --doc docs/results.md \
+	  --section multimodal-obstacle-diffusion-act
 	OMP_NUM_THREADS=1 $(PY) scripts/train.py -m +experiment=multimodal_unimodal env=reacher_hard
 	OMP_NUM_THREADS=1 $(PY) scripts/train.py -m +experiment=multimodal_unimodal algo=bc_corrective \
 	  hydra.sweep.dir=multirun/multimodal_unimodal/cartpole_swingup_bc_corrective
