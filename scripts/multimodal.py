@@ -40,11 +40,11 @@ def main(argv=None) -> int:
                         help="unimodal: evaluate each run's final policy again on this many episodes")
     parser.add_argument("--jobs", type=int, default=1, help="unimodal: runs evaluated at a time (processes)")
     parser.add_argument("--section", default=None,
-                        help="obstacle: the page's section to write (default: multimodal-obstacle), "
-                             "for a table of some heads beside the study's")
+                        help="obstacle, settings: the page's section to write (default: multimodal-<study>), "
+                             "for a table beside the one already there")
     args = parser.parse_args(argv)
-    if args.section is not None and args.study != "obstacle":
-        parser.error("--section is read by the obstacle study only")
+    if args.section is not None and args.study == "unimodal":
+        parser.error("--section is read by the obstacle and settings studies only")
     if not args.multirun_dir.is_dir():
         print(f"error: {args.multirun_dir} is not a directory", file=sys.stderr)
         return 2
@@ -55,10 +55,10 @@ def main(argv=None) -> int:
             if not folders:
                 fail(f"{args.multirun_dir} holds no sweep folders (one per setting)")
             body = settings_section({p.name: read_results(p) for p in folders}, doc=args.doc,
-                                    root=args.multirun_dir)
+                                    root=args.multirun_dir, section=args.section)
             print(body)
             if args.doc:
-                write_doc_section(args.doc, "multimodal-settings", body)
+                write_doc_section(args.doc, args.section or "multimodal-settings", body)
             return 0
         sweep = read_results(args.multirun_dir)
         if sweep.missing:

@@ -710,7 +710,7 @@ def _unimodal_settings(results: list[dict]) -> str:
 
 
 def settings_section(sweeps: dict[str, SweepContents], *, doc: Path | None = None, root: Path | None = None,
-                     share_samples: int = 200) -> str:
+                     share_samples: int = 200, section: str | None = None) -> str:
     """A table comparing sweeps of ``+experiment=multimodal`` that differ in one setting.
 
     One row per setting (the name of its sweep folder), number of demonstrations and
@@ -723,16 +723,20 @@ def settings_section(sweeps: dict[str, SweepContents], *, doc: Path | None = Non
         doc: the page the section's command line names.
         root: the folder that holds the sweeps, named in the section.
         share_samples: actions sampled per start state for :func:`start_share`.
+        section: the section's name on the page where it is not ``multimodal-settings`` (named in
+            the command line, and the heads compared in the title).
 
     Raises:
         NoRunsSelectedError: no ``point_mass_obstacle`` run in any sweep.
     """
+    heads: set[str] = set()
     lines = ["| setting | demonstrations | policy | seeds | success, deterministic | per seed | "
              "left share at the start | validation loss |", "|---|---|---|---|---|---|---|---|"]
     found = False
     for setting, sweep in sweeps.items():
         runs = [(d, r) for d, r in sweep.runs if r["task"] == TASK and "eval_sample" in r]
         found = found or bool(runs)
+        heads.update(r["policy"] for _, r in runs)
         dirs = {(_demos(r), r["policy"], r["seed"]): d for d, r in runs}
         losses = {(_demos(r), r["policy"], r["seed"]): r["eval"].get("val_loss") for _, r in runs}
         for row in obstacle_rows([r for _, r in runs]):
@@ -747,13 +751,17 @@ def settings_section(sweeps: dict[str, SweepContents], *, doc: Path | None = Non
     if not found:
         raise NoRunsSelectedError(f"no {TASK} runs in {', '.join(str(s.root) for s in sweeps.values())}")
     where = root if root is not None else "MULTIRUN_DIR"
-    head = ["## A head's settings on point_mass_obstacle", "", "Produced by:", "", "```bash",
-            f"python scripts/multimodal.py settings {where}" + (f" --doc {doc}" if doc else ""), "```", "",
+    title = "## A head's settings on point_mass_obstacle" + (
+        f": {', '.join(sorted(heads, key=_order))}" if section else "")
+    head = [title, "", "Produced by:", "", "```bash",
+            f"python scripts/multimodal.py settings {where}" + (f" --doc {doc}" if doc else "")
+            + (f" --section {section}" if section else ""), "```", "",
             f"Each setting is a sweep folder below `{where}` (its name is the setting). Success is "
             "the deterministic rule's, mean ± 95% CI (t) over seeds; the left share at the start is "
             f"the share of {share_samples} sampled actions per evaluation start state that push the mass "
             "to the left (the expert's coin: 50%), mean over seeds; the validation loss is the head's "
-            "negative log-likelihood of held-out demonstrations, mean over seeds.", ""]
+            "own loss on held-out demonstrations (the negative log-likelihood where the head has one, "
+            "the denoising loss for `diffusion`), mean over seeds.", ""]
     return "\n".join(head + lines)
 
 
