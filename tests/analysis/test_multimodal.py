@@ -10,6 +10,8 @@ from hydra import compose, initialize
 from omegaconf import OmegaConf
 
 from torchrl_il.analysis.multimodal import (
+    _by_head,
+    _per_head,
     _preset_of,
     obstacle_checks,
     obstacle_rows,
@@ -212,3 +214,13 @@ def test_the_section_names_the_preset_its_runs_were_launched_with(tmp_path):
     (tmp_path / "b").mkdir()
     assert _preset_of(RunDir(tmp_path / "a")) == "multimodal_diffusion_act"
     assert _preset_of(RunDir(tmp_path / "b")) == "multimodal"
+
+
+def test_the_section_names_each_heads_own_settings():
+    def result(policy, lr, steps):
+        return {"policy": policy, "config": {"train": {"lr": lr, "steps": steps}, "policy": {"num_cells": [256]}}}
+
+    results = [result("diffusion", 1e-3, 6000), result("mog", 3e-4, 3000), result("gaussian", 1e-3, 3000)]
+    assert _per_head(_by_head(results, "train.lr")) == "0.0003 for mog; 0.001 for gaussian, diffusion"
+    assert _per_head(_by_head(results, "train.steps")) == "3000 for gaussian, mog; 6000 for diffusion"
+    assert len(_by_head(results, "policy.num_cells")) == 1

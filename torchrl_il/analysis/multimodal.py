@@ -15,6 +15,7 @@ import json
 from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
 
 import torch
 from tensordict import TensorDict
@@ -497,13 +498,13 @@ def obstacle_section(sweep: SweepContents, *, doc: Path | None = None, png: Path
     counts = sorted({r.demos for r in rows if r.demos is not None})
     labels = {_demos(r): r["data"]["expert_labels"] for r in results if "data" in r}
     demo_text = " and ".join(f"{n} ({labels[n]} expert labels)" for n in counts) or "the same"
-    rates = {}
-    for res in results:
-        lr = res.get("config", {}).get("train", {}).get("lr")
-        if lr is not None:
-            rates.setdefault(float(lr), set()).add(res["policy"])
-    rate_text = "" if len(rates) < 2 else " (learning rates: " + "; ".join(
-        f"{lr:g} for {', '.join(sorted(heads, key=_order))}" for lr, heads in sorted(rates.items())) + ")"
+    rates, steps, widths = (_by_head(results, key) for key in ("train.lr", "train.steps", "policy.num_cells"))
+    rate_text = "" if len(rates) < 2 else f" (learning rates: {_per_head(rates)})"
+    steps_text = f"{cfg.train.steps} gradient steps" if len(steps) < 2 else f"gradient steps ({_per_head(steps)})"
+    width_text = f"the same hidden widths {list(cfg.policy.num_cells)}" if len(widths) < 2 else \
+        f"hidden widths ({_per_head(widths)})"
+    if any(res["policy"] == "act" for res in results):
+        width_text += " (`act`'s transformer has a width of its own, `policy.hidden_dim`)"
     preset = _preset_of(RunDir(first_dir))
     heads = sorted({r.policy for r in rows}, key=_order)
     lines = [
@@ -517,8 +518,8 @@ def obstacle_section(sweep: SweepContents, *, doc: Path | None = None, png: Path
         + (f" --png {png}" if png else "") + (f" --section {section}" if section else ""),
         "```",
         "",
-        f"Every head is cloned (BC) from the same demonstrations, {demo_text}, with the same hidden "
-        f"widths {list(cfg.policy.num_cells)} and {cfg.train.steps} gradient steps{rate_text}, "
+        f"Every head is cloned (BC) from the same demonstrations, {demo_text}, with {width_text} "
+        f"and {steps_text}{rate_text}, "
         f"then evaluated on {episodes} episodes (task seeds {cfg.eval.seed}-{cfg.eval.seed + episodes - 1}) "
         "with its deterministic rule "
         "and by sampling. Deterministic rules: the Gaussian's mode; the most probable mixture component's "
@@ -575,6 +576,29 @@ def obstacle_section(sweep: SweepContents, *, doc: Path | None = None, png: Path
                   f"0-{figure_episodes - 1} with the deterministic rule and by sampling; the grey "
                   "ring is the touching distance."]
     return "\n".join(lines)
+
+
+def _by_head(results: list[dict], key: str) -> dict[str, set[str]]:
+    """``{value: heads}`` of one entry of the runs' configs (``train.lr``, ``policy.num_cells``)."""
+    out: dict[str, set[str]] = {}
+    for res in results:
+        node: Any = res.get("config", {})
+        for part in key.split("."):
+            node = node.get(part) if isinstance(node, dict) else None
+        if node is not None:
+            out.setdefault(f"{node:g}" if isinstance(node, float) else str(node), set()).add(res["policy"])
+    return out
+
+
+def _per_head(values: dict[str, set[str]]) -> str:
+    """``"3000 for gaussian, mog; 6000 for diffusion"``."""
+    def number_first(item: tuple[str, set[str]]) -> tuple[float, str]:
+        try:
+            return float(item[0]), item[0]
+        except ValueError:
+            return float("inf"), item[0]
+
+    return "; ".join(f"{v} for {', '.join(sorted(h, key=_order))}" for v, h in sorted(values.items(), key=number_first))
 
 
 def _preset_of(run: RunDir) -> str:
