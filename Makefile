@@ -88,7 +88,8 @@ interactive-results: setup
 # BC runs: 10 and 20 demonstrations, seeds 0-9) and the diffusion and ACT heads there (40),
 # then every head by DAgger on reacher hard and by corrective BC on cartpole swing-up.
 multimodal-results: setup
-	rm -rf multirun/multimodal multirun/multimodal_diffusion_act multirun/multimodal_unimodal
+	rm -rf multirun/multimodal multirun/multimodal_diffusion_act multirun/multimodal_unimodal \
+	  multirun/multimodal_unimodal_diffusion_act
 	OMP_NUM_THREADS=1 $(PY) scripts/train.py -m +experiment=multimodal
 	$(PY) scripts/multimodal.py obstacle multirun/multimodal --doc docs/results.md --png docs/multimodal.png
 	OMP_NUM_THREADS=1 $(PY) scripts/train.py -m +experiment=multimodal_diffusion_act
@@ -98,6 +99,15 @@ multimodal-results: setup
 	OMP_NUM_THREADS=1 $(PY) scripts/train.py -m +experiment=multimodal_unimodal algo=bc_corrective \
 	  hydra.sweep.dir=multirun/multimodal_unimodal/cartpole_swingup_bc_corrective
 	$(PY) scripts/multimodal.py unimodal multirun/multimodal_unimodal --doc docs/results.md --episodes 100 --jobs 2
+	OMP_NUM_THREADS=1 $(PY) scripts/train.py -m +experiment=multimodal_unimodal_diffusion_act env=reacher_hard
+	OMP_NUM_THREADS=1 $(PY) scripts/train.py -m +experiment=multimodal_unimodal_diffusion_act env=reacher_hard \
+	  policy=act algo.labels_per_round=125
+	OMP_NUM_THREADS=1 $(PY) scripts/train.py -m +experiment=multimodal_unimodal_diffusion_act algo=bc_corrective \
+	  hydra.sweep.dir=multirun/multimodal_unimodal_diffusion_act/cartpole_swingup_bc_corrective
+	OMP_NUM_THREADS=1 $(PY) scripts/train.py -m +experiment=multimodal_unimodal_diffusion_act algo=bc_corrective \
+	  policy=act policy.chunk=1 hydra.sweep.dir=multirun/multimodal_unimodal_diffusion_act/cartpole_swingup_bc_corrective
+	$(PY) scripts/multimodal.py unimodal multirun/multimodal_unimodal_diffusion_act --doc docs/results.md \
+	  --episodes 100 --jobs 2 --section multimodal-unimodal-diffusion-act
 
 # The non-Markovian study: memory, history length and recurrence, action chunks, copycat behaviour.
 nonmarkov-results: setup

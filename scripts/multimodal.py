@@ -40,11 +40,9 @@ def main(argv=None) -> int:
                         help="unimodal: evaluate each run's final policy again on this many episodes")
     parser.add_argument("--jobs", type=int, default=1, help="unimodal: runs evaluated at a time (processes)")
     parser.add_argument("--section", default=None,
-                        help="obstacle, settings: the page's section to write (default: multimodal-<study>), "
+                        help="the page's section to write (default: multimodal-<study>), "
                              "for a table beside the one already there")
     args = parser.parse_args(argv)
-    if args.section is not None and args.study == "unimodal":
-        parser.error("--section is read by the obstacle and settings studies only")
     if not args.multirun_dir.is_dir():
         print(f"error: {args.multirun_dir} is not a directory", file=sys.stderr)
         return 2
@@ -69,7 +67,8 @@ def main(argv=None) -> int:
                                     figure_episodes=args.figure_episodes, samples=args.samples,
                                     section=args.section)
         else:
-            body = unimodal_section(sweep, doc=args.doc, episodes=args.episodes, jobs=args.jobs)
+            body = unimodal_section(sweep, doc=args.doc, episodes=args.episodes, jobs=args.jobs,
+                                    section=args.section)
     except NoRunsSelectedError as err:
         raise SystemExit(f"error: {err}") from None
     except (ValueError, FileNotFoundError) as err:

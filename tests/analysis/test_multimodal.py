@@ -116,6 +116,13 @@ def test_obstacle_checks_judge_each_block_of_five_seeds_and_demo_count_apart():
     weak = obstacle_checks([_demo_result("mog", s, 20, 8, 5, 5) for s in range(5)],
                            {(20, "mog", s): 0.5 for s in range(5)})[0]
     assert weak.below == ["mog"] and not weak.holds
+    # A head that samples one side only on each seed (ACT's collapse: 0% or 100% left) fails
+    # the per-seed rule even where its mean over the block falls inside 30-70%.
+    coins = obstacle_checks(heads_only, {(20, "mog", s): [0.0, 1.0, 1.0, 0.0, 0.5][s] for s in range(5)})[0]
+    assert coins.shares["mog"] == pytest.approx(0.5) and coins.unbalanced == []
+    assert coins.one_sided == ["mog"] and not coins.holds
+    near = obstacle_checks(heads_only, {(20, "mog", s): [0.06, 0.94, 0.5, 0.5, 0.5][s] for s in range(5)})[0]
+    assert near.one_sided == [] and near.holds
 
 
 def test_unimodal_rows_give_the_ratio_to_the_gaussian():
@@ -156,6 +163,24 @@ def test_unimodal_section_describes_the_runs_own_settings(tmp_path):
             "schedule `auto`); on reacher_hard 50-step collection episodes, angles `sincos`, relu activations, "
             "no gradient clipping") in text
     assert "grad_clip=1.0" not in text and "activation=gelu" not in text
+
+
+def test_unimodal_section_names_each_heads_labels_and_chunks(tmp_path):
+    def config(labels, chunk):
+        return {"algo": {"rounds": 10, "labels_per_round": labels, "steps_per_round": 600, "warm_start": True,
+                         "episode_steps": 50},
+                "train": {"lr_schedule": "auto", "grad_clip": 0.0}, "policy": {"activation": "relu", "chunk": chunk},
+                "backbone": {"angles": "sincos"}}
+
+    results = [{**_result(p, 0, ([True], [1]), ([True], [1]), task="reacher_hard"), "algo": "dagger",
+                "config": config(labels, chunk)}
+               for p, labels, chunk in (("gaussian", 1000, 1), ("diffusion", 1000, 1), ("act", 125, 8))]
+    text = unimodal_section(_sweep(tmp_path / "runs", results), doc=Path("docs/results.md"),
+                            section="multimodal-unimodal-diffusion-act")
+    assert text.startswith("## Multimodal heads on unimodal tasks: diffusion, act\n")
+    assert "--section multimodal-unimodal-diffusion-act\n```" in text
+    assert "10 rounds of expert labels (125 for act; 1000 for gaussian, diffusion," in text
+    assert "chunks of 8 for act wherever the algorithm labels the steps that follow a state" in text
 
 
 def test_obstacle_section_needs_obstacle_runs(tmp_path):

@@ -50,6 +50,9 @@ STUDIES: dict[str, dict[str, str]] = {
                "train.batch_size": "whole-episode slices: a batch of 8 episodes"},
     "multimodal": {"env": "the task with two ways around the obstacle"},
     "multimodal_unimodal": {"algo": "each head inside DAgger", "env": "the tasks its quoted commands check"},
+    "multimodal_unimodal_diffusion_act": {
+        "policy.chunk": "ACT one action at a time under corrective BC, whose perturbed states no trajectory "
+                        "continues"},
     "nonmarkov": {"env": "the tasks of the history table", "backbone": "the history backbone"},
     "nonmarkov_recurrent": {"backbone": "the recurrent backbones"},
 }

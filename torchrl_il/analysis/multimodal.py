@@ -125,6 +125,10 @@ SEED_BLOCK = 5
 GAUSSIAN_AT_MOST = 0.4
 MULTIMODAL_AT_LEAST = 0.9
 LEFT_SHARE = (0.3, 0.7)
+#: A seed whose head samples the left side with a share outside ``[ONE_SIDED, 1 - ONE_SIDED]``
+#: at the start states has one side only: the block's mean share of such seeds is a count
+#: of coins, not a head that holds both modes.
+ONE_SIDED = 0.05
 
 
 def _demos(res: dict) -> int | None:
@@ -166,6 +170,8 @@ class ObstacleCheck:
             of the other heads: the weight the head gives the left mode where the
             expert's coin gives it one half.
         runs: ``{head: seeds run}``; a block with fewer than ``SEED_BLOCK`` is incomplete.
+        seed_shares: ``{head: [start share per seed]}`` of the other heads (``None`` where
+            not measured), for the per-seed rule (:attr:`one_sided`).
 
     The balance claim is judged on the sampled actions at the decision, not on the
     sides of the sampled episodes that succeed: an episode that samples afresh at
@@ -180,6 +186,7 @@ class ObstacleCheck:
     multimodal: dict[str, float]
     shares: dict[str, float | None]
     runs: dict[str, int]
+    seed_shares: dict[str, list[float | None]] = field(default_factory=dict)
 
     @property
     def gaussian_fails(self) -> bool:
@@ -197,6 +204,15 @@ class ObstacleCheck:
         return [h for h, share in self.shares.items() if share is None or not low <= share <= high]
 
     @property
+    def one_sided(self) -> list[str]:
+        """The multimodal heads that sample one side only (a left share at the start under
+        ``ONE_SIDED`` or over ``1 - ONE_SIDED``) on some seed of the block, whatever their mean."""
+        def one_side(share: float | None) -> bool:
+            return share is not None and not ONE_SIDED <= share <= 1 - ONE_SIDED
+
+        return [h for h, shares in self.seed_shares.items() if any(one_side(v) for v in shares)]
+
+    @property
     def complete(self) -> bool:
         return bool(self.runs) and all(n == SEED_BLOCK for n in self.runs.values())
 
@@ -205,7 +221,7 @@ class ObstacleCheck:
         """The claims on the heads run: the Gaussian's where it is among them (a table of some
         multimodal heads beside the study's judges theirs)."""
         return self.complete and (self.gaussian is None or self.gaussian_fails) and bool(self.multimodal) \
-            and not self.below and not self.unbalanced
+            and not self.below and not self.unbalanced and not self.one_sided
 
 
 def obstacle_checks(results: list[dict],
@@ -231,7 +247,8 @@ def obstacle_checks(results: list[dict],
             gauss.success["deterministic"][0] if gauss else None,
             {r.policy: r.success["deterministic"][0] for r in others},
             {r.policy: _block_share(start_shares, demos, r) for r in others},
-            {r.policy: r.seeds for r in rows}))
+            {r.policy: r.seeds for r in rows},
+            {r.policy: [start_shares.get((demos, r.policy, seed)) for seed in r.seed_list] for r in others}))
     return checks
 
 
@@ -619,21 +636,26 @@ def _obstacle_verdicts(checks: list[ObstacleCheck]) -> list[str]:
     out = [f"The claims, on each block of {SEED_BLOCK} seeds apart: the Gaussian's deterministic "
            f"success at most {100 * GAUSSIAN_AT_MOST:.0f}%, every multimodal head's at least "
            f"{100 * MULTIMODAL_AT_LEAST:.0f}%, and each multimodal head's left share at the start "
-           f"(mean over the block's seeds) {100 * low:.0f}-{100 * high:.0f}%.", "",
+           f"(mean over the block's seeds) {100 * low:.0f}-{100 * high:.0f}%, with both sides sampled "
+           f"on every seed (a seed's left share at the start within {100 * ONE_SIDED:.0f}-"
+           f"{100 * (1 - ONE_SIDED):.0f}%: a head that samples one side only on each seed holds one mode, "
+           "and its mean over seeds counts coins).", "",
            "| demonstrations | seeds | gaussian, deterministic | heads under "
            f"{100 * MULTIMODAL_AT_LEAST:.0f}% | heads off {100 * low:.0f}-{100 * high:.0f}% left "
-           "at the start | the claims hold |",
-           "|---|---|---|---|---|---|"]
+           "at the start | heads sampling one side on a seed | the claims hold |",
+           "|---|---|---|---|---|---|---|"]
     for check in checks:
         gauss = "-" if check.gaussian is None else \
             f"{_pct(check.gaussian)} ({'yes' if check.gaussian_fails else 'no'})"
         below = _names([f"{h} ({_pct(check.multimodal[h])})" for h in check.below])
         unbalanced = _names([f"{h} ({'-' if check.shares[h] is None else _pct(check.shares[h])})"
                              for h in check.unbalanced])
+        one_sided = _names([f"{h} ({sum(not ONE_SIDED <= v <= 1 - ONE_SIDED for v in check.seed_shares[h] if v is not None)}"
+                            f" of {len(check.seed_shares[h])})" for h in check.one_sided])
         verdict = "yes" if check.holds else ("no" if check.complete else "incomplete")
         first, last = check.seeds
         out.append(f"| {check.demos if check.demos is not None else '-'} | {first}-{last} | {gauss} | "
-                   f"{below} | {unbalanced} | {verdict} |")
+                   f"{below} | {unbalanced} | {one_sided} | {verdict} |")
     if all(c.gaussian is None for c in checks):
         out += ["", "- The Gaussian head is not among these runs: its claim is judged in the study's table."]
     holding = [f"{c.demos} demonstrations, seeds {c.seeds[0]}-{c.seeds[1]}" for c in checks if c.holds]
@@ -704,18 +726,25 @@ def _unimodal_settings(results: list[dict]) -> str:
     for res in results:
         cfg = res.get("config") or {}
         algo, train, policy = cfg.get("algo", {}), cfg.get("train", {}), cfg.get("policy", {})
-        shared.add((algo.get("rounds"), algo.get("labels_per_round"), algo.get("steps_per_round"),
-                    algo.get("warm_start"), train.get("lr_schedule")))
+        shared.add((algo.get("rounds"), algo.get("steps_per_round"), algo.get("warm_start"),
+                    train.get("lr_schedule")))
         per_task.setdefault(res["task"], set()).add(
             (algo.get("episode_steps"), (cfg.get("backbone") or {}).get("angles"), policy.get("activation"),
              train.get("grad_clip")))
-    if len(shared) != 1 or None in next(iter(shared))[:3]:
+    labels = _by_head(results, "algo.labels_per_round")
+    chunks = {chunk: heads for chunk, heads in _by_head(results, "policy.chunk").items() if chunk != "1"}
+    if len(shared) != 1 or None in next(iter(shared))[:2] or not labels:
         budget = "Each head inside the algorithm of its row, with each run's own budget"
     else:
-        rounds, labels, steps, warm, schedule = next(iter(shared))
-        budget = (f"Each head inside the algorithm of its row: {rounds} rounds of {labels} expert labels, "
+        rounds, steps, warm, schedule = next(iter(shared))
+        label_text = f"{next(iter(labels))} expert labels" if len(labels) == 1 else \
+            f"expert labels ({_per_head(labels)}, per task and algorithm as the commands above give them)"
+        budget = (f"Each head inside the algorithm of its row: {rounds} rounds of {label_text}, "
                   f"{steps} gradient steps per round ({'warm start' if warm else 'trained from scratch'}, "
                   f"learning-rate schedule `{schedule}`)")
+        if chunks:
+            budget += (f"; chunks of {_per_head(chunks)} wherever the algorithm labels the steps that "
+                       "follow a state (each labelled state then costs that many expert actions computed)")
     tasks = []
     for task, settings in sorted(per_task.items()):
         if len(settings) != 1:
@@ -755,7 +784,7 @@ def settings_section(sweeps: dict[str, SweepContents], *, doc: Path | None = Non
     """
     heads: set[str] = set()
     lines = ["| setting | demonstrations | policy | seeds | success, deterministic | per seed | "
-             "left share at the start | validation loss |", "|---|---|---|---|---|---|---|---|"]
+             "left share at the start | per seed | validation loss |", "|---|---|---|---|---|---|---|---|---|"]
     found = False
     for setting, sweep in sweeps.items():
         runs = [(d, r) for d, r in sweep.runs if r["task"] == TASK and "eval_sample" in r]
@@ -765,13 +794,15 @@ def settings_section(sweeps: dict[str, SweepContents], *, doc: Path | None = Non
         losses = {(_demos(r), r["policy"], r["seed"]): r["eval"].get("val_loss") for _, r in runs}
         for row in obstacle_rows([r for _, r in runs]):
             keys_ = [(row.demos, row.policy, seed) for seed in row.seed_list]
-            share = sum(start_share(dirs[k], samples=share_samples) for k in keys_) / len(keys_)
+            seed_shares = [start_share(dirs[k], samples=share_samples) for k in keys_]
+            share = sum(seed_shares) / len(seed_shares)
             loss = [losses[k] for k in keys_ if losses[k] is not None]
             per_seed = _per_seed(row.per_seed_success["deterministic"], lambda v: f"{100 * v:.0f}")
             loss_text = f"{sum(loss) / len(loss):.2f}" if loss else "-"
             lines.append(f"| {setting} | {row.demos if row.demos is not None else '-'} | {row.policy} | "
                          f"{row.seeds} ({row.seed_list[0]}-{row.seed_list[-1]}) | "
-                         f"{_pct(*row.success['deterministic'])} | {per_seed} | {_pct(share)} | {loss_text} |")
+                         f"{_pct(*row.success['deterministic'])} | {per_seed} | {_pct(share)} | "
+                         f"{_per_seed(seed_shares, lambda v: f'{100 * v:.0f}')} | {loss_text} |")
     if not found:
         raise NoRunsSelectedError(f"no {TASK} runs in {', '.join(str(s.root) for s in sweeps.values())}")
     where = root if root is not None else "MULTIRUN_DIR"
@@ -783,18 +814,53 @@ def settings_section(sweeps: dict[str, SweepContents], *, doc: Path | None = Non
             f"Each setting is a sweep folder below `{where}` (its name is the setting). Success is "
             "the deterministic rule's, mean ± 95% CI (t) over seeds; the left share at the start is "
             f"the share of {share_samples} sampled actions per evaluation start state that push the mass "
-            "to the left (the expert's coin: 50%), mean over seeds; the validation loss is the head's "
+            "to the left (the expert's coin: 50%), mean over seeds and per seed (a seed at 0% or 100% "
+            "samples one side only); the validation loss is the head's "
             "own loss on held-out demonstrations (the negative log-likelihood where the head has one, "
             "the denoising loss for `diffusion`), mean over seeds.", ""]
     return "\n".join(head + lines)
 
 
-def unimodal_section(sweep: SweepContents, *, doc: Path | None = None, episodes: int = 0, jobs: int = 1) -> str:
-    """The results page's section on unimodal tasks (runs of ``+experiment=multimodal_unimodal``).
+#: The sweeps behind each preset's unimodal table, per (task, algorithm), in the order the
+#: Makefile runs them.
+UNIMODAL_SWEEPS = {
+    "multimodal_unimodal": {
+        ("reacher_hard", "dagger"): ["-m +experiment=multimodal_unimodal env=reacher_hard"],
+        ("cartpole_swingup", "bc_corrective"): [
+            "-m +experiment=multimodal_unimodal algo=bc_corrective "
+            "hydra.sweep.dir=multirun/multimodal_unimodal/cartpole_swingup_bc_corrective"],
+        ("cartpole_swingup", "dagger"): ["-m +experiment=multimodal_unimodal"],
+    },
+    "multimodal_unimodal_diffusion_act": {
+        ("reacher_hard", "dagger"): [
+            "-m +experiment=multimodal_unimodal_diffusion_act env=reacher_hard",
+            "-m +experiment=multimodal_unimodal_diffusion_act env=reacher_hard policy=act "
+            "algo.labels_per_round=125"],
+        ("cartpole_swingup", "bc_corrective"): [
+            "-m +experiment=multimodal_unimodal_diffusion_act algo=bc_corrective "
+            "hydra.sweep.dir=multirun/multimodal_unimodal_diffusion_act/cartpole_swingup_bc_corrective",
+            "-m +experiment=multimodal_unimodal_diffusion_act algo=bc_corrective policy=act policy.chunk=1 "
+            "hydra.sweep.dir=multirun/multimodal_unimodal_diffusion_act/cartpole_swingup_bc_corrective"],
+    },
+}
+
+
+def unimodal_section(sweep: SweepContents, *, doc: Path | None = None, episodes: int = 0, jobs: int = 1,
+                     section: str | None = None) -> str:
+    """The results page's section on unimodal tasks (runs of ``+experiment=multimodal_unimodal``,
+    or of another preset of :data:`UNIMODAL_SWEEPS`).
 
     Each head's final normalized return beside the Gaussian head's, per task and
     algorithm; with ``episodes``, each run's final policy evaluated again first
     (:func:`reevaluate`, ``jobs`` runs at a time).
+
+    Args:
+        sweep: the runs.
+        doc: the page the section's command line names.
+        episodes: evaluate each run's final policy again on this many episodes (0: no).
+        jobs: runs evaluated at a time.
+        section: the section's name on the page where it is not ``multimodal-unimodal`` (named in
+            the command line, and the heads in the title).
 
     Returns:
         The markdown section.
@@ -804,29 +870,27 @@ def unimodal_section(sweep: SweepContents, *, doc: Path | None = None, episodes:
     run_episodes = sorted({res["eval"].get("episodes") for _, res in runs} - {None})
     rows = unimodal_rows(results)
     groups = {(r["task"], r["algo"]) for r in rows}
-    # The sweeps behind the groups present, in the order the Makefile runs them.
-    sweeps = {
-        ("reacher_hard", "dagger"): "OMP_NUM_THREADS=1 python scripts/train.py -m +experiment=multimodal_unimodal "
-        "env=reacher_hard",
-        ("cartpole_swingup", "bc_corrective"): "OMP_NUM_THREADS=1 python scripts/train.py -m "
-        "+experiment=multimodal_unimodal algo=bc_corrective "
-        "hydra.sweep.dir=multirun/multimodal_unimodal/cartpole_swingup_bc_corrective",
-        ("cartpole_swingup", "dagger"): "OMP_NUM_THREADS=1 python scripts/train.py -m +experiment=multimodal_unimodal",
-    }
+    preset = _preset_of(RunDir(runs[0][0])) if runs else "multimodal_unimodal"
+    if preset == "multimodal":  # no preset named
+        preset = "multimodal_unimodal"
+    sweeps = UNIMODAL_SWEEPS.get(preset, UNIMODAL_SWEEPS["multimodal_unimodal"])
+    heads = sorted({r["policy"] for r in rows}, key=_order)
     lines = [
-        "## Multimodal heads on unimodal tasks",
+        "## Multimodal heads on unimodal tasks" + (f": {', '.join(h for h in heads if h != 'gaussian')}"
+                                                   if section else ""),
         "",
         "Produced by:",
         "",
         "```bash",
-        *[command for group, command in sweeps.items() if group in groups],
+        *[f"OMP_NUM_THREADS=1 python scripts/train.py {command}"
+          for group, commands in sweeps.items() if group in groups for command in commands],
         f"python scripts/multimodal.py unimodal {sweep.root} --doc {doc}"
-        + (f" --episodes {episodes} --jobs {jobs}" if episodes else ""),
+        + (f" --episodes {episodes} --jobs {jobs}" if episodes else "") + (f" --section {section}" if section else ""),
         "```",
         "",
         ("" if ("cartpole_swingup", "dagger") in groups else
-         "The preset's own sweep, DAgger on cartpole_swingup (`python scripts/train.py -m "
-         "+experiment=multimodal_unimodal`), is not in this table; cartpole_swingup is checked with "
+         f"The preset's own sweep, DAgger on cartpole_swingup (`python scripts/train.py -m "
+         f"+experiment={preset}`), is not in this table; cartpole_swingup is checked with "
          "corrective BC. ")
         + _unimodal_settings(results)
         + (f" Each run's final policy is evaluated again on {episodes} episodes (task seeds "

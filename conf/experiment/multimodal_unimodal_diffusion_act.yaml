@@ -1,0 +1,27 @@
+# @package _global_
+# The diffusion and ACT heads on the unimodal check, by the protocol of
+# multimodal_unimodal.yaml (the same rounds, labels, seeds and defaults) with the
+# Gaussian head beside them for the ratio, in a table of their own. ACT predicts chunks of
+# 8 actions, so each state it has labelled cost 8 expert actions: it is compared at equal
+# expert actions computed (125 labelled states a round); corrective BC labels perturbed
+# states that no trajectory continues, so there ACT acts one action at a time.
+#
+#   python scripts/train.py -m +experiment=multimodal_unimodal_diffusion_act env=reacher_hard
+#   python scripts/train.py -m +experiment=multimodal_unimodal_diffusion_act env=reacher_hard policy=act \
+#     algo.labels_per_round=125
+#   python scripts/train.py -m +experiment=multimodal_unimodal_diffusion_act algo=bc_corrective \
+#     hydra.sweep.dir=multirun/multimodal_unimodal_diffusion_act/cartpole_swingup_bc_corrective
+#   python scripts/train.py -m +experiment=multimodal_unimodal_diffusion_act algo=bc_corrective policy=act \
+#     policy.chunk=1 hydra.sweep.dir=multirun/multimodal_unimodal_diffusion_act/cartpole_swingup_bc_corrective
+#   python scripts/multimodal.py unimodal multirun/multimodal_unimodal_diffusion_act --doc docs/results.md \
+#     --episodes 100 --jobs 2 --section multimodal-unimodal-diffusion-act
+defaults:
+  - multimodal_unimodal
+
+hydra:
+  sweep:
+    dir: multirun/multimodal_unimodal_diffusion_act/${env.name}
+  sweeper:
+    params:
+      policy: diffusion,gaussian
+      seed: 0,1,2,3,4
