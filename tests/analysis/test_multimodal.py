@@ -120,7 +120,8 @@ def test_obstacle_checks_judge_each_block_of_five_seeds_and_demo_count_apart():
     # the per-seed rule even where its mean over the block falls inside 30-70%.
     coins = obstacle_checks(heads_only, {(20, "mog", s): [0.0, 1.0, 1.0, 0.0, 0.5][s] for s in range(5)})[0]
     assert coins.shares["mog"] == pytest.approx(0.5) and coins.unbalanced == []
-    assert coins.one_sided == ["mog"] and not coins.holds
+    assert coins.one_sided == ["mog"] and not coins.holds and not coins.head_holds("mog")
+    assert alone.head_holds("mog") and not weak.head_holds("mog")
     near = obstacle_checks(heads_only, {(20, "mog", s): [0.06, 0.94, 0.5, 0.5, 0.5][s] for s in range(5)})[0]
     assert near.one_sided == [] and near.holds
 
@@ -146,8 +147,8 @@ def test_unimodal_section_from_the_runs_results(tmp_path):
                for p, s, v in [("gaussian", 0, 0.8), ("gaussian", 1, 1.0), ("mog", 0, 0.9), ("mog", 1, 0.7)]]
     text = unimodal_section(_sweep(tmp_path / "runs", results), doc=Path("docs/results.md"))
     assert f"python scripts/multimodal.py unimodal {tmp_path / 'runs'} --doc docs/results.md\n```" in text
-    assert "| cartpole_swingup | bc | gaussian | 2 | 0.900 ± 1.271 | 1.00 |" in text
-    assert "| cartpole_swingup | bc | mog | 2 | 0.800 ± 1.271 | 0.89 |" in text
+    assert "| cartpole_swingup | bc | gaussian | 2 | 0.900 ± 1.271 | 1.00 | - | - |" in text
+    assert "| cartpole_swingup | bc | mog | 2 | 0.800 ± 1.271 | 0.89 | - | - |" in text
     assert text.endswith("- cartpole_swingup, bc: gaussian 0.900 (at least 0.8: yes); heads under 95% of it: mog.")
 
 
@@ -175,12 +176,14 @@ def test_unimodal_section_names_each_heads_labels_and_chunks(tmp_path):
     results = [{**_result(p, 0, ([True], [1]), ([True], [1]), task="reacher_hard"), "algo": "dagger",
                 "config": config(labels, chunk)}
                for p, labels, chunk in (("gaussian", 1000, 1), ("diffusion", 1000, 1), ("act", 125, 8))]
+    results[2]["data"] = {"expert_labels": 1000, "expert_actions": 6796}
     text = unimodal_section(_sweep(tmp_path / "runs", results), doc=Path("docs/results.md"),
                             section="multimodal-unimodal-diffusion-act")
     assert text.startswith("## Multimodal heads on unimodal tasks: diffusion, act\n")
     assert "--section multimodal-unimodal-diffusion-act\n```" in text
     assert "10 rounds of expert labels (125 for act; 1000 for gaussian, diffusion," in text
     assert "chunks of 8 for act wherever the algorithm labels the steps that follow a state" in text
+    assert "| reacher_hard | dagger | act | 1 | 0.900 | 1.00 | 1,000 | 6,796 |" in text
 
 
 def test_obstacle_section_needs_obstacle_runs(tmp_path):

@@ -212,6 +212,11 @@ class ObstacleCheck:
 
         return [h for h, shares in self.seed_shares.items() if any(one_side(v) for v in shares)]
 
+    def head_holds(self, head: str) -> bool:
+        """One multimodal head's own claims on the block: its success and its balance."""
+        return self.runs.get(head) == SEED_BLOCK and head in self.multimodal and head not in self.below \
+            and head not in self.unbalanced and head not in self.one_sided
+
     @property
     def complete(self) -> bool:
         return bool(self.runs) and all(n == SEED_BLOCK for n in self.runs.values())
@@ -258,11 +263,18 @@ def _block_share(start_shares: dict, demos: int | None, row: HeadRow) -> float |
 
 
 def unimodal_rows(results: list[dict]) -> list[dict]:
-    """Per task, algorithm and head: final normalized return (mean, CI), seeds, and the
-    ratio to the Gaussian head's on the same task and algorithm."""
+    """Per task, algorithm and head: final normalized return (mean, CI), seeds, the ratio to
+    the Gaussian head's on the same task and algorithm, and the expert's work per run (mean
+    over seeds; ``None`` where the results do not say): ``"labels"``, the states labelled,
+    and ``"actions"``, the expert actions computed (a chunked head's labels cost up to ``k``)."""
     groups: dict[tuple[str, str, str], list[float]] = {}
+    work: dict[tuple[str, str, str], list[tuple[int, int]]] = {}
     for res in results:
-        groups.setdefault((res["task"], res["algo"], res["policy"]), []).append(res["eval"]["normalized_return"])
+        key = (res["task"], res["algo"], res["policy"])
+        groups.setdefault(key, []).append(res["eval"]["normalized_return"])
+        data = res.get("data") or {}
+        if "expert_labels" in data:
+            work.setdefault(key, []).append((data["expert_labels"], data.get("expert_actions", data["expert_labels"])))
     rows = []
     for task, algo in sorted({(t, a) for t, a, _ in groups}):
         base = groups.get((task, algo, "gaussian"))
@@ -270,8 +282,12 @@ def unimodal_rows(results: list[dict]) -> list[dict]:
         for policy in sorted((p for t, a, p in groups if (t, a) == (task, algo)), key=_order):
             values = groups[(task, algo, policy)]
             mean, half = confidence_interval(values)
+            spent = work.get((task, algo, policy), [])
+            labels = sum(n for n, _ in spent) / len(spent) if spent else None
+            actions = sum(a for _, a in spent) / len(spent) if spent else None
             rows.append({"task": task, "algo": algo, "policy": policy, "mean": mean, "half_width": half,
-                         "seeds": len(values), "ratio": mean / base_mean if base_mean else None})
+                         "seeds": len(values), "ratio": mean / base_mean if base_mean else None,
+                         "labels": labels, "actions": actions})
     return rows
 
 
@@ -658,6 +674,10 @@ def _obstacle_verdicts(checks: list[ObstacleCheck]) -> list[str]:
                    f"{below} | {unbalanced} | {one_sided} | {verdict} |")
     if all(c.gaussian is None for c in checks):
         out += ["", "- The Gaussian head is not among these runs: its claim is judged in the study's table."]
+    heads = sorted({h for c in checks for h in c.multimodal}, key=_order)
+    if len(heads) > 1:
+        out += ["", "- Each head's own claims (success and balance), by the blocks where they hold: "
+                + "; ".join(f"{h} {sum(c.head_holds(h) for c in checks)} of {len(checks)}" for h in heads) + "."]
     holding = [f"{c.demos} demonstrations, seeds {c.seeds[0]}-{c.seeds[1]}" for c in checks if c.holds]
     failing = [f"{c.demos} demonstrations, seeds {c.seeds[0]}-{c.seeds[1]}" for c in checks if not c.holds]
     out += ["", f"- The claims hold on: {'; '.join(holding) or 'none'}. They do not on: "
@@ -898,14 +918,15 @@ def unimodal_section(sweep: SweepContents, *, doc: Path | None = None, episodes:
            f"{', '.join(map(str, run_episodes)) or 'their own number'}), normalized by the expert and the "
            "random policy on the same episodes." if episodes else ""),
         "",
-        "| task | algo | policy | seeds | normalized return | / gaussian |",
-        "|---|---|---|---|---|---|",
+        "| task | algo | policy | seeds | normalized return | / gaussian | labelled states | expert actions |",
+        "|---|---|---|---|---|---|---|---|",
     ]
     for row in rows:
         ratio = "-" if row["ratio"] is None else f"{row['ratio']:.2f}"
         half = "" if row["half_width"] != row["half_width"] else f" ± {row['half_width']:.3f}"
+        labels, actions = ("-" if row[k] is None else f"{row[k]:,.0f}" for k in ("labels", "actions"))
         lines.append(f"| {row['task']} | {row['algo']} | {row['policy']} | {row['seeds']} | "
-                     f"{row['mean']:.3f}{half} | {ratio} |")
+                     f"{row['mean']:.3f}{half} | {ratio} | {labels} | {actions} |")
     lines.append("")
     for task, algo in sorted({(r["task"], r["algo"]) for r in rows}):
         group = [r for r in rows if (r["task"], r["algo"]) == (task, algo)]
