@@ -107,7 +107,7 @@ multimodal-results: setup
 	OMP_NUM_THREADS=1 $(PY) scripts/train.py -m +experiment=multimodal_unimodal_diffusion_act algo=bc_corrective \
 	  policy=act policy.chunk=1 hydra.sweep.dir=multirun/multimodal_unimodal_diffusion_act/cartpole_swingup_bc_corrective
 	$(PY) scripts/multimodal.py unimodal multirun/multimodal_unimodal_diffusion_act --doc docs/results.md \
-	  --episodes 100 --jobs 2 --section multimodal-unimodal-diffusion-act
+	  --section multimodal-unimodal-diffusion-act
 
 # The non-Markovian study: memory, history length and recurrence, action chunks, copycat behaviour.
 nonmarkov-results: setup

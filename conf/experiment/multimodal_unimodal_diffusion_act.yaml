@@ -15,7 +15,7 @@
 #   python scripts/train.py -m +experiment=multimodal_unimodal_diffusion_act algo=bc_corrective policy=act \
 #     policy.chunk=1 hydra.sweep.dir=multirun/multimodal_unimodal_diffusion_act/cartpole_swingup_bc_corrective
 #   python scripts/multimodal.py unimodal multirun/multimodal_unimodal_diffusion_act --doc docs/results.md \
-#     --episodes 100 --jobs 2 --section multimodal-unimodal-diffusion-act
+#     --section multimodal-unimodal-diffusion-act
 defaults:
   - multimodal_unimodal
 
