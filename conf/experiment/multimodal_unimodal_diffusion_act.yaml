@@ -3,13 +3,13 @@
 # multimodal_unimodal.yaml (the same rounds, labels, seeds and defaults) with the
 # Gaussian head beside them for the ratio, in a table of their own. ACT predicts chunks of
 # 8 actions, so each state it labels costs up to 8 expert actions: it is given at most the
-# others' expert actions (algo.labels_per_round=125, which reacher's 50-step collection
+# others' expert actions (algo.labels_per_round=150, which reacher's 50-step collection
 # episodes round down to 100 labelled states a round; the table counts both); corrective BC
 # labels perturbed states that no trajectory continues, so there ACT acts one action at a time.
 #
 #   python scripts/train.py -m +experiment=multimodal_unimodal_diffusion_act env=reacher_hard
 #   python scripts/train.py -m +experiment=multimodal_unimodal_diffusion_act env=reacher_hard policy=act \
-#     algo.labels_per_round=125
+#     algo.labels_per_round=150
 #   python scripts/train.py -m +experiment=multimodal_unimodal_diffusion_act algo=bc_corrective \
 #     hydra.sweep.dir=multirun/multimodal_unimodal_diffusion_act/cartpole_swingup_bc_corrective
 #   python scripts/train.py -m +experiment=multimodal_unimodal_diffusion_act algo=bc_corrective policy=act \

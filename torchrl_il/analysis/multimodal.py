@@ -855,7 +855,7 @@ UNIMODAL_SWEEPS = {
         ("reacher_hard", "dagger"): [
             "-m +experiment=multimodal_unimodal_diffusion_act env=reacher_hard",
             "-m +experiment=multimodal_unimodal_diffusion_act env=reacher_hard policy=act "
-            "algo.labels_per_round=125"],
+            "algo.labels_per_round=150"],
         ("cartpole_swingup", "bc_corrective"): [
             "-m +experiment=multimodal_unimodal_diffusion_act algo=bc_corrective "
             "hydra.sweep.dir=multirun/multimodal_unimodal_diffusion_act/cartpole_swingup_bc_corrective",
