@@ -2,10 +2,11 @@
 # The diffusion and ACT heads on the unimodal check, by the protocol of
 # multimodal_unimodal.yaml (the same rounds, labels, seeds and defaults) with the
 # Gaussian head beside them for the ratio, in a table of their own. ACT predicts chunks of
-# 8 actions, so each state it labels costs up to 8 expert actions: it is given at most the
-# others' expert actions (algo.labels_per_round=150, which reacher's 50-step collection
-# episodes round down to 100 labelled states a round; the table counts both); corrective BC
-# labels perturbed states that no trajectory continues, so there ACT acts one action at a time.
+# 8 actions, so each state it labels costs up to 8 expert actions (fewer near an episode's
+# end): it is given about the others' expert actions (algo.labels_per_round=150, three of
+# reacher's 50-step collection episodes a round, about 6.8 expert actions per state; the table
+# counts both); corrective BC labels perturbed states that no trajectory continues, so there
+# ACT acts one action at a time.
 #
 #   python scripts/train.py -m +experiment=multimodal_unimodal_diffusion_act env=reacher_hard
 #   python scripts/train.py -m +experiment=multimodal_unimodal_diffusion_act env=reacher_hard policy=act \
