@@ -101,8 +101,13 @@ multimodal-results: setup
 	$(PY) scripts/multimodal.py unimodal multirun/multimodal_unimodal --doc docs/results.md --episodes 100 --jobs 2
 	OMP_NUM_THREADS=1 $(PY) scripts/train.py -m +experiment=multimodal_unimodal_diffusion_act env=reacher_hard
 	OMP_NUM_THREADS=1 $(PY) scripts/train.py -m +experiment=multimodal_unimodal_diffusion_act env=reacher_hard \
+	  policy=diffusion algo.steps_per_round=1200
+	OMP_NUM_THREADS=1 $(PY) scripts/train.py -m +experiment=multimodal_unimodal_diffusion_act env=reacher_hard \
 	  policy=act algo.labels_per_round=150
 	OMP_NUM_THREADS=1 $(PY) scripts/train.py -m +experiment=multimodal_unimodal_diffusion_act algo=bc_corrective \
+	  hydra.sweep.dir=multirun/multimodal_unimodal_diffusion_act/cartpole_swingup_bc_corrective
+	OMP_NUM_THREADS=1 $(PY) scripts/train.py -m +experiment=multimodal_unimodal_diffusion_act algo=bc_corrective \
+	  policy=diffusion algo.steps_per_round=1200 \
 	  hydra.sweep.dir=multirun/multimodal_unimodal_diffusion_act/cartpole_swingup_bc_corrective
 	OMP_NUM_THREADS=1 $(PY) scripts/train.py -m +experiment=multimodal_unimodal_diffusion_act algo=bc_corrective \
 	  policy=act policy.chunk=1 hydra.sweep.dir=multirun/multimodal_unimodal_diffusion_act/cartpole_swingup_bc_corrective

@@ -52,7 +52,8 @@ STUDIES: dict[str, dict[str, str]] = {
     "multimodal_unimodal": {"algo": "each head inside DAgger", "env": "the tasks its quoted commands check"},
     "multimodal_unimodal_diffusion_act": {
         "policy.chunk": "ACT one action at a time under corrective BC, whose perturbed states no trajectory "
-                        "continues"},
+                        "continues",
+        "algo.steps_per_round": "the diffusion head's gradient steps, which the check may raise (and reports)"},
     "nonmarkov": {"env": "the tasks of the history table", "backbone": "the history backbone"},
     "nonmarkov_recurrent": {"backbone": "the recurrent backbones"},
 }

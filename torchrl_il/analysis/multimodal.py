@@ -746,21 +746,23 @@ def _unimodal_settings(results: list[dict]) -> str:
     for res in results:
         cfg = res.get("config") or {}
         algo, train, policy = cfg.get("algo", {}), cfg.get("train", {}), cfg.get("policy", {})
-        shared.add((algo.get("rounds"), algo.get("steps_per_round"), algo.get("warm_start"),
-                    train.get("lr_schedule")))
+        shared.add((algo.get("rounds"), algo.get("warm_start"), train.get("lr_schedule")))
         per_task.setdefault(res["task"], set()).add(
             (algo.get("episode_steps"), (cfg.get("backbone") or {}).get("angles"), policy.get("activation"),
              train.get("grad_clip")))
     labels = _by_head(results, "algo.labels_per_round")
+    steps = _by_head(results, "algo.steps_per_round")
     chunks = {chunk: heads for chunk, heads in _by_head(results, "policy.chunk").items() if chunk != "1"}
-    if len(shared) != 1 or None in next(iter(shared))[:2] or not labels:
+    if len(shared) != 1 or next(iter(shared))[0] is None or not labels or not steps:
         budget = "Each head inside the algorithm of its row, with each run's own budget"
     else:
-        rounds, steps, warm, schedule = next(iter(shared))
+        rounds, warm, schedule = next(iter(shared))
         label_text = f"{next(iter(labels))} expert labels" if len(labels) == 1 else \
             f"expert labels ({_per_head(labels)}, per task and algorithm as the commands above give them)"
+        steps_text = f"{next(iter(steps))} gradient steps" if len(steps) == 1 else \
+            f"gradient steps ({_per_head(steps)}, per task and algorithm as the commands above give them)"
         budget = (f"Each head inside the algorithm of its row: {rounds} rounds of {label_text}, "
-                  f"{steps} gradient steps per round ({'warm start' if warm else 'trained from scratch'}, "
+                  f"{steps_text} per round ({'warm start' if warm else 'trained from scratch'}, "
                   f"learning-rate schedule `{schedule}`)")
         if chunks:
             budget += (f"; chunks of {_per_head(chunks)} wherever the algorithm labels the steps that "
@@ -854,10 +856,15 @@ UNIMODAL_SWEEPS = {
     "multimodal_unimodal_diffusion_act": {
         ("reacher_hard", "dagger"): [
             "-m +experiment=multimodal_unimodal_diffusion_act env=reacher_hard",
+            "-m +experiment=multimodal_unimodal_diffusion_act env=reacher_hard policy=diffusion "
+            "algo.steps_per_round=1200",
             "-m +experiment=multimodal_unimodal_diffusion_act env=reacher_hard policy=act "
             "algo.labels_per_round=150"],
         ("cartpole_swingup", "bc_corrective"): [
             "-m +experiment=multimodal_unimodal_diffusion_act algo=bc_corrective "
+            "hydra.sweep.dir=multirun/multimodal_unimodal_diffusion_act/cartpole_swingup_bc_corrective",
+            "-m +experiment=multimodal_unimodal_diffusion_act algo=bc_corrective policy=diffusion "
+            "algo.steps_per_round=1200 "
             "hydra.sweep.dir=multirun/multimodal_unimodal_diffusion_act/cartpole_swingup_bc_corrective",
             "-m +experiment=multimodal_unimodal_diffusion_act algo=bc_corrective policy=act policy.chunk=1 "
             "hydra.sweep.dir=multirun/multimodal_unimodal_diffusion_act/cartpole_swingup_bc_corrective"],
