@@ -646,6 +646,11 @@ def _names(heads: list[str]) -> str:
     return ", ".join(heads) if heads else "none"
 
 
+def _one_sided_seeds(shares: list[float | None]) -> int:
+    """How many of a head's seeds sample one side only at the start (see ``ONE_SIDED``)."""
+    return sum(v is not None and not ONE_SIDED <= v <= 1 - ONE_SIDED for v in shares)
+
+
 def _obstacle_verdicts(checks: list[ObstacleCheck]) -> list[str]:
     """The claims per number of demonstrations and block of seeds: a table, then one line."""
     low, high = LEFT_SHARE
@@ -666,8 +671,8 @@ def _obstacle_verdicts(checks: list[ObstacleCheck]) -> list[str]:
         below = _names([f"{h} ({_pct(check.multimodal[h])})" for h in check.below])
         unbalanced = _names([f"{h} ({'-' if check.shares[h] is None else _pct(check.shares[h])})"
                              for h in check.unbalanced])
-        one_sided = _names([f"{h} ({sum(not ONE_SIDED <= v <= 1 - ONE_SIDED for v in check.seed_shares[h] if v is not None)}"
-                            f" of {len(check.seed_shares[h])})" for h in check.one_sided])
+        one_sided = _names([f"{h} ({_one_sided_seeds(check.seed_shares[h])} of {len(check.seed_shares[h])})"
+                            for h in check.one_sided])
         verdict = "yes" if check.holds else ("no" if check.complete else "incomplete")
         first, last = check.seeds
         out.append(f"| {check.demos if check.demos is not None else '-'} | {first}-{last} | {gauss} | "
