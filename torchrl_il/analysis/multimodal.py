@@ -165,13 +165,11 @@ class ObstacleCheck:
         seeds: ``(first, last)`` run seed of the block.
         gaussian: the Gaussian head's mean deterministic success (``None``: not run).
         multimodal: ``{head: mean deterministic success}`` of the other heads.
-        shares: ``{head: left share of its sampled actions at the start states}``
-            (:func:`start_share`, the mean over the block's seeds; ``None``: not measured)
-            of the other heads: the weight the head gives the left mode where the
-            expert's coin gives it one half.
         runs: ``{head: seeds run}``; a block with fewer than ``SEED_BLOCK`` is incomplete.
-        seed_shares: ``{head: [start share per seed]}`` of the other heads (``None`` where
-            not measured), for the per-seed rule (:attr:`one_sided`).
+        seed_shares: ``{head: [left share of its sampled actions at the start states, per
+            seed]}`` (:func:`start_share`; ``None`` where not measured) of the other heads:
+            the weight the head gives the left mode where the expert's coin gives it one
+            half. :attr:`shares` is their mean over the block.
 
     The balance claim is judged on the sampled actions at the decision, not on the
     sides of the sampled episodes that succeed: an episode that samples afresh at
@@ -184,9 +182,14 @@ class ObstacleCheck:
     seeds: tuple[int, int]
     gaussian: float | None
     multimodal: dict[str, float]
-    shares: dict[str, float | None]
     runs: dict[str, int]
     seed_shares: dict[str, list[float | None]] = field(default_factory=dict)
+
+    @property
+    def shares(self) -> dict[str, float | None]:
+        """``{head: mean left share at the start over the block's seeds}``; ``None`` where a
+        seed's share was not measured."""
+        return {h: None if not v or None in v else sum(v) / len(v) for h, v in self.seed_shares.items()}
 
     @property
     def gaussian_fails(self) -> bool:
@@ -207,10 +210,7 @@ class ObstacleCheck:
     def one_sided(self) -> list[str]:
         """The multimodal heads that sample one side only (a left share at the start under
         ``ONE_SIDED`` or over ``1 - ONE_SIDED``) on some seed of the block, whatever their mean."""
-        def one_side(share: float | None) -> bool:
-            return share is not None and not ONE_SIDED <= share <= 1 - ONE_SIDED
-
-        return [h for h, shares in self.seed_shares.items() if any(one_side(v) for v in shares)]
+        return [h for h, shares in self.seed_shares.items() if _one_sided_seeds(shares)]
 
     def head_holds(self, head: str) -> bool:
         """One multimodal head's own claims on the block: its success and its balance."""
@@ -251,15 +251,14 @@ def obstacle_checks(results: list[dict],
             demos, (block * SEED_BLOCK, block * SEED_BLOCK + SEED_BLOCK - 1),
             gauss.success["deterministic"][0] if gauss else None,
             {r.policy: r.success["deterministic"][0] for r in others},
-            {r.policy: _block_share(start_shares, demos, r) for r in others},
             {r.policy: r.seeds for r in rows},
             {r.policy: [start_shares.get((demos, r.policy, seed)) for seed in r.seed_list] for r in others}))
     return checks
 
 
-def _block_share(start_shares: dict, demos: int | None, row: HeadRow) -> float | None:
-    shares = [start_shares.get((demos, row.policy, seed)) for seed in row.seed_list]
-    return None if not shares or None in shares else sum(shares) / len(shares)
+def _one_sided_seeds(shares: list[float | None]) -> int:
+    """How many of a head's seeds sample one side only at the start (see ``ONE_SIDED``)."""
+    return sum(v is not None and not ONE_SIDED <= v <= 1 - ONE_SIDED for v in shares)
 
 
 def unimodal_rows(results: list[dict]) -> list[dict]:
@@ -634,21 +633,16 @@ def _per_head(values: dict[str, set[str]]) -> str:
     return "; ".join(f"{v} for {', '.join(sorted(h, key=_order))}" for v, h in sorted(values.items(), key=number_first))
 
 
-def _preset_of(run: RunDir) -> str:
-    """The ``+experiment=`` preset a run was launched with (``multimodal`` when none is named)."""
+def _preset_of(run: RunDir, default: str = "multimodal") -> str:
+    """The ``+experiment=`` preset a run was launched with (``default`` when none is named)."""
     for override in run.overrides or []:
         if override.startswith(("+experiment=", "experiment=")):
             return override.split("=", 1)[1]
-    return "multimodal"
+    return default
 
 
 def _names(heads: list[str]) -> str:
     return ", ".join(heads) if heads else "none"
-
-
-def _one_sided_seeds(shares: list[float | None]) -> int:
-    """How many of a head's seeds sample one side only at the start (see ``ONE_SIDED``)."""
-    return sum(v is not None and not ONE_SIDED <= v <= 1 - ONE_SIDED for v in shares)
 
 
 def _obstacle_verdicts(checks: list[ObstacleCheck]) -> list[str]:
@@ -902,9 +896,7 @@ def unimodal_section(sweep: SweepContents, *, doc: Path | None = None, episodes:
     run_episodes = sorted({res["eval"].get("episodes") for _, res in runs} - {None})
     rows = unimodal_rows(results)
     groups = {(r["task"], r["algo"]) for r in rows}
-    preset = _preset_of(RunDir(runs[0][0])) if runs else "multimodal_unimodal"
-    if preset == "multimodal":  # no preset named
-        preset = "multimodal_unimodal"
+    preset = _preset_of(RunDir(runs[0][0]), "multimodal_unimodal") if runs else "multimodal_unimodal"
     sweeps = UNIMODAL_SWEEPS.get(preset, UNIMODAL_SWEEPS["multimodal_unimodal"])
     heads = sorted({r["policy"] for r in rows}, key=_order)
     lines = [
